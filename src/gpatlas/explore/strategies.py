@@ -1,0 +1,188 @@
+"""Strategies: turn the current shape model into the next tactile action.
+
+A strategy is a small class with a ``name`` and ``propose(model, rng, variance_target)``
+returning a :class:`Proposal`. Adding one is one class registered in ``STRATEGIES``.
+Strategies see only the model (never the object).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from gpatlas.atlas.chart import project_to_surface
+from gpatlas.atlas.planner import AtlasParams, AtlasRRT, Plan
+from gpatlas.explore.actions import Poke, Slide
+from gpatlas.geometry import fibonacci_sphere
+
+__all__ = [
+    "STRATEGIES",
+    "AtlasPoke",
+    "AtlasSlide",
+    "MaxVariance",
+    "Proposal",
+    "RandomPoke",
+    "SurfaceSamples",
+    "make_strategy",
+    "predicted_surface_samples",
+]
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """What a strategy proposes.
+
+    Parameters
+    ----------
+    action : Poke or Slide or None
+        None when the strategy finds nothing left to touch (``converged``) or failed.
+    converged : bool
+        True when no point of the predicted surface it examined has variance above the target.
+    max_variance : float
+        The largest variance the strategy saw on the predicted surface (nan if unknown).
+    plan : Plan or None
+        The atlas of an atlas strategy (for reports).
+    status : str
+        The planner's status, or ``"ok"``/``"converged"``/``"failed"`` for the others.
+    time_s : float
+    """
+
+    action: Poke | Slide | None
+    converged: bool
+    max_variance: float
+    plan: Plan | None = None
+    status: str = "ok"
+    time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class SurfaceSamples:
+    """Points of the predicted surface f = 0 (metres) with their outward normals and variance."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    variances: np.ndarray
+
+
+def predicted_surface_samples(model, n_directions: int = 1500,
+                              params: AtlasParams | None = None) -> SurfaceSamples:
+    """Sample the predicted surface by Newton projection along rays from the frame centre.
+
+    ``n_directions`` nearly uniform directions from the centroid of the first cloud give
+    points at normalised radius 1; each is projected onto f = 0 along its ray (the atlas's
+    projector). Points that do not converge are dropped.
+    """
+    params = params or AtlasParams()
+    dirs = fibonacci_sphere(n_directions)
+    proj = project_to_surface(model.gp_, dirs.copy(), dirs, params)
+    ok = proj.status == 0
+    u = proj.points[ok]
+    if len(u) == 0:
+        return SurfaceSamples(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    _, var, grad, _ = model.gp_.predict_full(u)
+    norms = np.linalg.norm(grad, axis=1)
+    good = norms > params.min_gradient_norm
+    return SurfaceSamples(model.frame_.to_metres(u[good]), grad[good] / norms[good, None],
+                          var[good])
+
+
+class _SurfaceStrategy:
+    """Shared code of the strategies that pick a point of the sampled predicted surface."""
+
+    name = "surface"
+
+    def __init__(self, n_directions: int = 1500, atlas_params: AtlasParams | None = None):
+        self.n_directions = n_directions
+        self.atlas_params = atlas_params
+
+    def _pick(self, samples: SurfaceSamples, rng, variance_target: float) -> int:
+        raise NotImplementedError
+
+    def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
+        t0 = time.perf_counter()
+        samples = predicted_surface_samples(model, self.n_directions, self.atlas_params)
+        if len(samples.variances) == 0:
+            return Proposal(None, False, float("nan"), status="failed",
+                            time_s=time.perf_counter() - t0)
+        vmax = float(samples.variances.max())
+        if vmax <= variance_target:
+            return Proposal(None, True, vmax, status="converged",
+                            time_s=time.perf_counter() - t0)
+        i = self._pick(samples, rng, variance_target)
+        action = Poke(samples.points[i], -samples.normals[i])
+        return Proposal(action, False, vmax, time_s=time.perf_counter() - t0)
+
+
+class RandomPoke(_SurfaceStrategy):
+    """The paper's baseline: poke a uniformly random point of the predicted surface."""
+
+    name = "random"
+
+    def _pick(self, samples, rng, variance_target):
+        return int(rng.integers(len(samples.variances)))
+
+
+class MaxVariance(_SurfaceStrategy):
+    """Poke the highest-variance point of the predicted surface (no atlas)."""
+
+    name = "max-variance"
+
+    def _pick(self, samples, rng, variance_target):
+        return int(np.argmax(samples.variances))
+
+
+class _AtlasStrategy:
+    name = "atlas"
+
+    def __init__(self, atlas_params: AtlasParams | None = None):
+        self.atlas_params = atlas_params
+
+    def _action(self, plan: Plan):
+        raise NotImplementedError
+
+    def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
+        t0 = time.perf_counter()
+        params = self.atlas_params or AtlasParams()
+        if params.variance_target != variance_target:
+            params = replace(params, variance_target=variance_target)
+        plan = AtlasRRT(params).solve(model, rng)
+        vmax = float(np.max([c.variance for c in plan.charts])) if plan.charts else float("nan")
+        elapsed = time.perf_counter() - t0
+        if plan.status == "solution":
+            return Proposal(self._action(plan), False, vmax, plan, plan.status, elapsed)
+        return Proposal(None, plan.status == "converged", vmax, plan, plan.status, elapsed)
+
+
+class AtlasPoke(_AtlasStrategy):
+    """GPAtlasRRT single poke: touch the high-variance leaf along its normal."""
+
+    name = "atlas-poke"
+
+    def _action(self, plan: Plan):
+        return Poke(plan.path_points[-1], -plan.path_normals[-1])
+
+
+class AtlasSlide(_AtlasStrategy):
+    """GPAtlasRRT sliding: follow the path of charts from the root to the leaf."""
+
+    name = "atlas-slide"
+
+    def _action(self, plan: Plan):
+        if len(plan.path_points) == 1:
+            return Poke(plan.path_points[0], -plan.path_normals[0])
+        return Slide(plan.path_points, -plan.path_normals)
+
+
+STRATEGIES = {cls.name: cls for cls in (AtlasSlide, AtlasPoke, RandomPoke, MaxVariance)}
+
+
+def make_strategy(name: str, atlas_params: AtlasParams | None = None):
+    """Build a strategy by name; unknown names raise ``ValueError`` listing the valid ones."""
+    try:
+        cls = STRATEGIES[name]
+    except KeyError:
+        raise ValueError(f"unknown strategy {name!r}; choose one of "
+                         f"{', '.join(STRATEGIES)}") from None
+    return cls(atlas_params=atlas_params)

@@ -1,0 +1,180 @@
+"""Stationary covariance functions with their spatial gradients.
+
+Every kernel here is isotropic, k(x, y) = κ(r) with r = ‖x − y‖, and its gradient has the
+form ∂k/∂x = γ(r) · (x − y). Kernels therefore implement two scalar functions of r:
+``value(r)`` = κ(r) and ``grad_factor(r)`` = γ(r) = κ'(r) / r (finite at r = 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "KERNELS",
+    "Kernel",
+    "Matern52",
+    "SquaredExponential",
+    "ThinPlate",
+    "make_kernel",
+    "pairwise_distances",
+]
+
+
+def pairwise_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Euclidean distances between the rows of ``X`` (n, 3) and ``Y`` (m, 3), as (n, m).
+
+    Uses the GEMM expansion ‖x‖² + ‖y‖² − 2 x·y (the fast path for large sets), clipped at 0.
+    """
+    sq = (np.einsum("ij,ij->i", X, X)[:, None] + np.einsum("ij,ij->i", Y, Y)[None, :]
+          - 2.0 * (X @ Y.T))
+    np.maximum(sq, 0.0, out=sq)
+    return np.sqrt(sq, out=sq)
+
+
+class Kernel:
+    """Base class: subclasses define ``value(r)``, ``grad_factor(r)`` and ``prior_variance``."""
+
+    name = "kernel"
+
+    def value(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def grad_factor(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def prior_variance(self) -> float:
+        """k(x, x) = κ(0)."""
+        return float(self.value(np.zeros(1))[0])
+
+    def __call__(self, X, Y) -> np.ndarray:
+        """Covariance matrix k(X, Y), (n, m)."""
+        return self.value(pairwise_distances(np.asarray(X, float), np.asarray(Y, float)))
+
+    def gradient(self, X, Y) -> np.ndarray:
+        """∂k(x_i, y_j)/∂x_i, shape (n, m, 3)."""
+        X = np.asarray(X, float)
+        Y = np.asarray(Y, float)
+        g = self.grad_factor(pairwise_distances(X, Y))
+        return g[:, :, None] * (X[:, None, :] - Y[None, :, :])
+
+    def params(self) -> dict:
+        return {"name": self.name, **self.__dict__}
+
+
+@dataclass(frozen=True)
+class ThinPlate(Kernel):
+    """Thin-plate covariance of Williams & Fitzgibbon (2007): κ(r) = 2r³ − 3Rr² + R³.
+
+    Parameters
+    ----------
+    R : float
+        Support radius. κ decreases from R³ at r = 0 to 0 at r = R, with κ'(R) = 0.
+
+    Notes
+    -----
+    For r > R the cubic grows again, and the matrix built from it is no longer guaranteed
+    to be positive definite (MEASURED.md: R equal to the largest pairwise distance failed on
+    noisy volumetric sets; R ≥ 1.5 × the largest distance fixed every set tried). We keep the
+    original formula beyond R, as the original code did, so the ``paper`` preset reproduces
+    it; the GP guards the factorisation (escalating jitter with a warning, then a clear error).
+    The default shape-model preset chooses R large enough that no training distance exceeds it.
+    """
+
+    R: float = 2.0
+    name = "thin_plate"
+
+    def __post_init__(self):
+        if not np.isfinite(self.R) or self.R <= 0:
+            raise ValueError(f"ThinPlate.R must be > 0, got {self.R!r}")
+
+    def value(self, r):
+        R = self.R
+        return (2.0 * r - 3.0 * R) * r * r + R**3
+
+    def grad_factor(self, r):
+        # κ'(r) = 6r² − 6Rr, so κ'(r)/r = 6(r − R): no division, exact at r = 0.
+        return 6.0 * (r - self.R)
+
+    def params(self) -> dict:
+        return {"name": self.name, "R": self.R}
+
+
+@dataclass(frozen=True)
+class SquaredExponential(Kernel):
+    """κ(r) = σ² exp(−r² / (2ℓ²)).
+
+    Parameters
+    ----------
+    length_scale : float
+        ℓ, in the units of the inputs.
+    variance : float
+        σ², the prior variance.
+    """
+
+    length_scale: float = 0.5
+    variance: float = 1.0
+    name = "squared_exponential"
+
+    def __post_init__(self):
+        for field_name in ("length_scale", "variance"):
+            v = getattr(self, field_name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"SquaredExponential.{field_name} must be > 0, got {v!r}")
+
+    def value(self, r):
+        return self.variance * np.exp(-0.5 * (r / self.length_scale) ** 2)
+
+    def grad_factor(self, r):
+        return -self.value(r) / self.length_scale**2
+
+    def params(self) -> dict:
+        return {"name": self.name, "length_scale": self.length_scale, "variance": self.variance}
+
+
+@dataclass(frozen=True)
+class Matern52(Kernel):
+    """Matérn ν = 5/2: κ(r) = σ² (1 + √5 r/ℓ + 5r²/(3ℓ²)) exp(−√5 r/ℓ).
+
+    Parameters
+    ----------
+    length_scale : float
+    variance : float
+    """
+
+    length_scale: float = 0.5
+    variance: float = 1.0
+    name = "matern52"
+
+    def __post_init__(self):
+        for field_name in ("length_scale", "variance"):
+            v = getattr(self, field_name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"Matern52.{field_name} must be > 0, got {v!r}")
+
+    def value(self, r):
+        s = np.sqrt(5.0) * r / self.length_scale
+        return self.variance * (1.0 + s + s * s / 3.0) * np.exp(-s)
+
+    def grad_factor(self, r):
+        # κ'(r)/r = −σ² (5 / (3ℓ²)) (1 + s) e^{−s}, s = √5 r / ℓ.
+        s = np.sqrt(5.0) * r / self.length_scale
+        return -self.variance * 5.0 / (3.0 * self.length_scale**2) * (1.0 + s) * np.exp(-s)
+
+    def params(self) -> dict:
+        return {"name": self.name, "length_scale": self.length_scale, "variance": self.variance}
+
+
+KERNELS = {"thin_plate": ThinPlate, "squared_exponential": SquaredExponential,
+           "matern52": Matern52}
+
+
+def make_kernel(name: str, **kwargs) -> Kernel:
+    """Build a kernel by name (``thin_plate``, ``squared_exponential``, ``matern52``)."""
+    try:
+        cls = KERNELS[name]
+    except KeyError:
+        raise ValueError(f"unknown kernel {name!r}; choose one of {sorted(KERNELS)}") from None
+    return cls(**kwargs)

@@ -1,0 +1,321 @@
+"""Exact Gaussian-process regression with a growable Cholesky factor.
+
+The GP has a zero prior mean (as the original GPIS), a fixed kernel, and a per-point noise
+variance on the diagonal. ``update`` appends points by extending the factor
+
+    L = [[L11, 0], [L21, L22]],  L21 = K21 L11⁻ᵀ,  L22 = chol(K22 + Σ2 − L21 L21ᵀ),
+
+which costs O(N² k) for k new points instead of O(N³) for a refit. The factor lives in a
+column-major buffer with spare capacity, and every solve works on its leading block in place
+(see ``_blas``), so an append never copies the N×N factor (capacity doubles when exhausted).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from gpatlas._validate import NumericalWarning, as_points
+from gpatlas.gp._blas import potrf_lower, trsm_left_lower
+from gpatlas.gp.kernels import Kernel, ThinPlate, pairwise_distances
+
+__all__ = ["ExactGP", "NotPositiveDefiniteError"]
+
+
+class NotPositiveDefiniteError(ValueError):
+    """The covariance matrix could not be factorised even with the largest allowed jitter."""
+
+
+def _as_noise(noise, n: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(noise, dtype=float), (n,)).copy() if np.ndim(noise) == 0 \
+        else np.asarray(noise, dtype=float).reshape(-1)
+    if arr.shape[0] != n:
+        raise ValueError(f"noise must be a scalar or have shape ({n},), got {np.shape(noise)}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"noise variances must be finite and >= 0, got min {arr.min()!r}")
+    return arr
+
+
+def _as_targets(y, n: int) -> np.ndarray:
+    arr = np.asarray(y, dtype=float).reshape(-1)
+    if arr.shape[0] != n:
+        raise ValueError(f"y must have shape ({n},), got {np.shape(y)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("y contains NaN or inf")
+    return arr
+
+
+class ExactGP:
+    """Exact GP regression in 3-D with incremental updates.
+
+    Parameters
+    ----------
+    kernel : Kernel, default ThinPlate(R=2)
+    jitter_start : float
+        First diagonal jitter tried, relative to the kernel's prior variance, when the
+        factorisation fails.
+    jitter_max : float
+        Largest relative jitter tried (×10 steps) before raising ``NotPositiveDefiniteError``.
+    chunk_bytes : int
+        Memory bound for one block of cross-covariances during prediction.
+
+    Attributes
+    ----------
+    X_ : (n, 3) float
+        Training inputs (a view into the internal buffer).
+    y_ : (n,) float
+    noise_ : (n,) float
+        Noise variances, including any jitter that had to be added.
+    alpha_ : (n,) float
+        (K + Σ)⁻¹ y.
+    jitter_ : float
+        The absolute jitter added to the diagonal so far (0 when none was needed).
+    """
+
+    def __init__(self, kernel: Kernel | None = None, jitter_start: float = 1e-10,
+                 jitter_max: float = 1e-4, chunk_bytes: int = 64 * 2**20):
+        self.kernel = kernel
+        self.jitter_start = jitter_start
+        self.jitter_max = jitter_max
+        self.chunk_bytes = chunk_bytes
+
+    # ------------------------------------------------------------------ state
+    @property
+    def kernel_(self) -> Kernel:
+        return self.kernel if self.kernel is not None else ThinPlate()
+
+    @property
+    def n_(self) -> int:
+        return self._n
+
+    @property
+    def X_(self) -> np.ndarray:
+        return self._X[: self._n]
+
+    @property
+    def y_(self) -> np.ndarray:
+        return self._y[: self._n]
+
+    @property
+    def noise_(self) -> np.ndarray:
+        return self._noise[: self._n]
+
+    @property
+    def capacity_(self) -> int:
+        return self._L.shape[0]
+
+    def _allocate(self, capacity: int) -> None:
+        L = np.zeros((capacity, capacity), order="F")
+        X = np.zeros((capacity, 3))
+        y = np.zeros(capacity)
+        noise = np.zeros(capacity)
+        z = np.zeros(capacity)
+        if getattr(self, "_n", 0):
+            n = self._n
+            L[:n, :n] = self._L[:n, :n]
+            X[:n], y[:n], noise[:n], z[:n] = self._X[:n], self._y[:n], self._noise[:n], \
+                self._z[:n]
+        self._L, self._X, self._y, self._noise, self._z = L, X, y, noise, z
+
+    def _ensure_capacity(self, needed: int) -> None:
+        if needed > self._L.shape[0]:
+            self._allocate(max(needed, 2 * self._L.shape[0]))
+
+    # ------------------------------------------------------------ factorise
+    def _factorise_block(self, start: int, n: int) -> None:
+        """Factorise the Schur complement already written to ``_L[start:, start:]``."""
+        block = self._L[start:start + n, start:start + n]
+        original = block.copy(order="F")
+        jitter = 0.0
+        scale = self.kernel_.prior_variance
+        while True:
+            if potrf_lower(self._L, start, n) == 0:
+                break
+            jitter = scale * (self.jitter_start if jitter == 0 else jitter / scale * 10.0)
+            if jitter > scale * self.jitter_max * (1 + 1e-9):
+                raise NotPositiveDefiniteError(
+                    f"covariance of {start + n} points is not positive definite even with "
+                    f"jitter {scale * self.jitter_max:.3g}; for the thin-plate kernel use a "
+                    f"larger R (R >= 1.5 x the largest distance between points)")
+            block[:] = original
+            block[np.diag_indices(n)] += jitter
+        if jitter:
+            warnings.warn(f"covariance not positive definite: added jitter {jitter:.3g} "
+                          f"(relative {jitter / scale:.1e}) to {n} diagonal entries",
+                          NumericalWarning, stacklevel=3)
+            self._noise[start:start + n] += jitter
+            self.jitter_ += jitter
+
+    def fit(self, X, y, noise=1e-6) -> ExactGP:
+        """Fit to training points.
+
+        Parameters
+        ----------
+        X : (n, 3) float
+        y : (n,) float
+        noise : float or (n,) float
+            Noise variance per point.
+
+        Returns
+        -------
+        self
+        """
+        X = as_points(X, "X", allow_empty=False)
+        n = X.shape[0]
+        y = _as_targets(y, n)
+        noise = _as_noise(noise, n)
+        self._n = 0
+        self.jitter_ = 0.0
+        self._L = np.zeros((0, 0), order="F")
+        self._allocate(max(64, int(1.5 * n)))
+        self._X[:n], self._y[:n], self._noise[:n] = X, y, noise
+        block = self._L[:n, :n]
+        block[:] = self.kernel_(X, X)
+        block[np.diag_indices(n)] += noise
+        self._factorise_block(0, n)
+        self._n = n
+        z = np.array(y.reshape(-1, 1), order="F")  # a copy: trsm works in place
+        trsm_left_lower(self._L, n, z)
+        self._z[:n] = z[:, 0]
+        self._update_alpha()
+        return self
+
+    def update(self, X, y, noise=1e-6) -> ExactGP:
+        """Append points, extending the Cholesky factor (O(n² k)); equals a refit.
+
+        Parameters
+        ----------
+        X : (k, 3) float
+        y : (k,) float
+        noise : float or (k,) float
+
+        Returns
+        -------
+        self
+        """
+        if not hasattr(self, "_n"):
+            return self.fit(X, y, noise)
+        X = as_points(X, "X")
+        k = X.shape[0]
+        if k == 0:
+            return self
+        y = _as_targets(y, k)
+        noise = _as_noise(noise, k)
+        n = self._n
+        self._ensure_capacity(n + k)
+        L = self._L
+        # L21ᵀ = L11⁻¹ K12, written straight into the buffer's upper-right block as scratch.
+        K12 = np.asfortranarray(self.kernel_(self._X[:n], X))
+        trsm_left_lower(L, n, K12)
+        L[n:n + k, :n] = K12.T
+        S = self.kernel_(X, X) - K12.T @ K12
+        S[np.diag_indices(k)] += noise
+        L[n:n + k, n:n + k] = S
+        self._X[n:n + k], self._y[n:n + k], self._noise[n:n + k] = X, y, noise
+        self._factorise_block(n, k)
+        # z2 = L22⁻¹ (y2 − L21 z1): forward substitution restricted to the new rows.
+        z_new = y - K12.T @ self._z[:n]
+        self._n = n + k
+        self._z[n:n + k] = z_new
+        self._forward_block(n, k)
+        self._update_alpha()
+        return self
+
+    def _forward_block(self, start: int, k: int) -> None:
+        # Solve L22 w = z2 with the k×k block; tiny, so a compact copy is fine.
+        L22 = np.tril(self._L[start:start + k, start:start + k])
+        self._z[start:start + k] = solve_triangular(L22, self._z[start:start + k], lower=True)
+
+    def _update_alpha(self) -> None:
+        n = self._n
+        B = np.asfortranarray(self._z[:n].reshape(-1, 1).copy())
+        trsm_left_lower(self._L, n, B, transpose=True)
+        self.alpha_ = B[:, 0]
+
+    # ---------------------------------------------------------------- predict
+    def _chunks(self, m: int):
+        step = max(64, int(self.chunk_bytes // (8 * max(self._n, 1) * 4)))
+        for start in range(0, m, step):
+            yield slice(start, min(m, start + step))
+
+    def _check_fitted(self):
+        if not hasattr(self, "alpha_"):
+            raise RuntimeError("ExactGP is not fitted yet: call fit() first")
+
+    def predict(self, Xq, return_variance: bool = True):
+        """Posterior mean (and variance) at query points.
+
+        Parameters
+        ----------
+        Xq : (m, 3) float
+
+        Returns
+        -------
+        mean : (m,) float
+        variance : (m,) float, only if ``return_variance``
+            k(0) − k*ᵀ (K + Σ)⁻¹ k*, clipped at 0.
+        """
+        self._check_fitted()
+        Xq = as_points(Xq, "Xq")
+        m, n = Xq.shape[0], self._n
+        mean = np.empty(m)
+        var = np.empty(m) if return_variance else None
+        k0 = self.kernel_.prior_variance
+        for s in self._chunks(m):
+            Ks = self.kernel_.value(pairwise_distances(self._X[:n], Xq[s]))  # (n, c)
+            mean[s] = self.alpha_ @ Ks
+            if return_variance:
+                V = np.asfortranarray(Ks)
+                trsm_left_lower(self._L, n, V)
+                var[s] = k0 - np.einsum("ij,ij->j", V, V)
+        if return_variance:
+            np.maximum(var, 0.0, out=var)
+            return mean, var
+        return mean
+
+    def gradient(self, Xq) -> np.ndarray:
+        """Spatial gradient of the posterior mean, ∇f(x) = Σ_j α_j γ(r_j) (x − x_j), (m, 3)."""
+        self._check_fitted()
+        Xq = as_points(Xq, "Xq")
+        out = np.empty((Xq.shape[0], 3))
+        X = self._X[: self._n]
+        for s in self._chunks(Xq.shape[0]):
+            W = self.kernel_.grad_factor(pairwise_distances(Xq[s], X)) * self.alpha_  # (c, n)
+            out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X
+        return out
+
+    def predict_full(self, Xq):
+        """Mean, variance, mean gradient and variance gradient in one pass.
+
+        Returns
+        -------
+        mean : (m,) float
+        variance : (m,) float
+        grad_mean : (m, 3) float
+        grad_variance : (m, 3) float
+            ∇V(x) = −2 Σ_j γ(r_j) β_j (x − x_j) with β = (K + Σ)⁻¹ k*.
+        """
+        self._check_fitted()
+        Xq = as_points(Xq, "Xq")
+        m, n = Xq.shape[0], self._n
+        X = self._X[:n]
+        k0 = self.kernel_.prior_variance
+        mean, var = np.empty(m), np.empty(m)
+        gmean, gvar = np.empty((m, 3)), np.empty((m, 3))
+        for s in self._chunks(m):
+            r = pairwise_distances(X, Xq[s])  # (n, c)
+            Ks = self.kernel_.value(r)
+            G = self.kernel_.grad_factor(r)
+            mean[s] = self.alpha_ @ Ks
+            beta = np.asfortranarray(Ks)
+            trsm_left_lower(self._L, n, beta)
+            var[s] = k0 - np.einsum("ij,ij->j", beta, beta)
+            trsm_left_lower(self._L, n, beta, transpose=True)  # now (K + Σ)⁻¹ k*
+            Wm = G * self.alpha_[:, None]
+            gmean[s] = Wm.sum(axis=0)[:, None] * Xq[s] - Wm.T @ X
+            Wv = G * beta
+            gvar[s] = -2.0 * (Wv.sum(axis=0)[:, None] * Xq[s] - Wv.T @ X)
+        np.maximum(var, 0.0, out=var)
+        return mean, var, gmean, gvar

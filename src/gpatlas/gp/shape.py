@@ -1,0 +1,474 @@
+"""The shape model: a Gaussian-process implicit surface of one object (paper Algorithm 2).
+
+Data are expressed in a *normalised frame* (centroid subtracted, divided by the largest
+centroid distance of the first cloud, so the initial surface data lie in the unit ball), where
+the GP is fitted:
+
+- surface points (camera or touch) have target 0,
+- prior points on an outer sphere have target +1 (optionally one −1 point at the centroid),
+- free-space points the probe passed through have a positive target.
+
+Frame policy: the frame is fixed by the first cloud given to ``fit`` and never changes
+silently. Adding points only appends to the GP (an incremental Cholesky update). The original
+recomputed the normalisation and refitted after every touch; here ``renormalise()`` does that
+explicitly, and the model warns (``NumericalWarning``) when data wander far outside the unit ball.
+
+Every query method takes and returns **metres** (in the frame of the input cloud); the GP value
+and variance are unitless, the gradient is per metre.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from gpatlas._validate import NumericalWarning, as_points, positive
+from gpatlas.geometry import unit_rows, voxel_downsample
+from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
+from gpatlas.gp.regression import ExactGP
+
+__all__ = ["SOURCES", "Frame", "GPParams", "ShapeModel"]
+
+SOURCES = ("camera", "touch", "free", "prior")
+_SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
+
+
+@dataclass(frozen=True)
+class GPParams:
+    """Parameters of the shape model (Algorithm 2). Lengths are in the normalised frame
+    unless the name ends in ``_m``.
+
+    Parameters
+    ----------
+    kernel : str
+        ``thin_plate`` (default), ``squared_exponential`` or ``matern52``.
+    R : float
+        Thin-plate support radius (ALGORITHM.md: 2.0).
+    R_at_least_span : bool
+        Use R = max(``R``, the largest distance between the training points at ``fit``).
+        The paper defines R as "the largest r in the training set" and the original regressor
+        did exactly that (it set R to the largest pairwise distance, ≈ 4 with the radius-2
+        prior sphere, and solved with a robust LDLT). With R = 2 and prior points 4 apart the
+        thin-plate matrix is strongly indefinite (eigenvalues near −100 measured), so a
+        Cholesky factorisation fails; with R at least the span it is positive definite.
+    length_scale, kernel_variance : float
+        For the squared-exponential and Matérn kernels.
+    prior_radius : float
+        Radius of the outer sphere of +1 prior points (the original code: 2.0; the paper's
+        pseudo-code says 1.1).
+    prior_ring_z : tuple of float
+        Heights of the prior rings on that sphere, as fractions of ``prior_radius``
+        (the original: z = −4/3, 0, 4/3 at radius 2, i.e. −2/3, 0, 2/3).
+    prior_azimuths : int
+        Points per ring (the original: 5, so 15 prior points).
+    prior_label : float
+        Target of the outer prior points (+1).
+    centroid_prior : bool
+        Add one point at the centroid with target ``centroid_label`` (paper: yes; the code
+        that produced the tables: no).
+    centroid_label : float
+    noise_camera, noise_touch, noise_free, noise_prior : float
+        Noise variance per observation source (the original tables: 0.05 for all; the robot
+        used 0.01 for camera and 0.005 for touch points).
+    free_space_label : str
+        How a free-space point is labelled: ``clearance`` (the distance the probe travelled
+        from it until it stopped, in normalised units, capped at ``free_space_cap``) or
+        ``fixed`` (``free_space_fixed_m``, the robot code's guess of 0.03 m). Never the true
+        distance to the surface, which a robot does not know.
+    free_space_fixed_m : float
+    free_space_cap : float
+        Largest free-space target (normalised).
+    merge_distance : float
+        New points closer than this (normalised) to an existing training point are dropped
+        (with a warning): duplicates add nothing and would make the factorisation fail.
+    max_points : int
+        Cap on training points handed to the exact factorisation (OpenBLAS crashed at 16,000
+        on this machine). A larger initial cloud is voxel-downsampled with a warning.
+    far_warning_radius : float
+        Warn when data land farther than this from the frame origin (normalised).
+    """
+
+    kernel: str = "thin_plate"
+    R: float = 2.0
+    R_at_least_span: bool = True
+    length_scale: float = 0.5
+    kernel_variance: float = 1.0
+    prior_radius: float = 2.0
+    prior_ring_z: tuple[float, ...] = (-2.0 / 3.0, 0.0, 2.0 / 3.0)
+    prior_azimuths: int = 5
+    prior_label: float = 1.0
+    centroid_prior: bool = False
+    centroid_label: float = -1.0
+    noise_camera: float = 0.05
+    noise_touch: float = 0.05
+    noise_free: float = 0.05
+    noise_prior: float = 0.05
+    free_space_label: str = "clearance"
+    free_space_fixed_m: float = 0.03
+    free_space_cap: float = 0.2
+    merge_distance: float = 1e-4
+    max_points: int = 12000
+    far_warning_radius: float = 1.9
+
+    def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"GPParams.kernel must be one of {sorted(KERNELS)}, "
+                             f"got {self.kernel!r}")
+        for name in ("R", "length_scale", "kernel_variance", "prior_radius",
+                     "free_space_fixed_m", "free_space_cap", "far_warning_radius"):
+            positive(getattr(self, name), f"GPParams.{name}")
+        for name in ("noise_camera", "noise_touch", "noise_free", "noise_prior"):
+            positive(getattr(self, name), f"GPParams.{name}")
+        positive(self.merge_distance, "GPParams.merge_distance", allow_zero=True)
+        if self.prior_azimuths < 0 or int(self.prior_azimuths) != self.prior_azimuths:
+            raise ValueError(f"GPParams.prior_azimuths must be an integer >= 0, "
+                             f"got {self.prior_azimuths!r}")
+        if any(abs(z) > 1 for z in self.prior_ring_z):
+            raise ValueError(f"GPParams.prior_ring_z must lie in [-1, 1], "
+                             f"got {self.prior_ring_z!r}")
+        if self.free_space_label not in ("clearance", "fixed"):
+            raise ValueError(f"GPParams.free_space_label must be 'clearance' or 'fixed', "
+                             f"got {self.free_space_label!r}")
+        if self.max_points < 10 or self.max_points > 15000:
+            raise ValueError(f"GPParams.max_points must be in [10, 15000], "
+                             f"got {self.max_points!r}")
+        object.__setattr__(self, "prior_ring_z", tuple(float(z) for z in self.prior_ring_z))
+
+    @classmethod
+    def paper(cls) -> GPParams:
+        """The original code's values (ALGORITHM.md §2)."""
+        return cls()
+
+    @classmethod
+    def preset(cls, name: str) -> GPParams:
+        if name == "paper":
+            return cls.paper()
+        if name == "default":
+            return cls()
+        raise ValueError(f"unknown preset {name!r}; choose 'paper' or 'default'")
+
+    def make_kernel(self, span: float = 0.0) -> Kernel:
+        """The kernel; ``span`` is the largest distance between training points."""
+        if self.kernel == "thin_plate":
+            R = max(self.R, span) if self.R_at_least_span else self.R
+            return make_kernel("thin_plate", R=R)
+        return make_kernel(self.kernel, length_scale=self.length_scale,
+                           variance=self.kernel_variance)
+
+    def noise_for(self, source: str) -> float:
+        return float(getattr(self, f"noise_{source}"))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["prior_ring_z"] = list(self.prior_ring_z)
+        return d
+
+    def with_(self, **changes) -> GPParams:
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Similarity transform between metres and the normalised frame: u = (x − centre) / scale.
+
+    Parameters
+    ----------
+    centre : (3,) float, metres
+    scale : float, metres per normalised unit
+    """
+
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    scale: float = 1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "centre", as_points(self.centre, "Frame.centre")[0])
+        positive(self.scale, "Frame.scale")
+
+    @classmethod
+    def from_points(cls, points: np.ndarray) -> Frame:
+        """Centroid and largest centroid distance of ``points`` (Algorithm 4, line 2)."""
+        centre = points.mean(axis=0)
+        scale = float(np.max(np.linalg.norm(points - centre, axis=1)))
+        if scale <= 1e-9:
+            raise ValueError("points are all identical: cannot normalise a single location")
+        return cls(centre, scale)
+
+    def to_normalised(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.centre) / self.scale
+
+    def to_metres(self, u: np.ndarray) -> np.ndarray:
+        return u * self.scale + self.centre
+
+    def to_dict(self) -> dict:
+        return {"centre": self.centre.tolist(), "scale": self.scale}
+
+
+def _span(points: np.ndarray) -> float:
+    """Largest distance between two of ``points`` (it is attained on the convex hull)."""
+    try:
+        hull = points[ConvexHull(points).vertices]
+    except (QhullError, ValueError):  # flat or tiny sets: use them all
+        hull = points
+    return float(pairwise_distances(hull, hull).max())
+
+
+def prior_sphere_points(params: GPParams) -> np.ndarray:
+    """The outer prior points (normalised frame): rings of azimuths on the prior sphere."""
+    pts = []
+    for z_frac in params.prior_ring_z:
+        ring_radius = np.sqrt(max(0.0, 1.0 - z_frac**2))
+        for k in range(params.prior_azimuths):
+            phi = 2.0 * np.pi * k / params.prior_azimuths
+            pts.append([ring_radius * np.cos(phi), ring_radius * np.sin(phi), z_frac])
+    return np.asarray(pts, dtype=float).reshape(-1, 3) * params.prior_radius
+
+
+class ShapeModel:
+    """GP implicit surface of one object, fed with clouds and touches (Algorithm 2).
+
+    Parameters
+    ----------
+    params : GPParams, optional
+
+    Attributes
+    ----------
+    frame_ : Frame
+        The fixed normalisation (set by ``fit``, changed only by ``renormalise``).
+    gp_ : ExactGP
+        The GP in the normalised frame.
+    sources_ : (n,) int
+        Index into ``SOURCES`` for every training point of ``gp_``.
+    """
+
+    def __init__(self, params: GPParams | None = None):
+        self.params = params
+
+    @property
+    def params_(self) -> GPParams:
+        return self.params if self.params is not None else GPParams()
+
+    # ---------------------------------------------------------------- fitting
+    def fit(self, points, source: str = "camera", frame: Frame | None = None) -> ShapeModel:
+        """Fit to a surface cloud, fixing the normalised frame.
+
+        Parameters
+        ----------
+        points : (n, 3) float, metres
+            Surface points (n >= 3).
+        source : str
+            ``camera`` or ``touch``: selects the noise variance.
+        frame : Frame, optional
+            Use this frame instead of the cloud's centroid and radius.
+
+        Returns
+        -------
+        self
+        """
+        pts = as_points(points, "points", min_points=3)
+        self._check_source(source, surface=True)
+        p = self.params_
+        if pts.shape[0] > p.max_points - self._n_priors(p):
+            pts = self._downsample_to(pts, p.max_points - self._n_priors(p))
+        self.frame_ = frame if frame is not None else Frame.from_points(pts)
+        surface = self._drop_duplicates(self.frame_.to_normalised(pts), None)
+        if surface.shape[0] < 3:
+            raise ValueError(f"points has fewer than 3 distinct points "
+                             f"({surface.shape[0]} after merging duplicates)")
+        priors = prior_sphere_points(p)
+        X = [surface, priors]
+        y = [np.zeros(len(surface)), np.full(len(priors), p.prior_label)]
+        codes = [np.full(len(surface), _SOURCE_CODE[source]),
+                 np.full(len(priors), _SOURCE_CODE["prior"])]
+        if p.centroid_prior:
+            X.append(np.zeros((1, 3)))
+            y.append(np.array([p.centroid_label]))
+            codes.append(np.array([_SOURCE_CODE["prior"]]))
+        X = np.concatenate(X)
+        codes = np.concatenate(codes)
+        noise = np.array([p.noise_for(SOURCES[c]) for c in codes])
+        self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, np.concatenate(y), noise)
+        self.sources_ = codes.astype(np.int8)
+        self._warn_if_far(surface)
+        return self
+
+    def add_surface(self, points, source: str = "touch") -> int:
+        """Append surface points (target 0). Returns how many were added (after merging)."""
+        self._check_fitted()
+        self._check_source(source, surface=True)
+        pts = as_points(points, "points")
+        u = self._drop_duplicates(self.frame_.to_normalised(pts), self.gp_.X_)
+        return self._append(u, np.zeros(len(u)), source)
+
+    def add_free_space(self, points, clearance) -> int:
+        """Append free-space points the probe passed through.
+
+        Parameters
+        ----------
+        points : (k, 3) float, metres
+        clearance : (k,) float, metres
+            Distance travelled by the probe from each point until it stopped.
+
+        Returns
+        -------
+        int : how many were added.
+        """
+        self._check_fitted()
+        pts = as_points(points, "points")
+        clearance = np.asarray(clearance, dtype=float).reshape(-1)
+        if clearance.shape[0] != pts.shape[0] or not np.all(np.isfinite(clearance)) \
+                or np.any(clearance < 0):
+            raise ValueError(f"clearance must be {pts.shape[0]} finite values >= 0")
+        p = self.params_
+        if p.free_space_label == "fixed":
+            labels = np.full(len(pts), p.free_space_fixed_m / self.frame_.scale)
+        else:
+            labels = clearance / self.frame_.scale
+        labels = np.minimum(labels, p.free_space_cap)
+        u = self.frame_.to_normalised(pts)
+        keep = self._not_duplicate_mask(u, self.gp_.X_)
+        return self._append(u[keep], labels[keep], "free")
+
+    def _append(self, u: np.ndarray, y: np.ndarray, source: str) -> int:
+        if len(u) == 0:
+            return 0
+        p = self.params_
+        if self.gp_.n_ + len(u) > p.max_points:
+            raise ValueError(f"adding {len(u)} points would exceed GPParams.max_points = "
+                             f"{p.max_points} (exact GP); downsample the data first")
+        self.gp_.update(u, y, p.noise_for(source))
+        self.sources_ = np.concatenate([self.sources_, np.full(len(u), _SOURCE_CODE[source],
+                                                               dtype=np.int8)])
+        self._warn_if_far(u)
+        return len(u)
+
+    def renormalise(self) -> ShapeModel:
+        """Recompute the frame from all surface points and refit from scratch (explicit, rare).
+
+        Free-space targets are rescaled with the frame; prior points are regenerated.
+        """
+        self._check_fitted()
+        surface = self.surface_points_
+        codes = self.sources_[self._surface_mask()]
+        new = ShapeModel(self.params_)
+        first = codes == codes[0]
+        new.fit(surface, SOURCES[codes[0]], frame=Frame.from_points(surface))
+        rest = ~first
+        for code in np.unique(codes[rest]):
+            new.add_surface(surface[rest & (codes == code)], SOURCES[code])
+        free = self.sources_ == _SOURCE_CODE["free"]
+        if np.any(free):
+            pts = self.frame_.to_metres(self.gp_.X_[free])
+            new.add_free_space(pts, self.gp_.y_[free] * self.frame_.scale)
+        self.frame_, self.gp_, self.sources_ = new.frame_, new.gp_, new.sources_
+        return self
+
+    # ---------------------------------------------------------------- queries
+    def value(self, points) -> np.ndarray:
+        """GP mean f at ``points`` (n, 3) metres: < 0 inside, 0 on the surface, > 0 outside."""
+        self._check_fitted()
+        return self.gp_.predict(self._to_u(points), return_variance=False)
+
+    def value_and_variance(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """GP mean and variance at ``points`` (n, 3) metres."""
+        self._check_fitted()
+        return self.gp_.predict(self._to_u(points))
+
+    def variance(self, points) -> np.ndarray:
+        return self.value_and_variance(points)[1]
+
+    def gradient(self, points) -> np.ndarray:
+        """∇f at ``points`` (n, 3) metres, per metre, (n, 3)."""
+        self._check_fitted()
+        return self.gp_.gradient(self._to_u(points)) / self.frame_.scale
+
+    def normal(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """Outward unit normals ∇f/‖∇f‖ (n, 3) and ‖∇f‖ (per metre). Rows with ‖∇f‖ = 0
+        are returned as zeros: callers treat a tiny norm as a degenerate normal."""
+        g = self.gradient(points)
+        n, norms = unit_rows(g)
+        n[norms < 1e-300] = 0.0
+        return n, norms
+
+    # ------------------------------------------------------------- accessors
+    def _surface_mask(self) -> np.ndarray:
+        return (self.sources_ == _SOURCE_CODE["camera"]) | (self.sources_ == _SOURCE_CODE["touch"])
+
+    @property
+    def surface_points_(self) -> np.ndarray:
+        """All surface training points (camera and touch), metres."""
+        self._check_fitted()
+        return self.frame_.to_metres(self.gp_.X_[self._surface_mask()])
+
+    @property
+    def n_points_(self) -> int:
+        return self.gp_.n_
+
+    def counts_(self) -> dict:
+        return {name: int(np.sum(self.sources_ == i)) for i, name in enumerate(SOURCES)}
+
+    # ---------------------------------------------------------------- helpers
+    def _to_u(self, points) -> np.ndarray:
+        return self.frame_.to_normalised(as_points(points, "points"))
+
+    def _check_fitted(self):
+        if not hasattr(self, "gp_"):
+            raise RuntimeError("ShapeModel is not fitted yet: call fit() with a cloud first")
+
+    @staticmethod
+    def _check_source(source: str, surface: bool):
+        allowed = ("camera", "touch") if surface else SOURCES
+        if source not in allowed:
+            raise ValueError(f"source must be one of {allowed}, got {source!r}")
+
+    @staticmethod
+    def _n_priors(p: GPParams) -> int:
+        return len(p.prior_ring_z) * p.prior_azimuths + int(p.centroid_prior)
+
+    def _not_duplicate_mask(self, u: np.ndarray, existing: np.ndarray | None) -> np.ndarray:
+        tol = self.params_.merge_distance
+        keep = np.ones(len(u), dtype=bool)
+        if tol == 0 or len(u) == 0:
+            return keep
+        if existing is not None and len(existing):
+            d, _ = cKDTree(existing).query(u, distance_upper_bound=tol)
+            keep &= ~np.isfinite(d)
+        # Within the batch: keep the first point of every close pair.
+        for i, j in sorted(cKDTree(u).query_pairs(tol)):
+            if keep[i]:
+                keep[j] = False
+        return keep
+
+    def _drop_duplicates(self, u: np.ndarray, existing: np.ndarray | None) -> np.ndarray:
+        keep = self._not_duplicate_mask(u, existing)
+        dropped = int(np.sum(~keep))
+        if dropped:
+            warnings.warn(f"merged {dropped} duplicate point(s) closer than "
+                          f"{self.params_.merge_distance:g} (normalised) to another point",
+                          NumericalWarning, stacklevel=3)
+        return u[keep]
+
+    def _downsample_to(self, pts: np.ndarray, limit: int, max_rounds: int = 30) -> np.ndarray:
+        extent = float(np.max(np.ptp(pts, axis=0)))
+        voxel = extent / 200.0
+        out = pts
+        for _ in range(max_rounds):
+            out = voxel_downsample(pts, voxel)
+            if len(out) <= limit:
+                break
+            voxel *= 1.25
+        warnings.warn(f"cloud of {len(pts)} points exceeds the exact-GP cap "
+                      f"({limit}); voxel-downsampled to {len(out)} points "
+                      f"(voxel {voxel:.4g})", NumericalWarning, stacklevel=3)
+        return out
+
+    def _warn_if_far(self, u: np.ndarray) -> None:
+        if len(u) == 0:
+            return
+        r = float(np.max(np.linalg.norm(u, axis=1)))
+        if r > self.params_.far_warning_radius:
+            warnings.warn(f"data at {r:.2f} normalised units from the frame origin, near or "
+                          f"beyond the prior sphere ({self.params_.prior_radius}); call "
+                          f"renormalise()", NumericalWarning, stacklevel=3)

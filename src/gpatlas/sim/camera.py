@@ -1,0 +1,256 @@
+"""A simulated depth camera: the initial partial view of an object.
+
+A pinhole camera casts one ray through every pixel centre and keeps the first hit, so only the
+surface facing the camera (and not occluded by other parts) is ever seen. Depth noise is added
+along each ray. :meth:`DepthCamera.capture` then voxel-downsamples the cloud and, if needed,
+adapts the voxel size so that the number of points lands in the range of the paper's initial
+views (150-700 points).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpatlas._validate import as_points, positive
+from gpatlas.geometry import voxel_downsample
+from gpatlas.sim.raycast import RayCaster, as_caster
+
+__all__ = ["CameraParams", "DepthCamera", "look_at"]
+
+#: When the viewing direction is this close to +-z (|cos|), the up vector becomes +y.
+_UP_PARALLEL_COS = 0.999
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """Parameters of the simulated depth camera.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size in pixels (one ray per pixel).
+    fov_deg : float
+        Horizontal field of view, degrees (the vertical one follows from the aspect ratio).
+    depth_noise_std : float
+        Standard deviation of the Gaussian depth noise along each ray, metres.
+    voxel_size : float
+        Initial voxel edge for downsampling, metres.
+    distance : float
+        Distance of the eye from the object's bounding-box centre (default viewpoints), metres.
+    min_points, max_points : int
+        Target range for the number of points returned by :meth:`DepthCamera.capture`.
+    elevation_min_deg, elevation_max_deg : float
+        Range of the elevation of random default viewpoints above the horizontal, degrees.
+    max_voxel_iterations : int
+        How many times :meth:`DepthCamera.capture` may adapt the voxel size.
+    voxel_size_min, voxel_size_max : float
+        Bounds on the adapted voxel size, metres.
+    """
+
+    width: int = 96
+    height: int = 72
+    fov_deg: float = 30.0
+    depth_noise_std: float = 0.001
+    voxel_size: float = 0.005
+    distance: float = 0.6
+    min_points: int = 150
+    max_points: int = 700
+    elevation_min_deg: float = 20.0
+    elevation_max_deg: float = 50.0
+    max_voxel_iterations: int = 12
+    voxel_size_min: float = 0.0005
+    voxel_size_max: float = 0.05
+
+    def __post_init__(self):
+        for name in ("width", "height", "min_points", "max_points"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"CameraParams.{name} must be an integer >= 1, got {value!r}")
+        if self.min_points > self.max_points:
+            raise ValueError(f"CameraParams.min_points ({self.min_points}) must be <= "
+                             f"max_points ({self.max_points})")
+        if not 0 < float(self.fov_deg) < 180:
+            raise ValueError(f"CameraParams.fov_deg must be in (0, 180), got {self.fov_deg!r}")
+        positive(self.depth_noise_std, "CameraParams.depth_noise_std", allow_zero=True)
+        for name in ("voxel_size", "distance", "voxel_size_min", "voxel_size_max"):
+            positive(getattr(self, name), f"CameraParams.{name}")
+        if not self.voxel_size_min <= self.voxel_size <= self.voxel_size_max:
+            raise ValueError(
+                f"CameraParams.voxel_size ({self.voxel_size}) must lie in [voxel_size_min, "
+                f"voxel_size_max] = [{self.voxel_size_min}, {self.voxel_size_max}]")
+        if not -90 <= self.elevation_min_deg <= self.elevation_max_deg <= 90:
+            raise ValueError(
+                "CameraParams needs -90 <= elevation_min_deg <= elevation_max_deg <= 90, got "
+                f"{self.elevation_min_deg!r}, {self.elevation_max_deg!r}")
+        if not isinstance(self.max_voxel_iterations, (int, np.integer)) or \
+                self.max_voxel_iterations < 0:
+            raise ValueError("CameraParams.max_voxel_iterations must be an integer >= 0, got "
+                             f"{self.max_voxel_iterations!r}")
+
+
+def look_at(eye, target) -> np.ndarray:
+    """Camera-to-world rotation whose columns are (right, up, forward).
+
+    ``forward`` points from ``eye`` to ``target``; ``up`` is as close to +z as possible (+y
+    when looking along +-z).
+
+    Returns
+    -------
+    (3, 3) float
+    """
+    eye = as_points(eye, "eye", allow_empty=False)[0]
+    target = as_points(target, "target", allow_empty=False)[0]
+    forward = target - eye
+    dist = np.linalg.norm(forward)
+    if dist < 1e-12:
+        raise ValueError(f"eye {eye.tolist()} and target {target.tolist()} coincide")
+    forward /= dist
+    up_hint = np.array([0.0, 0.0, 1.0])
+    if abs(forward @ up_hint) > _UP_PARALLEL_COS:
+        up_hint = np.array([0.0, 1.0, 0.0])
+    right = np.cross(forward, up_hint)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    return np.column_stack([right, up, forward])
+
+
+class DepthCamera:
+    """A pinhole depth camera that sees first ray hits only.
+
+    Parameters
+    ----------
+    params : CameraParams
+    """
+
+    def __init__(self, params: CameraParams | None = None):
+        self.params = CameraParams() if params is None else params
+        if not isinstance(self.params, CameraParams):
+            raise ValueError(f"params must be a CameraParams, got {type(params).__name__}")
+
+    def pixel_directions(self, eye, target) -> np.ndarray:
+        """Unit ray directions through every pixel centre, row-major.
+
+        Returns
+        -------
+        (height * width, 3) float
+        """
+        p = self.params
+        rotation = look_at(eye, target)
+        half_w = np.tan(np.radians(p.fov_deg) / 2)
+        half_h = half_w * p.height / p.width
+        u = ((np.arange(p.width) + 0.5) / p.width * 2 - 1) * half_w
+        v = (1 - (np.arange(p.height) + 0.5) / p.height * 2) * half_h
+        uu, vv = np.meshgrid(u, v)
+        cam = np.column_stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+        cam /= np.linalg.norm(cam, axis=1, keepdims=True)
+        return cam @ rotation.T
+
+    def raycast(self, mesh_or_caster, eye, target, rng: np.random.Generator):
+        """Cast one ray per pixel from ``eye`` towards ``target`` and keep the first hits.
+
+        Parameters
+        ----------
+        mesh_or_caster : trimesh.Trimesh or RayCaster
+            What the camera sees (pass a :class:`RayCaster` to reuse it across calls).
+        eye, target : (3,) float
+            Camera position and the point it looks at, metres.
+        rng : numpy.random.Generator
+            Draws the depth noise.
+
+        Returns
+        -------
+        points : (n, 3) float
+            Noisy hit points (n = number of pixels that hit the mesh), metres.
+        face_index : (n,) int
+            The mesh face each point's ray hit.
+        """
+        caster: RayCaster = as_caster(mesh_or_caster)
+        eye = as_points(eye, "eye", allow_empty=False)[0]
+        directions = self.pixel_directions(eye, target)
+        origins = np.broadcast_to(eye, directions.shape)
+        t, _, face = caster.first_hits(origins, directions)
+        hit = face >= 0
+        depth = t[hit]
+        if self.params.depth_noise_std > 0:
+            depth = depth + rng.normal(0.0, self.params.depth_noise_std, depth.shape[0])
+        points = eye + depth[:, None] * directions[hit]
+        return points, face[hit]
+
+    def default_viewpoint(self, mesh, rng: np.random.Generator):
+        """A random eye in the upper hemisphere around the bounding-box centre.
+
+        Azimuth is uniform; elevation is uniform in [elevation_min_deg, elevation_max_deg].
+
+        Returns
+        -------
+        eye, target : (3,) float
+        """
+        p = self.params
+        target = np.asarray(mesh.bounds, dtype=float).mean(axis=0)
+        azimuth = rng.uniform(0.0, 2 * np.pi)
+        elevation = np.radians(rng.uniform(p.elevation_min_deg, p.elevation_max_deg))
+        direction = np.array([np.cos(elevation) * np.cos(azimuth),
+                              np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+        return target + p.distance * direction, target
+
+    def capture(self, mesh, rng: np.random.Generator, eye=None, target=None) -> np.ndarray:
+        """The initial view: raycast, then voxel-downsample into [min_points, max_points].
+
+        Parameters
+        ----------
+        mesh : trimesh.Trimesh or RayCaster
+        rng : numpy.random.Generator
+            Draws the default viewpoint (when ``eye`` is None) and then the depth noise.
+        eye, target : (3,) float, optional
+            Override the viewpoint. ``target`` defaults to the bounding-box centre.
+
+        Returns
+        -------
+        (m, 3) float
+            The cloud, metres. If the mesh shows fewer than ``min_points`` pixels (or the voxel
+            size cannot be adapted into the range within ``max_voxel_iterations``), the best
+            cloud found is returned with a warning.
+        """
+        caster = as_caster(mesh)
+        if eye is None:
+            eye, default_target = self.default_viewpoint(caster.mesh, rng)
+            target = default_target if target is None else target
+        elif target is None:
+            target = np.asarray(caster.mesh.bounds, dtype=float).mean(axis=0)
+        raw, _ = self.raycast(caster, eye, target, rng)
+        return self._adapt_downsample(raw)
+
+    def _adapt_downsample(self, raw: np.ndarray) -> np.ndarray:
+        p = self.params
+        if raw.shape[0] < p.min_points:
+            warnings.warn(
+                f"DepthCamera: only {raw.shape[0]} pixels hit the object, fewer than "
+                f"min_points={p.min_points}; returning them without downsampling "
+                "(move the camera closer or raise the resolution)", stacklevel=3)
+            return raw
+        size = p.voxel_size
+        target = np.sqrt(p.min_points * p.max_points)
+        cloud = voxel_downsample(raw, size)
+        lo, hi = p.voxel_size_min, p.voxel_size_max
+        for _ in range(p.max_voxel_iterations):
+            n = cloud.shape[0]
+            if p.min_points <= n <= p.max_points:
+                return cloud
+            # A surface seen at voxel size s gives ~ area / s^2 points: rescale towards the
+            # geometric middle of the range, within a bracket that shrinks as we go.
+            if n > p.max_points:
+                lo = size
+            else:
+                hi = size
+            proposal = size * np.sqrt(max(n, 1) / target)
+            size = float(proposal) if lo < proposal < hi else float(np.sqrt(lo * hi))
+            cloud = voxel_downsample(raw, size)
+        if not p.min_points <= cloud.shape[0] <= p.max_points:
+            warnings.warn(
+                f"DepthCamera: {cloud.shape[0]} points after {p.max_voxel_iterations} voxel "
+                f"size adaptations (last voxel size {size:.4g} m), outside "
+                f"[{p.min_points}, {p.max_points}]", stacklevel=3)
+        return cloud
