@@ -95,7 +95,10 @@ def extract_surface(model, params: SurfaceParams | None = None) -> trimesh.Trime
     if len(mesh.faces):
         probe = mesh.triangles_center + 1e-3 * model.frame_.scale * mesh.face_normals
         if np.mean(model.value(probe) > model.value(mesh.triangles_center)) < 0.5:
-            mesh.invert()
+            # Not mesh.invert(): trimesh 5.2 flips the faces there but keeps stale cached
+            # face normals (its setter validates them against the not-yet-flipped faces).
+            mesh = trimesh.Trimesh(mesh.vertices, np.ascontiguousarray(mesh.faces[:, ::-1]),
+                                   process=False)
     mesh.vertex_attributes["variance"] = variance
     return mesh
 

@@ -92,7 +92,7 @@ class ExplorerParams:
         ``ShapeModel.renormalise`` (explicit and logged in the touch record).
     """
 
-    use_free_space: bool = True
+    use_free_space: bool = False
     free_space_per_touch: int = 2
     naive_probe_directions: int = 14
     min_initial_contacts: int = 3

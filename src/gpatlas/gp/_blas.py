@@ -71,7 +71,7 @@ def trsm_left_lower(buf: np.ndarray, n: int, B: np.ndarray, *, transpose: bool =
     _check_buffer(buf, n)
     if B.dtype != np.float64 or not B.flags.f_contiguous or B.shape[0] != n:
         raise TypeError("right-hand side must be a Fortran-ordered float64 (n, m) array")
-    if n == 0 or B.shape[1] == 0:
+    if n == 0 or B.size == 0:
         return
     m = B.shape[1] if B.ndim == 2 else 1
     _dtrsm(b"L", b"L", b"T" if transpose else b"N", b"N",

@@ -28,7 +28,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.geometry import unit_rows, voxel_downsample
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
-from gpatlas.gp.regression import ExactGP
+from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
 __all__ = ["SOURCES", "Frame", "GPParams", "ShapeModel"]
 
@@ -81,6 +81,10 @@ class GPParams:
     free_space_fixed_m : float
     free_space_cap : float
         Largest free-space target (normalised).
+    free_space_max_radius : float
+        Free-space points farther than this from the frame origin (normalised) are ignored:
+        they carry little information about the surface and, beyond the prior sphere, would
+        stretch the thin-plate kernel past its support.
     merge_distance : float
         New points closer than this (normalised) to an existing training point are dropped
         (with a warning): duplicates add nothing and would make the factorisation fail.
@@ -109,6 +113,7 @@ class GPParams:
     free_space_label: str = "clearance"
     free_space_fixed_m: float = 0.03
     free_space_cap: float = 0.2
+    free_space_max_radius: float = 1.5
     merge_distance: float = 1e-4
     max_points: int = 12000
     far_warning_radius: float = 1.9
@@ -118,7 +123,8 @@ class GPParams:
             raise ValueError(f"GPParams.kernel must be one of {sorted(KERNELS)}, "
                              f"got {self.kernel!r}")
         for name in ("R", "length_scale", "kernel_variance", "prior_radius",
-                     "free_space_fixed_m", "free_space_cap", "far_warning_radius"):
+                     "free_space_fixed_m", "free_space_cap", "free_space_max_radius",
+                     "far_warning_radius"):
             positive(getattr(self, name), f"GPParams.{name}")
         for name in ("noise_camera", "noise_touch", "noise_free", "noise_prior"):
             positive(getattr(self, name), f"GPParams.{name}")
@@ -195,6 +201,14 @@ class Frame:
         if scale <= 1e-9:
             raise ValueError("points are all identical: cannot normalise a single location")
         return cls(centre, scale)
+
+    def __eq__(self, other) -> bool:
+        # The generated __eq__ would compare the centre arrays elementwise and raise.
+        if not isinstance(other, Frame):
+            return NotImplemented
+        return bool(np.array_equal(self.centre, other.centre)) and self.scale == other.scale
+
+    __hash__ = None  # mutable-array field: not hashable (as the generated class already was)
 
     def to_normalised(self, x: np.ndarray) -> np.ndarray:
         return (x - self.centre) / self.scale
@@ -329,6 +343,7 @@ class ShapeModel:
         labels = np.minimum(labels, p.free_space_cap)
         u = self.frame_.to_normalised(pts)
         keep = self._not_duplicate_mask(u, self.gp_.X_)
+        keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
 
     def _append(self, u: np.ndarray, y: np.ndarray, source: str) -> int:
@@ -338,9 +353,21 @@ class ShapeModel:
         if self.gp_.n_ + len(u) > p.max_points:
             raise ValueError(f"adding {len(u)} points would exceed GPParams.max_points = "
                              f"{p.max_points} (exact GP); downsample the data first")
-        self.gp_.update(u, y, p.noise_for(source))
-        self.sources_ = np.concatenate([self.sources_, np.full(len(u), _SOURCE_CODE[source],
-                                                               dtype=np.int8)])
+        codes = np.full(len(u), _SOURCE_CODE[source], dtype=np.int8)
+        try:
+            self.gp_.update(u, y, p.noise_for(source))
+        except NotPositiveDefiniteError:
+            # New points stretched the data beyond the kernel's support (thin-plate, r > R):
+            # refit everything with R recomputed from the enlarged span.
+            warnings.warn("incremental update not positive definite: refitting the GP with "
+                          "a kernel support covering all points", NumericalWarning,
+                          stacklevel=3)
+            X = np.vstack([self.gp_.X_, u])
+            y_all = np.concatenate([self.gp_.y_, y])
+            all_codes = np.concatenate([self.sources_, codes])
+            noise = np.array([p.noise_for(SOURCES[c]) for c in all_codes])
+            self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, y_all, noise)
+        self.sources_ = np.concatenate([self.sources_, codes])
         self._warn_if_far(u)
         return len(u)
 
@@ -354,7 +381,7 @@ class ShapeModel:
         codes = self.sources_[self._surface_mask()]
         new = ShapeModel(self.params_)
         first = codes == codes[0]
-        new.fit(surface, SOURCES[codes[0]], frame=Frame.from_points(surface))
+        new.fit(surface[first], SOURCES[codes[0]], frame=Frame.from_points(surface))
         rest = ~first
         for code in np.unique(codes[rest]):
             new.add_surface(surface[rest & (codes == code)], SOURCES[code])

@@ -94,6 +94,9 @@ class CameraParams:
 def look_at(eye, target) -> np.ndarray:
     """Camera-to-world rotation whose columns are (right, up, forward).
 
+    ``right = forward x up`` (so the frame is left-handed, like an image seen from behind the
+    camera: column index grows to the right, row index grows downwards).
+
     ``forward`` points from ``eye`` to ``target``; ``up`` is as close to +z as possible (+y
     when looking along +-z).
 

@@ -55,8 +55,8 @@ __all__ = ["Probe", "ProbeParams", "RayProbe", "SphereProbe"]
 
 #: Rays in the bundle that bounds the sphere sweep (spread over the leading hemisphere).
 _SPHERE_BUNDLE_RAYS = 64
-#: Geometric slack (metres) in the candidate-triangle test and the initial-overlap test.
-_GEOM_EPS = 1e-12
+#: Slack (metres) added to the ray-bundle bound of the exact sphere sweep (float64 rounding).
+_SWEEP_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -314,11 +314,15 @@ class SphereProbe(_BaseProbe):
         r = self.params.tip_radius
         m = starts.shape[0]
         centres = starts - r * directions
-        s_up, started_inside = self._ray_bounds(centres, directions)
+        s_up, s_hit, started_inside = self._ray_bounds(centres, directions)
         out = {"stop": np.full(m, np.inf), "contact": np.full((m, 3), np.nan),
                "normal": np.full((m, 3), np.nan), "inside": started_inside}
         for i in range(m):  # one vectorised exact sweep per approach line
-            s, contact, overlap = self._sweep_one(centres[i], directions[i], s_up[i])
+            bound = min(s_up[i], self.params.travel)
+            s, contact, overlap = self._sweep_one(centres[i], directions[i], bound)
+            if not np.isfinite(s) and np.isfinite(s_hit[i, 0]):
+                # rounding put the exact touch a hair past the bundle's bound: use the bundle
+                s, contact = s_up[i], s_hit[i]
             if np.isfinite(s):
                 centre = centres[i] + s * directions[i]
                 out["stop"][i] = s
@@ -336,7 +340,9 @@ class SphereProbe(_BaseProbe):
         s_up : (m,) float
             The sphere stops no later than this: a bundle of rays parallel to the direction
             from points of its leading hemisphere (each ray's hit is when that point of the
-            sphere would touch).
+            sphere would touch); ``inf`` when no ray hits within ``travel``.
+        s_hit : (m, 3) float
+            The hit point of the ray that gives ``s_up`` (NaN if no ray hit within travel).
         inside : (m,) bool
             For an oriented watertight mesh, whether the centre starts inside the object (its
             ray's first hit is a back face).
@@ -353,15 +359,19 @@ class SphereProbe(_BaseProbe):
                    + local[None, :, 2:3] * directions[:, None])  # (m, k, 3)
         origins = np.concatenate([(centres[:, None] + r * offsets).reshape(-1, 3), centres])
         dirs = np.concatenate([np.repeat(directions, k, axis=0), directions])
-        t, _, face = self.caster_.first_hits(origins, dirs, max_distance=travel + r)
-        s_up = np.minimum(travel, t[: m * k].reshape(m, k).min(axis=1))
+        t, points, face = self.caster_.first_hits(origins, dirs)
+        bundle_t = np.where(t[: m * k] <= travel, t[: m * k], np.inf).reshape(m, k)
+        first = np.argmin(bundle_t, axis=1)
+        s_up = bundle_t[np.arange(m), first]
+        s_hit = points[: m * k].reshape(m, k, 3)[np.arange(m), first]
+        s_hit[~np.isfinite(s_up)] = np.nan
         inside = np.zeros(m, dtype=bool)
         if self._oriented:
             cf = face[m * k:]
             hit = cf >= 0
             inside[hit] = np.einsum("ij,ij->i", self.caster_.face_normals[cf[hit]],
                                     directions[hit]) > 0
-        return s_up, inside
+        return s_up, s_hit, inside
 
     def _sweep_one(self, c0, d, s_up):
         """Earliest s in [0, s_up] where the sphere at c0 + s d touches the mesh.
@@ -370,7 +380,7 @@ class SphereProbe(_BaseProbe):
         """
         r = self.params.tip_radius
         g = self._centroids - c0
-        along = np.clip(g @ d, 0.0, s_up)
+        along = np.clip(g @ d, 0.0, s_up + _SWEEP_SLACK)
         dist = np.linalg.norm(g - along[:, None] * d, axis=1)
         cand = np.flatnonzero(dist <= r + self._bound + 1e-9)
         if cand.size == 0:
@@ -382,7 +392,7 @@ class SphereProbe(_BaseProbe):
         j = int(np.argmin(gap))
         if gap[j] < r - 1e-9:
             return 0.0, closest[j], True
-        s_best, contact = _sphere_sweep_triangles(c0, d, r, tri, s_up)
+        s_best, contact = _sphere_sweep_triangles(c0, d, r, tri, s_up + _SWEEP_SLACK)
         return s_best, contact, False
 
 

@@ -1,0 +1,329 @@
+"""Charts of the GP zero level set and the Newton projection onto it (paper Algorithm 3).
+
+A chart is a local parameterisation of the predicted surface f = 0: a centre on the surface,
+the outward unit normal ∇f/‖∇f‖ there, an orthonormal tangent basis (t1, t2) and a radius that
+shrinks where the surface is uncertain (ALGORITHM.md §3). Everything in this module works in the
+**normalised frame** of the shape model (``ShapeModel.gp_``); the planner converts to metres.
+
+New chart centres are found by projecting a tangent-plane sample back onto f = 0 along the
+chart normal (the paper's "stay on the normal line" condition) with a guarded, vectorised Newton
+iteration. Failures are status codes, never exceptions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from gpatlas._validate import as_points
+from gpatlas.geometry import unit_rows
+
+__all__ = [
+    "CONVERGED",
+    "DEGENERATE",
+    "LEFT_DOMAIN",
+    "MAX_ITERATIONS",
+    "Chart",
+    "ProjectionResult",
+    "ProjectionStatus",
+    "chart_from_values",
+    "chart_radius",
+    "make_chart",
+    "project_to_surface",
+    "tangent_basis",
+    "value_and_gradient",
+]
+
+
+class ProjectionStatus(IntEnum):
+    """Outcome of projecting one sample onto f = 0."""
+
+    CONVERGED = 0  #: |f| < projection_tol
+    MAX_ITERATIONS = 1  #: iteration bound reached without convergence
+    LEFT_DOMAIN = 2  #: |t| > projection_max_distance or outside the ball of domain_radius
+    DEGENERATE = 3  #: |∇f · d| < min_gradient_norm: the line is (nearly) tangent to a level set
+
+
+CONVERGED = ProjectionStatus.CONVERGED
+MAX_ITERATIONS = ProjectionStatus.MAX_ITERATIONS
+LEFT_DOMAIN = ProjectionStatus.LEFT_DOMAIN
+DEGENERATE = ProjectionStatus.DEGENERATE
+
+
+# --------------------------------------------------------------------------- geometry
+def tangent_basis(normals) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal tangent vectors for unit normals, row-wise.
+
+    The reference axis of each row is the coordinate axis least aligned with its normal, so
+    the construction is well conditioned for every direction (|e · n| ≤ 1/√3). (t1, t2, n) is
+    a right-handed orthonormal frame.
+
+    Parameters
+    ----------
+    normals : (m, 3) float
+        Unit (or at least non-zero) normals; a single (3,) normal is accepted.
+
+    Returns
+    -------
+    t1, t2 : (m, 3) float
+    """
+    n = as_points(normals, "normals")
+    n, norms = unit_rows(n)
+    if np.any(norms < 1e-12):
+        raise ValueError(f"normals contains {int(np.sum(norms < 1e-12))} zero vector(s)")
+    return _tangent_basis_unit(n)
+
+
+def _tangent_basis_unit(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``tangent_basis`` for already validated unit normals (m, 3)."""
+    rows = np.arange(len(n))
+    axis = np.argmin(np.abs(n), axis=1)
+    # t1 = e − (e·n) n for the reference axis e, normalised; e·n is the axis component of n.
+    t1 = -n[rows, axis][:, None] * n
+    t1[rows, axis] += 1.0
+    t1 /= np.sqrt(np.einsum("ij,ij->i", t1, t1))[:, None]
+    t2 = np.empty_like(n)  # n × t1, written out (np.cross has a large fixed cost)
+    t2[:, 0] = n[:, 1] * t1[:, 2] - n[:, 2] * t1[:, 1]
+    t2[:, 1] = n[:, 2] * t1[:, 0] - n[:, 0] * t1[:, 2]
+    t2[:, 2] = n[:, 0] * t1[:, 1] - n[:, 1] * t1[:, 0]
+    return t1, t2
+
+
+def chart_radius(variance, params) -> np.ndarray | float:
+    """Chart radius from the variance at its centre (the original code's rule, vectorised).
+
+    ρ = ``radius_intercept`` − ``radius_slope`` · V, clipped to [``radius_min``,
+    ``radius_max``]; ρ = ``radius_min`` if V > ``radius_high_variance_threshold`` and
+    ρ = ``radius_max`` if V < 0. The paper's values: ρ = 0.2 − 0.3 V, 0.01 above 0.5, 0.3 below 0
+    (normalised units).
+
+    Parameters
+    ----------
+    variance : float or (m,) float
+    params : AtlasParams (or anything with the five ``radius_*`` fields)
+
+    Returns
+    -------
+    float or (m,) float, same shape as ``variance``
+    """
+    v = np.asarray(variance, dtype=float)
+    if not np.all(np.isfinite(v)):
+        raise ValueError("variance contains NaN or inf")
+    rho = np.clip(params.radius_intercept - params.radius_slope * v,
+                  params.radius_min, params.radius_max)
+    rho = np.where(v > params.radius_high_variance_threshold, params.radius_min, rho)
+    rho = np.where(v < 0.0, params.radius_max, rho)
+    return float(rho) if rho.ndim == 0 else rho
+
+
+# --------------------------------------------------------------------------- chart
+@dataclass(frozen=True, eq=False)
+class Chart:
+    """One chart of the atlas, in the normalised frame.
+
+    Parameters
+    ----------
+    index : int
+        Position in the atlas (creation order).
+    parent : int
+        Index of the chart it grew from, -1 for the root.
+    centre : (3,) float
+        A point with f ≈ 0.
+    normal : (3,) float
+        Outward unit normal ∇f/‖∇f‖ at the centre.
+    t1, t2 : (3,) float
+        Orthonormal tangent basis, (t1, t2, normal) right-handed.
+    radius : float
+        ρ from ``chart_radius``.
+    variance : float
+        GP variance at the centre.
+    f_value : float
+        |f| at the centre (the projection residual).
+    """
+
+    index: int
+    parent: int
+    centre: np.ndarray
+    normal: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+    radius: float
+    variance: float
+    f_value: float
+
+    def __post_init__(self):
+        for name in ("centre", "normal", "t1", "t2"):
+            arr = np.array(getattr(self, name), dtype=float).reshape(3)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "index", int(self.index))
+        object.__setattr__(self, "parent", int(self.parent))
+        for name in ("radius", "variance", "f_value"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (normalised frame)."""
+        return {"index": self.index, "parent": self.parent, "centre": self.centre.tolist(),
+                "normal": self.normal.tolist(), "t1": self.t1.tolist(), "t2": self.t2.tolist(),
+                "radius": self.radius, "variance": self.variance, "f_value": self.f_value}
+
+
+def chart_from_values(index: int, parent: int, centre, f_value: float, gradient,
+                      variance: float, params) -> tuple[Chart | None, str]:
+    """Build a chart from GP values already computed at its centre.
+
+    Returns
+    -------
+    chart : Chart or None
+    status : str
+        ``"ok"`` or ``"degenerate_normal"`` (‖∇f‖ < ``params.min_gradient_norm``).
+    """
+    g = np.asarray(gradient, dtype=float).reshape(3)
+    norm = float(np.linalg.norm(g))
+    if not np.isfinite(norm) or norm < params.min_gradient_norm:
+        return None, "degenerate_normal"
+    normal = g / norm
+    t1, t2 = _tangent_basis_unit(normal[None, :])
+    chart = Chart(index=index, parent=parent, centre=centre, normal=normal, t1=t1[0], t2=t2[0],
+                  radius=chart_radius(variance, params), variance=variance,
+                  f_value=abs(float(f_value)))
+    return chart, "ok"
+
+
+def make_chart(model_gp, point_u, index: int, parent: int, params) -> tuple[Chart | None, str]:
+    """Chart at a point of the normalised frame (the point is not projected here).
+
+    Parameters
+    ----------
+    model_gp : ExactGP
+        The shape model's GP (``ShapeModel.gp_``).
+    point_u : (3,) float
+        Chart centre, normalised frame (normally a converged projection).
+    index, parent : int
+    params : AtlasParams
+
+    Returns
+    -------
+    chart : Chart or None
+    status : str
+        ``"ok"`` or ``"degenerate_normal"``.
+    """
+    x = as_points(point_u, "point_u", allow_empty=False)
+    if x.shape[0] != 1:
+        raise ValueError(f"point_u must be a single point, got {x.shape[0]}")
+    f, var = model_gp.predict(x)
+    g = model_gp.gradient(x)
+    return chart_from_values(index, parent, x[0], f[0], g[0], var[0], params)
+
+
+# --------------------------------------------------------------------------- projection
+def value_and_gradient(gp, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """GP mean (m,) and its gradient (m, 3) at ``U`` (uses the fused fast path if present)."""
+    fused = getattr(gp, "mean_and_gradient", None)
+    if fused is not None:
+        return fused(U)
+    return gp.predict(U, return_variance=False), gp.gradient(U)
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectionResult:
+    """Result of ``project_to_surface`` (normalised frame).
+
+    Parameters
+    ----------
+    points : (k, 3) float
+        Projected points; for rows that did not converge, the last iterate.
+    status : (k,) int
+        ``ProjectionStatus`` codes.
+    iterations : (k,) int
+        Newton steps taken.
+    values : (k,) float
+        f at ``points`` (NaN for ``LEFT_DOMAIN`` rows, whose last iterate was not evaluated).
+    gradients : (k, 3) float
+        ∇f at ``points`` for converged rows (NaN elsewhere).
+    """
+
+    points: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    values: np.ndarray
+    gradients: np.ndarray
+
+    @property
+    def converged(self) -> np.ndarray:
+        """(k,) bool."""
+        return self.status == CONVERGED
+
+
+def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResult:
+    """Project samples onto f = 0 along lines, with a guarded Newton iteration.
+
+    Each sample s moves on the line x = s + t·d only: t ← t − f(x) / (∇f(x) · d), the step
+    clipped to ±``projection_max_step``, until |f| < ``projection_tol``. A row fails with
+    ``DEGENERATE`` when |∇f · d| < ``min_gradient_norm``, ``LEFT_DOMAIN`` when |t| exceeds
+    ``projection_max_distance`` or ‖x‖ exceeds ``domain_radius``, and ``MAX_ITERATIONS`` after
+    ``projection_max_iterations`` steps. All rows are iterated together (one GP call per
+    iteration on the still-active rows).
+
+    Parameters
+    ----------
+    gp : ExactGP
+        Fitted GP in the normalised frame.
+    samples_u : (k, 3) float
+        Starting points (normalised frame).
+    line_directions : (k, 3) or (3,) float
+        Line directions (normalised internally), e.g. the chart normal.
+    params : AtlasParams
+
+    Returns
+    -------
+    ProjectionResult
+    """
+    s = as_points(samples_u, "samples_u")
+    k = s.shape[0]
+    d = np.asarray(line_directions, dtype=float)
+    d = np.broadcast_to(d.reshape(-1, 3) if d.ndim == 1 else d, (k, 3))
+    if not np.all(np.isfinite(d)):
+        raise ValueError("line_directions contains NaN or inf")
+    d, dn = unit_rows(np.array(d))
+    if np.any(dn < 1e-12):
+        raise ValueError(f"line_directions contains {int(np.sum(dn < 1e-12))} zero vector(s)")
+    x = s.copy()
+    t = np.zeros(k)
+    status = np.full(k, int(MAX_ITERATIONS), dtype=np.int8)
+    iterations = np.zeros(k, dtype=np.int32)
+    values = np.full(k, np.nan)
+    grads = np.full((k, 3), np.nan)
+    active = np.arange(k)
+    for it in range(params.projection_max_iterations + 1):
+        if active.size == 0:
+            break
+        f, g = value_and_gradient(gp, x[active])
+        values[active] = f
+        done = np.abs(f) < params.projection_tol
+        if np.any(done):
+            idx = active[done]
+            status[idx] = CONVERGED
+            grads[idx] = g[done]
+            active, f, g = active[~done], f[~done], g[~done]
+        if it == params.projection_max_iterations or active.size == 0:
+            break
+        gd = np.einsum("ij,ij->i", g, d[active])
+        degenerate = np.abs(gd) < params.min_gradient_norm
+        if np.any(degenerate):
+            status[active[degenerate]] = DEGENERATE
+            active, f, gd = active[~degenerate], f[~degenerate], gd[~degenerate]
+        dt = np.clip(-f / gd, -params.projection_max_step, params.projection_max_step)
+        t[active] += dt
+        x[active] = s[active] + t[active, None] * d[active]
+        iterations[active] += 1
+        left = (np.abs(t[active]) > params.projection_max_distance) | \
+               (np.einsum("ij,ij->i", x[active], x[active]) > params.domain_radius**2)
+        if np.any(left):
+            status[active[left]] = LEFT_DOMAIN
+            values[active[left]] = np.nan
+            active = active[~left]
+    return ProjectionResult(points=x, status=status, iterations=iterations, values=values,
+                            gradients=grads)

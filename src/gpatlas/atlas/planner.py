@@ -1,0 +1,698 @@
+"""GPAtlasRRT: the next-best-touch planner (paper Algorithm 3, ALGORITHM.md §3–4).
+
+An atlas of charts is grown over the GP's predicted surface f = 0 as an RRT-like tree: the
+root chart sits on a training surface point (or a given start), each iteration picks a chart to
+expand (the newest expandable one, or with probability ``expansion_bias`` a uniformly random
+older one), samples its tangent annulus, keeps the highest-variance sample that lies outside
+every other chart's ball, projects it onto f = 0 along the chart normal and makes it a child
+chart. The first chart whose variance exceeds ``variance_target`` is the solution: the path of
+charts from the root to it is the next tactile action (a slide along the path, or a poke at
+its leaf).
+
+The planner works in the shape model's normalised frame (the radius rule is in normalised
+units) and reports the path in metres.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from gpatlas._validate import as_points, positive
+from gpatlas.atlas.chart import (
+    Chart,
+    chart_from_values,
+    chart_radius,
+    project_to_surface,
+)
+from gpatlas.geometry import unit_rows
+
+__all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch", "sanity_check"]
+
+STATUSES = ("solution", "converged", "budget", "failed")
+_SAMPLE_VARIANCE = ("tangent", "projected")
+_ROOTS = ("random_surface_point",)
+
+
+def _int_at_least(value, name: str, low: int) -> int:
+    if isinstance(value, bool) or int(value) != value or value < low:
+        raise ValueError(f"AtlasParams.{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class AtlasParams:
+    """Parameters of GPAtlasRRT. Lengths are in the shape model's normalised frame.
+
+    Parameters
+    ----------
+    radius_intercept, radius_slope : float
+        Chart radius ρ = ``radius_intercept`` − ``radius_slope`` · V (the code: 0.2, 0.3).
+    radius_high_variance_threshold : float
+        Above this variance ρ = ``radius_min`` (the code: 0.5).
+    radius_min, radius_max : float
+        Clamps of ρ; ``radius_max`` is also used for V < 0 (the code: 0.01, 0.3).
+    samples_per_radius : float
+        Expansion samples per unit radius: ceil(``samples_per_radius`` · ρ) (the code: 200).
+    min_samples : int
+        Lower bound on the number of expansion samples (1: no bound beyond the code's).
+    annulus_inner_fraction : float
+        Samples are area-uniform on the annulus [fraction·ρ, ρ] of the tangent disc (the code:
+        √0.8; the paper writes 0.8).
+    expansion_bias : float
+        Probability to expand a uniformly random *older* expandable chart instead of the newest
+        expandable one (the code: 0.4).
+    max_charts : int
+        Atlas size limit (300). Reaching it without a solution gives status ``"budget"``.
+    max_iterations : int
+        Hard limit on expansion attempts (>= ``max_charts``); also gives ``"budget"``.
+    variance_target : float
+        V_max: the first chart whose centre variance exceeds it is the solution (0.1).
+    sample_variance : str
+        Where the variance that ranks the samples is evaluated: ``"tangent"`` (on the tangent
+        plane before projection, as the original code) or ``"projected"`` (at the projected
+        point, as the paper writes).
+    projection_candidates : int
+        In ``"tangent"`` mode, how many of the best free samples are projected (together, in one
+        vectorised Newton run) so that a failed projection falls back on the next best one.
+    max_expansion_failures : int
+        A chart that had free samples but produced no child this many times is marked
+        non-expandable (a chart without any free sample is marked at once, as in the paper).
+    projection_tol : float
+        Newton stops when |f| < this (f is unitless; ‖∇f‖ ≈ 0.1–0.7 per normalised unit).
+    projection_max_iterations : int
+        Newton iteration bound.
+    projection_max_step : float
+        Largest Newton step along the line (normalised).
+    projection_max_distance : float
+        A projection that moves farther than this along its line has left the chart
+        (``LEFT_DOMAIN``).
+    domain_radius : float
+        A projection that leaves the ball of this radius around the frame origin has failed
+        (the prior sphere is at 2).
+    min_gradient_norm : float
+        ‖∇f‖ (and |∇f · d| in the projection) below this is a degenerate normal.
+    root : str
+        ``"random_surface_point"``: the root chart grows from a random training surface point
+        of the model (camera or touch data, never ground truth), projected onto f = 0.
+    root_attempts : int
+        Random surface points tried for the root (all projected in one batch).
+    """
+
+    radius_intercept: float = 0.2
+    radius_slope: float = 0.3
+    radius_high_variance_threshold: float = 0.5
+    radius_min: float = 0.01
+    radius_max: float = 0.3
+    samples_per_radius: float = 200.0
+    min_samples: int = 1
+    annulus_inner_fraction: float = math.sqrt(0.8)
+    expansion_bias: float = 0.4
+    max_charts: int = 300
+    max_iterations: int = 3000
+    variance_target: float = 0.1
+    sample_variance: str = "projected"
+    projection_candidates: int = 3
+    max_expansion_failures: int = 3
+    projection_tol: float = 1e-4
+    projection_max_iterations: int = 30
+    projection_max_step: float = 0.1
+    projection_max_distance: float = 0.3
+    domain_radius: float = 1.9
+    min_gradient_norm: float = 1e-3
+    root: str = "random_surface_point"
+    root_attempts: int = 10
+
+    def __post_init__(self):
+        for name in ("radius_intercept", "radius_min", "radius_max", "samples_per_radius",
+                     "projection_tol", "projection_max_step", "projection_max_distance",
+                     "domain_radius", "min_gradient_norm"):
+            positive(getattr(self, name), f"AtlasParams.{name}")
+        for name in ("radius_slope", "variance_target"):
+            positive(getattr(self, name), f"AtlasParams.{name}", allow_zero=True)
+        if not math.isfinite(self.radius_high_variance_threshold):
+            raise ValueError(f"AtlasParams.radius_high_variance_threshold must be finite, "
+                             f"got {self.radius_high_variance_threshold!r}")
+        if self.radius_max < self.radius_min:
+            raise ValueError(f"AtlasParams.radius_max ({self.radius_max!r}) must be >= "
+                             f"radius_min ({self.radius_min!r})")
+        if not 0.0 <= self.annulus_inner_fraction < 1.0:
+            raise ValueError(f"AtlasParams.annulus_inner_fraction must be in [0, 1), "
+                             f"got {self.annulus_inner_fraction!r}")
+        if not 0.0 <= self.expansion_bias <= 1.0:
+            raise ValueError(f"AtlasParams.expansion_bias must be in [0, 1], "
+                             f"got {self.expansion_bias!r}")
+        ints = {"min_samples": 1, "max_charts": 1, "max_iterations": 1,
+                "projection_candidates": 1, "max_expansion_failures": 1,
+                "projection_max_iterations": 1, "root_attempts": 1}
+        for name, low in ints.items():
+            object.__setattr__(self, name, _int_at_least(getattr(self, name), name, low))
+        if self.max_iterations < self.max_charts:
+            raise ValueError(f"AtlasParams.max_iterations ({self.max_iterations}) must be >= "
+                             f"max_charts ({self.max_charts})")
+        if self.sample_variance not in _SAMPLE_VARIANCE:
+            raise ValueError(f"AtlasParams.sample_variance must be one of {_SAMPLE_VARIANCE}, "
+                             f"got {self.sample_variance!r}")
+        if self.root not in _ROOTS:
+            raise ValueError(f"AtlasParams.root must be one of {_ROOTS}, got {self.root!r}")
+        for name in ("radius_intercept", "radius_slope", "radius_high_variance_threshold",
+                     "radius_min", "radius_max", "samples_per_radius", "annulus_inner_fraction",
+                     "expansion_bias", "variance_target", "projection_tol",
+                     "projection_max_step", "projection_max_distance", "domain_radius",
+                     "min_gradient_norm"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def paper(cls) -> AtlasParams:
+        """The original code's behaviour (ALGORITHM.md §3–4): variance ranked on the tangent
+        plane, ρ = 0.2 − 0.3 V clamped, ceil(200 ρ) samples on the √0.8ρ..ρ annulus, bias 0.4,
+        300 charts, V_max = 0.1 (with a Newton projection instead of the original's stalled
+        gradient descent)."""
+        return cls(sample_variance="tangent")
+
+    @classmethod
+    def preset(cls, name: str) -> AtlasParams:
+        """``"paper"`` or ``"default"``."""
+        if name == "paper":
+            return cls.paper()
+        if name == "default":
+            return cls()
+        raise ValueError(f"unknown AtlasParams preset {name!r}; choose 'paper' or 'default'")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def with_(self, **changes) -> AtlasParams:
+        return replace(self, **changes)
+
+
+# --------------------------------------------------------------------------- plan
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """The planner's answer.
+
+    Parameters
+    ----------
+    status : str
+        ``"solution"`` (a chart above the variance target was found; the path leads to it),
+        ``"converged"`` (nothing left to expand and no chart above the target; empty path),
+        ``"budget"`` (``max_charts`` or ``max_iterations`` reached without a solution; the path
+        leads to the highest-variance chart found, as a best-effort suggestion) or
+        ``"failed"`` (no root chart could be made; empty path).
+    message : str
+        Human-readable summary with counts of rejected samples and degenerate normals.
+    charts : tuple of Chart
+        The whole atlas, normalised frame, in creation order.
+    parents : (n,) int
+        Parent index of every chart (-1 for the root).
+    path_indices : (k,) int
+        Chart indices from the root to the leaf.
+    path_points : (k, 3) float
+        Chart centres along the path, metres (root first).
+    path_normals : (k, 3) float
+        Outward unit normals along the path.
+    path_radii : (k,) float
+        Chart radii along the path, metres.
+    path_variances : (k,) float
+        GP variance at the path's chart centres.
+    n_charts : int
+    time_s : float
+        Wall time of ``solve``.
+    time_variance_s : float
+        Part of ``time_s`` spent in GP variance evaluation.
+    frame : Frame
+        The model's frame at planning time (normalised ↔ metres).
+    params : AtlasParams
+    stats : dict
+        Counters (iterations, samples rejected by collision, failed projections...).
+    """
+
+    status: str
+    message: str
+    charts: tuple
+    parents: np.ndarray
+    path_indices: np.ndarray
+    path_points: np.ndarray
+    path_normals: np.ndarray
+    path_radii: np.ndarray
+    path_variances: np.ndarray
+    n_charts: int
+    time_s: float
+    time_variance_s: float
+    frame: object = None
+    params: AtlasParams = field(default_factory=AtlasParams)
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise ValueError(f"Plan.status must be one of {STATUSES}, got {self.status!r}")
+
+    @property
+    def leaf(self) -> Chart | None:
+        """The last chart of the path (the solution chart for ``"solution"``), or None."""
+        return self.charts[int(self.path_indices[-1])] if len(self.path_indices) else None
+
+    @property
+    def is_solution(self) -> bool:
+        return self.status == "solution"
+
+    def to_dict(self) -> dict:
+        """JSON-able summary in metres: status, message, path, n_charts, time_s, charts."""
+        scale = self.frame.scale
+        charts = [{"centre": self.frame.to_metres(c.centre).tolist(), "normal": c.normal.tolist(),
+                   "radius": c.radius * scale, "variance": c.variance, "parent": c.parent}
+                  for c in self.charts]
+        return {
+            "status": self.status,
+            "message": self.message,
+            "path": {"points": self.path_points.tolist(), "normals": self.path_normals.tolist(),
+                     "variances": self.path_variances.tolist(),
+                     "radii": self.path_radii.tolist()},
+            "n_charts": int(self.n_charts),
+            "time_s": float(self.time_s),
+            "charts": charts,
+        }
+
+
+# --------------------------------------------------------------------------- planner
+def _choose_chart(expandable: np.ndarray, rng: np.random.Generator, bias: float) -> int:
+    """The newest expandable chart, or with probability ``bias`` a uniformly random older
+    expandable one. ``expandable`` is the ascending array of expandable indices (non-empty);
+    with a single entry it is returned (no retry loop)."""
+    u = rng.random()
+    if expandable.size > 1 and u < bias:
+        return int(expandable[rng.integers(expandable.size - 1)])
+    return int(expandable[-1])
+
+
+class _Atlas:
+    """Growable chart arrays (normalised frame) kept by the planner during one solve."""
+
+    def __init__(self, capacity: int):
+        self.centres = np.zeros((capacity, 3))
+        self.centres_sq = np.zeros(capacity)
+        self.normals = np.zeros((capacity, 3))
+        self.radii = np.zeros(capacity)
+        self.radii_sq = np.zeros(capacity)
+        self.expandable = np.zeros(capacity, dtype=bool)
+        self.failures = np.zeros(capacity, dtype=np.int32)
+        self.charts: list[Chart] = []
+
+    @property
+    def n(self) -> int:
+        return len(self.charts)
+
+    def add(self, chart: Chart) -> None:
+        i = self.n
+        self.centres[i] = chart.centre
+        self.centres_sq[i] = chart.centre @ chart.centre
+        self.normals[i] = chart.normal
+        self.radii[i] = chart.radius
+        self.radii_sq[i] = chart.radius**2
+        self.expandable[i] = True
+        self.charts.append(chart)
+
+    def inside_others(self, points: np.ndarray, exclude: int) -> np.ndarray:
+        """(k,) bool: point lies strictly inside the ball of a chart other than ``exclude``."""
+        n = self.n
+        # ‖p − c‖² by the GEMM expansion (one small matrix product instead of a (k, n, 3)
+        # difference array); the rounding error (~1e-16 at normalised scale) is irrelevant.
+        d2 = (np.einsum("ij,ij->i", points, points)[:, None] + self.centres_sq[None, :n]
+              - 2.0 * (points @ self.centres[:n].T))
+        inside = d2 < self.radii_sq[None, :n]
+        inside[:, exclude] = False
+        return inside.any(axis=1)
+
+
+class AtlasRRT:
+    """GPAtlasRRT planner (OMPL-style: ``setup`` then ``solve``).
+
+    Parameters
+    ----------
+    params : AtlasParams, optional
+
+    Attributes
+    ----------
+    surface_u_ : (s, 3) float
+        The model's training surface points in the normalised frame (root candidates).
+    """
+
+    def __init__(self, params: AtlasParams | None = None):
+        self.params = params
+
+    @property
+    def params_(self) -> AtlasParams:
+        return self.params if self.params is not None else AtlasParams()
+
+    def setup(self, model) -> AtlasRRT:
+        """Validate the parameters and the model and cache what every solve needs.
+
+        Parameters
+        ----------
+        model : ShapeModel (fitted)
+        """
+        if not isinstance(self.params_, AtlasParams):
+            raise TypeError(f"params must be an AtlasParams, got {type(self.params).__name__}")
+        if not hasattr(model, "gp_") or not hasattr(model, "frame_"):
+            raise RuntimeError("the shape model is not fitted yet: call fit() with a cloud first")
+        self.surface_u_ = model.frame_.to_normalised(model.surface_points_)
+        if self.surface_u_.shape[0] == 0:
+            raise ValueError("the shape model has no surface training points to root the atlas")
+        self._key = (id(model), id(model.gp_), model.gp_.n_, id(model.frame_))
+        return self
+
+    def _ensure_setup(self, model) -> None:
+        key = (id(model), id(getattr(model, "gp_", None)),
+               getattr(getattr(model, "gp_", None), "n_", None), id(getattr(model, "frame_", None)))
+        if getattr(self, "_key", None) != key:
+            self.setup(model)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, model, rng: np.random.Generator, start=None) -> Plan:
+        """Grow the atlas until a chart exceeds the variance target (or a stop rule fires).
+
+        Parameters
+        ----------
+        model : ShapeModel (fitted)
+        rng : numpy.random.Generator
+        start : (3,) float, metres, optional
+            Root point (projected onto f = 0 along ∇f); default: a random training surface
+            point (``params.root``).
+
+        Returns
+        -------
+        Plan
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        t0 = time.perf_counter()
+        self._ensure_setup(model)
+        p = self.params_
+        gp, frame = model.gp_, model.frame_
+        self._t_var = 0.0
+        stats = {"iterations": 0, "expansions_without_free_sample": 0,
+                 "samples_rejected_by_charts": 0, "projection_failures": 0,
+                 "projected_inside_other_chart": 0, "degenerate_normals": 0,
+                 "charts_exhausted_by_failures": 0}
+        atlas = _Atlas(p.max_charts)
+
+        root, why = self._root(gp, frame, rng, start, stats)
+        if root is None:
+            return self._plan("failed", f"no root chart: {why}", atlas, None, frame, t0, stats)
+        atlas.add(root)
+        if root.variance > p.variance_target:
+            return self._plan("solution", "the root chart already exceeds the variance target",
+                              atlas, 0, frame, t0, stats)
+
+        status, solution = None, None
+        while status is None:
+            if atlas.n >= p.max_charts:
+                status = "budget"
+                break
+            if stats["iterations"] >= p.max_iterations:
+                status = "budget"
+                stats["iteration_limit"] = True
+                break
+            expandable = np.flatnonzero(atlas.expandable[: atlas.n])
+            if expandable.size == 0:
+                status = "converged"
+                break
+            stats["iterations"] += 1
+            j = _choose_chart(expandable, rng, p.expansion_bias)
+            child = self._expand(gp, atlas, j, rng, stats)
+            if child is None:
+                continue
+            atlas.add(child)
+            if child.variance > p.variance_target:
+                status, solution = "solution", child.index
+
+        if status == "solution":
+            msg = f"chart {solution} exceeds the variance target {p.variance_target:g}"
+            return self._plan(status, msg, atlas, solution, frame, t0, stats)
+        if status == "converged":
+            msg = (f"no expandable chart left and none above the variance target "
+                   f"{p.variance_target:g}")
+            return self._plan(status, msg, atlas, None, frame, t0, stats)
+        best = int(np.argmax([c.variance for c in atlas.charts]))
+        limit = (f"max_iterations = {p.max_iterations}" if stats.get("iteration_limit")
+                 else f"max_charts = {p.max_charts}")
+        msg = (f"{limit} reached without a chart above the variance target "
+               f"{p.variance_target:g}; the path leads to the highest-variance chart {best}")
+        return self._plan(status, msg, atlas, best, frame, t0, stats)
+
+    # ---------------------------------------------------------------- pieces
+    def _variance(self, gp, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = time.perf_counter()
+        f, v = gp.predict(U)
+        self._t_var += time.perf_counter() - t
+        return f, v
+
+    def _root(self, gp, frame, rng, start, stats) -> tuple[Chart | None, str]:
+        p = self.params_
+        if start is not None:
+            cand = frame.to_normalised(as_points(start, "start", allow_empty=False))
+            if cand.shape[0] != 1:
+                raise ValueError(f"start must be a single point, got {cand.shape[0]}")
+        else:
+            pool = self.surface_u_
+            pick = rng.choice(pool.shape[0], size=min(p.root_attempts, pool.shape[0]),
+                              replace=False)
+            cand = pool[pick]
+        directions, norms = unit_rows(gp.gradient(cand))
+        usable = norms >= p.min_gradient_norm
+        stats["degenerate_normals"] += int(np.sum(~usable))
+        if not np.any(usable):
+            return None, "degenerate normal at every root candidate"
+        proj = project_to_surface(gp, cand[usable], directions[usable], p)
+        for i in np.flatnonzero(proj.converged):
+            centre = proj.points[i]
+            _, var = self._variance(gp, centre[None, :])
+            chart, _status = chart_from_values(0, -1, centre, proj.values[i], proj.gradients[i],
+                                              var[0], p)
+            if chart is not None:
+                return chart, "ok"
+            stats["degenerate_normals"] += 1
+        stats["projection_failures"] += int(np.sum(~proj.converged))
+        return None, "the projection of every root candidate onto f = 0 failed"
+
+    def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
+        p = self.params_
+        c = atlas.charts[j]
+        k = max(p.min_samples, math.ceil(p.samples_per_radius * c.radius - 1e-9))
+        r = c.radius * np.sqrt(rng.uniform(p.annulus_inner_fraction**2, 1.0, k))
+        theta = rng.uniform(0.0, 2.0 * np.pi, k)
+        return (c.centre + (r * np.cos(theta))[:, None] * c.t1
+                + (r * np.sin(theta))[:, None] * c.t2)
+
+    def _expand(self, gp, atlas: _Atlas, j: int, rng, stats) -> Chart | None:
+        """Try to grow one child of chart ``j``; update expandability on failure."""
+        p = self.params_
+        parent = atlas.charts[j]
+        samples = self._samples(atlas, j, rng)
+        free = ~atlas.inside_others(samples, exclude=j)
+        stats["samples_rejected_by_charts"] += int(np.sum(~free))
+        if not np.any(free):
+            atlas.expandable[j] = False
+            stats["expansions_without_free_sample"] += 1
+            return None
+        samples = samples[free]
+        if p.sample_variance == "tangent":
+            _, v = self._variance(gp, samples)
+            order = np.argsort(-v, kind="stable")[: p.projection_candidates]
+            proj = project_to_surface(gp, samples[order], parent.normal, p)
+            candidates = np.arange(order.size)
+            cand_var = None
+        else:
+            proj = project_to_surface(gp, samples, parent.normal, p)
+            candidates = np.arange(samples.shape[0])
+            cand_var = None
+        ok = proj.converged[candidates]
+        stats["projection_failures"] += int(np.sum(~ok))
+        candidates = candidates[ok]
+        if candidates.size:
+            inside = atlas.inside_others(proj.points[candidates], exclude=j)
+            stats["projected_inside_other_chart"] += int(np.sum(inside))
+            candidates = candidates[~inside]
+        if candidates.size and p.sample_variance == "projected":
+            _, cand_var = self._variance(gp, proj.points[candidates])
+            rank = np.argsort(-cand_var, kind="stable")
+            candidates, cand_var = candidates[rank], cand_var[rank]
+        for pos, i in enumerate(candidates):
+            centre = proj.points[i]
+            if cand_var is None:
+                _, var = self._variance(gp, centre[None, :])
+                var = var[0]
+            else:
+                var = cand_var[pos]
+            chart, _status = chart_from_values(atlas.n, j, centre, proj.values[i],
+                                              proj.gradients[i], var, p)
+            if chart is not None:
+                return chart
+            stats["degenerate_normals"] += 1
+        atlas.failures[j] += 1
+        if atlas.failures[j] >= p.max_expansion_failures:
+            atlas.expandable[j] = False
+            stats["charts_exhausted_by_failures"] += 1
+        return None
+
+    def _plan(self, status, message, atlas: _Atlas, leaf, frame, t0, stats) -> Plan:
+        charts = tuple(atlas.charts)
+        parents = np.array([c.parent for c in charts], dtype=np.int64)
+        path = []
+        i = leaf
+        while i is not None and i >= 0 and len(path) <= len(charts):
+            path.append(i)
+            i = int(parents[i])
+        path = np.array(path[::-1], dtype=np.int64)
+        pc = [charts[i] for i in path]
+        points = frame.to_metres(np.array([c.centre for c in pc]).reshape(-1, 3))
+        normals = np.array([c.normal for c in pc]).reshape(-1, 3)
+        radii = np.array([c.radius for c in pc]) * frame.scale
+        variances = np.array([c.variance for c in pc], dtype=float)
+        counts = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in stats.items()
+                           if v and k != "iteration_limit")
+        full = f"{message} ({len(charts)} charts{'; ' + counts if counts else ''})"
+        return Plan(status=status, message=full, charts=charts, parents=parents,
+                    path_indices=path, path_points=points, path_normals=normals,
+                    path_radii=radii, path_variances=variances, n_charts=len(charts),
+                    time_s=time.perf_counter() - t0, time_variance_s=self._t_var,
+                    frame=frame, params=self.params_, stats=dict(stats))
+
+
+def plan_next_touch(model, rng: np.random.Generator, params: AtlasParams | None = None,
+                    start=None) -> Plan:
+    """One GPAtlasRRT solve: ``AtlasRRT(params).solve(model, rng, start)``."""
+    return AtlasRRT(params).solve(model, rng, start=start)
+
+
+# --------------------------------------------------------------------------- checks
+def _first(bad: np.ndarray, limit: int = 5) -> str:
+    idx = np.flatnonzero(bad)
+    more = f" (+{idx.size - limit} more)" if idx.size > limit else ""
+    return ", ".join(str(int(i)) for i in idx[:limit]) + more
+
+
+def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
+                 basis_tol: float = 1e-9) -> list[str]:
+    """Problems found in a plan (an empty list when it is consistent with ``model``).
+
+    Checks: tree structure; chart centres on f = 0 (|f| ≤ ``tol``); stored variances and
+    normals equal the GP's at the centres; orthonormal tangent bases ⟂ the normal; the radius
+    rule; every child within its parent's tangent radius (and within
+    ``projection_max_distance`` of its tangent plane); the metres outputs; the status.
+
+    Parameters
+    ----------
+    model : ShapeModel (fitted)
+    plan : Plan
+    tol : float
+        Allowed |f| at chart centres (the projection stops at ``projection_tol``).
+    normal_tol, basis_tol : float
+
+    Returns
+    -------
+    list of str
+    """
+    positive(tol, "tol")
+    problems: list[str] = []
+    charts = plan.charts
+    n = len(charts)
+    if n != plan.n_charts or len(plan.parents) != n:
+        problems.append(f"n_charts = {plan.n_charts}, {n} charts and {len(plan.parents)} "
+                        f"parents disagree")
+        return problems
+    frame = model.frame_
+    if plan.frame is None or not np.allclose(plan.frame.centre, frame.centre) \
+            or not np.isclose(plan.frame.scale, frame.scale):
+        problems.append("the plan's frame differs from the model's frame")
+    if n == 0:
+        if plan.status != "failed":
+            problems.append(f"status {plan.status!r} with an empty atlas")
+        return problems
+    idx = np.array([c.index for c in charts])
+    par = np.array([c.parent for c in charts])
+    if np.any(idx != np.arange(n)):
+        problems.append(f"chart index out of order at {_first(idx != np.arange(n))}")
+    if np.any(par != plan.parents):
+        problems.append(f"chart.parent differs from plan.parents at {_first(par != plan.parents)}")
+    if par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, n)):
+        problems.append("parents do not form a tree rooted at chart 0 in creation order")
+        return problems
+    C = np.array([c.centre for c in charts])
+    N = np.array([c.normal for c in charts])
+    T1 = np.array([c.t1 for c in charts])
+    T2 = np.array([c.t2 for c in charts])
+    rho = np.array([c.radius for c in charts])
+    var = np.array([c.variance for c in charts])
+    f, v = model.gp_.predict(C)
+    bad = np.abs(f) > tol
+    if np.any(bad):
+        problems.append(f"charts off the surface (|f| > {tol:g}): {_first(bad)}; "
+                        f"max |f| = {np.max(np.abs(f)):.3g}")
+    bad = ~np.isclose(v, var, rtol=1e-6, atol=1e-9)
+    if np.any(bad):
+        problems.append(f"stored variance differs from the GP's at charts {_first(bad)}")
+    g, _gn = unit_rows(model.gp_.gradient(C))
+    bad = np.linalg.norm(N - g, axis=1) > normal_tol
+    if np.any(bad):
+        problems.append(f"normal differs from grad f / |grad f| at charts {_first(bad)}")
+    dots = np.stack([np.einsum("ij,ij->i", T1, T1) - 1, np.einsum("ij,ij->i", T2, T2) - 1,
+                     np.einsum("ij,ij->i", N, N) - 1, np.einsum("ij,ij->i", T1, T2),
+                     np.einsum("ij,ij->i", T1, N), np.einsum("ij,ij->i", T2, N)])
+    bad = np.any(np.abs(dots) > basis_tol, axis=0)
+    if np.any(bad):
+        problems.append(f"tangent basis not orthonormal or not perpendicular to the normal at "
+                        f"charts {_first(bad)}")
+    bad = ~np.isclose(rho, chart_radius(var, plan.params), rtol=1e-12, atol=1e-12)
+    if np.any(bad):
+        problems.append(f"radius does not follow the radius rule at charts {_first(bad)}")
+    if n > 1:
+        child = np.arange(1, n)
+        pa = par[1:]
+        delta = C[child] - C[pa]
+        normal_part = np.einsum("ij,ij->i", delta, N[pa])
+        tangential = np.linalg.norm(delta - normal_part[:, None] * N[pa], axis=1)
+        bad = tangential > rho[pa] * (1 + 1e-9) + 1e-12
+        if np.any(bad):
+            problems.append(f"charts outside their parent's radius: "
+                            f"{', '.join(str(int(i)) for i in child[bad][:5])}")
+        bad = np.abs(normal_part) > plan.params.projection_max_distance + tol
+        if np.any(bad):
+            problems.append(f"charts farther than projection_max_distance from their parent's "
+                            f"tangent plane: {', '.join(str(int(i)) for i in child[bad][:5])}")
+    path = np.asarray(plan.path_indices, dtype=np.int64)
+    if path.size:
+        if np.any(path < 0) or np.any(path >= n):
+            problems.append("path_indices out of range")
+            return problems
+        if par[path[0]] != -1:
+            problems.append(f"path starts at chart {path[0]}, not at the root")
+        if np.any(par[path[1:]] != path[:-1]):
+            problems.append("consecutive path charts are not parent and child")
+        expected = frame.to_metres(C[path])
+        if plan.path_points.shape != expected.shape or \
+                not np.allclose(plan.path_points, expected, rtol=0, atol=1e-9 * frame.scale):
+            problems.append("path_points differ from the chart centres in metres")
+        if plan.path_normals.shape != N[path].shape or \
+                not np.allclose(plan.path_normals, N[path], atol=1e-12):
+            problems.append("path_normals differ from the chart normals")
+        if plan.path_radii.shape != rho[path].shape or \
+                not np.allclose(plan.path_radii, rho[path] * frame.scale):
+            problems.append("path_radii differ from the chart radii in metres")
+        if plan.path_variances.shape != var[path].shape or \
+                not np.allclose(plan.path_variances, var[path]):
+            problems.append("path_variances differ from the chart variances")
+    target = plan.params.variance_target
+    if plan.status == "solution":
+        if not path.size or var[path[-1]] <= target:
+            problems.append(f"status 'solution' but the leaf variance does not exceed "
+                            f"{target:g}")
+        elif np.any(var[:path[-1]] > target):
+            problems.append("an earlier chart already exceeded the target (not the first)")
+    elif plan.status == "converged" and np.any(var > target):
+        problems.append(f"status 'converged' but charts {_first(var > target)} exceed the "
+                        f"variance target {target:g}")
+    return problems

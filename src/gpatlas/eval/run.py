@@ -1,0 +1,196 @@
+"""One simulated exploration, end to end, with its metrics and run folder.
+
+This is the only place (with the probes and the metrics) where the ground-truth object is
+visible: the camera and the probe see the mesh, the metrics see its surface samples, the
+explorer sees only clouds and observations.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gpatlas.eval.metrics import ci95_coverage, reconstruction_points, sample_surface, \
+    surface_metrics
+from gpatlas.eval.surface import SurfaceParams, extract_surface
+from gpatlas.explore.loop import Explorer
+from gpatlas.explore.strategies import make_strategy
+from gpatlas.presets import Preset
+from gpatlas.sim.camera import DepthCamera
+from gpatlas.sim.probe import RayProbe, SphereProbe
+
+__all__ = ["RunSpec", "evaluate_model", "run_simulated", "write_json_atomic"]
+
+PROBES = {"ray": RayProbe, "sphere": SphereProbe}
+N_GROUND_TRUTH = 20000
+N_RECONSTRUCTION = 20000
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to run: an object, a strategy, a preset, a seed."""
+
+    object_name: str
+    strategy: str
+    preset: Preset
+    seed: int = 0
+    probe: str = "ray"
+
+    def __post_init__(self):
+        if self.probe not in PROBES:
+            raise ValueError(f"unknown probe {self.probe!r}; choose one of {', '.join(PROBES)}")
+        make_strategy(self.strategy)  # validates the name
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+
+def _finite(x):
+    """JSON has no inf/nan: report them as null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_json_atomic(path: Path, data) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(_clean(data), indent=2, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def _clean(value):
+    """Make ``value`` JSON-able: numpy scalars to Python, inf/nan to None, tuples to lists."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _clean(value.tolist())
+    if isinstance(value, float | np.floating):
+        return _finite(float(value))
+    if isinstance(value, np.integer | np.bool_):
+        return value.item()
+    return value
+
+
+def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
+                   surface_params: SurfaceParams | None = None, mesh=None) -> dict:
+    """Metrics of a shape model against ground-truth surface points (metres).
+
+    Returns a dict with ``max_variance`` (on the reconstructed surface), the surface metrics
+    and ``ci95_coverage``; ``mesh`` may pass an already extracted surface.
+    """
+    if mesh is None:
+        mesh = extract_surface(model, surface_params)
+    recon = reconstruction_points(mesh, N_RECONSTRUCTION, rng)
+    metrics = surface_metrics(recon, ground_truth).to_dict()
+    mean, var = model.value_and_variance(ground_truth)
+    metrics["ci95_coverage"] = ci95_coverage(mean, np.sqrt(var))
+    variance = mesh.vertex_attributes.get("variance") if len(mesh.faces) else None
+    metrics["max_variance"] = float(np.max(variance)) if variance is not None else float("nan")
+    return metrics
+
+
+def _add_frame(frames: dict, touch: int, surface) -> None:
+    """Keep the reconstructed surface after ``touch`` (for the report's slider)."""
+    frames[f"vertices_{touch}"] = surface.vertices.astype(np.float32)
+    frames[f"faces_{touch}"] = surface.faces.astype(np.int32)
+    variance = surface.vertex_attributes.get("variance", np.zeros(len(surface.vertices)))
+    frames[f"variance_{touch}"] = np.asarray(variance, dtype=np.float32)
+
+
+def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_cloud=None,
+                  ground_truth=None, progress=None) -> dict:
+    """Run one exploration on a simulated object and return (and write) its result.json.
+
+    Parameters
+    ----------
+    spec : RunSpec
+    mesh : trimesh.Trimesh, metres
+        The object the simulated camera and probe see.
+    out_dir : Path, optional
+        Run folder: ``result.json``, ``surface.ply`` (reconstruction), ``initial_cloud.ply``,
+        ``touches.json`` (every action and observation), ``ground_truth.ply`` (the object),
+        ``frames.npz`` (the surface after each touch: ``vertices_k``, ``faces_k``,
+        ``variance_k``; k = 0 is the initial model), ``plan.json`` (the last atlas).
+    initial_cloud : (n, 3) float, optional
+        Instead of the simulated camera view.
+    ground_truth : (m, 3) float, optional
+        Ground-truth surface points for the metrics (default: samples of ``mesh``).
+    progress : callable(record, history_entry), optional
+    """
+    from gpatlas.perception.io import write_cloud, write_mesh
+
+    preset = spec.preset
+    camera_seed, explorer_seed, probe_seed, metric_seed = np.random.SeedSequence(
+        spec.seed).spawn(4)
+    if initial_cloud is None:
+        initial_cloud = DepthCamera(preset.camera).capture(mesh, np.random.default_rng(camera_seed))
+    metric_rng = np.random.default_rng(metric_seed)
+    gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
+                                                                      metric_rng)
+    probe = PROBES[spec.probe](mesh, preset.probe, rng=np.random.default_rng(probe_seed))
+    strategy = make_strategy(spec.strategy, preset.atlas)
+    explorer = Explorer(strategy, preset.gp, preset.stop, preset.explorer,
+                        np.random.default_rng(explorer_seed)).start(initial_cloud)
+    history = []
+    frames = {}
+    history_params = SurfaceParams(resolution=preset.history_resolution) \
+        if preset.history_resolution else None
+
+    def on_touch(explorer_, record):
+        entry = {"touch": record.index + 1, "contacts": record.observation.n_contacts,
+                 "plan_status": record.plan_status}
+        if history_params is not None and explorer_.fitted:
+            surface = extract_surface(explorer_.model_, history_params)
+            m = evaluate_model(explorer_.model_, gt, metric_rng, mesh=surface)
+            entry.update(max_variance=m["max_variance"], paper_rmse_m=m["paper_rmse_m"])
+            _add_frame(frames, record.index + 1, surface)
+        history.append(_clean(entry))
+        if progress is not None:
+            progress(record, entry)
+
+    if history_params is not None:
+        _add_frame(frames, 0, extract_surface(explorer.model_, history_params))
+    t0 = time.perf_counter()
+    result = explorer.run(probe, callback=on_touch)
+    wall = time.perf_counter() - t0
+    mesh_out = extract_surface(explorer.model_, preset.surface)
+    metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out)
+    data = {
+        "object": spec.object_name, "strategy": spec.strategy, "preset": preset.name,
+        "probe": spec.probe, "seed": spec.seed, "touches": result.touches,
+        "contacts": result.contacts, "converged": result.converged,
+        "stop_reason": result.stop_reason, "max_variance": metrics["max_variance"],
+        "paper_rmse_m": metrics["paper_rmse_m"], "rmse_m": metrics["rmse_m"],
+        "chamfer_m": metrics["chamfer_m"], "chamfer_l2_m2": metrics["chamfer_l2_m2"],
+        "hausdorff_m": metrics["hausdorff_m"], "fscore_1mm": metrics["fscore_1mm"],
+        "fscore_5mm": metrics["fscore_5mm"], "ci95_coverage": metrics["ci95_coverage"],
+        "time_plan_s": result.time_plan_s, "time_update_s": result.time_update_s,
+        "wall_time_s": wall, "n_points": result.n_points,
+        "n_initial_points": int(len(initial_cloud)),
+        "params": {**preset.to_dict(), "run": explorer.params_dict()},
+        "history": history,
+    }
+    data = _clean(data)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_cloud(out_dir / "initial_cloud.ply", initial_cloud)
+        if len(mesh_out.faces):
+            write_mesh(out_dir / "surface.ply", mesh_out)
+        write_json_atomic(out_dir / "touches.json", [r.to_dict() for r in result.records])
+        write_mesh(out_dir / "ground_truth.ply", mesh)
+        if frames:
+            np.savez_compressed(out_dir / "frames.npz", **frames)
+        last = explorer.last_proposal_
+        if last is not None and last.plan is not None:
+            write_json_atomic(out_dir / "plan.json", last.plan.to_dict())
+        write_json_atomic(out_dir / "result.json", data)
+    return data

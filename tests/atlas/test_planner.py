@@ -1,0 +1,316 @@
+"""Tests for gpatlas.atlas.planner: GPAtlasRRT on spheres and partial views."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from gpatlas.atlas.chart import Chart
+from gpatlas.atlas.planner import (
+    AtlasParams,
+    AtlasRRT,
+    Plan,
+    _Atlas,
+    _choose_chart,
+    plan_next_touch,
+    sanity_check,
+)
+from gpatlas.eval.surface import SurfaceParams, extract_surface
+from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.shape import ShapeModel
+
+CENTRE_M = np.array([0.3, -0.1, 0.2])
+RADIUS_M = 0.1
+
+
+@pytest.fixture(scope="module")
+def full_sphere():
+    return ShapeModel().fit(fibonacci_sphere(600) * RADIUS_M + CENTRE_M)
+
+
+@pytest.fixture(scope="module")
+def half_sphere():
+    """The upper half (z > 0 about the centre) of a sphere: the lower half is unobserved."""
+    d = fibonacci_sphere(1000)
+    return ShapeModel().fit(d[d[:, 2] > 0.05] * RADIUS_M + CENTRE_M)
+
+
+@pytest.fixture(scope="module")
+def full_plan(full_sphere):
+    return plan_next_touch(full_sphere, np.random.default_rng(0))
+
+
+def ellipsoid_view(rng, n=300, axes=(0.12, 0.08, 0.06)):
+    """Noisy points on the half of a randomly posed ellipsoid that faces a random camera."""
+    axes = np.asarray(axes)
+    d = rng.normal(size=(8 * n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pts = d * axes
+    normals = d / axes
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    view = rng.normal(size=3)
+    visible = np.flatnonzero(normals @ (view / np.linalg.norm(view)) > 0.1)
+    pick = rng.choice(visible, n, replace=False)
+    rot = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    return (pts[pick] + rng.normal(scale=5e-4, size=(n, 3))) @ rot.T + rng.uniform(-0.5, 0.5, 3)
+
+
+# --------------------------------------------------------------------------- parameters
+def test_params_presets_and_validation():
+    paper, default = AtlasParams.paper(), AtlasParams()
+    assert paper.sample_variance == "tangent" and default.sample_variance == "projected"
+    changed = {k for k, v in paper.to_dict().items() if default.to_dict()[k] != v}
+    assert changed == {"sample_variance"}
+    assert paper.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
+    assert (paper.samples_per_radius, paper.expansion_bias, paper.max_charts,
+            paper.variance_target) == (200, 0.4, 300, 0.1)
+    assert AtlasParams.preset("paper") == paper and AtlasParams.preset("default") == default
+    assert AtlasParams(**json.loads(json.dumps(default.to_dict()))) == default
+    with pytest.raises(ValueError, match="preset"):
+        AtlasParams.preset("fast")
+    for bad, match in [({"expansion_bias": 1.5}, "expansion_bias"),
+                       ({"max_charts": 0}, "max_charts"),
+                       ({"max_charts": 2.5}, "max_charts"),
+                       ({"sample_variance": "both"}, "sample_variance"),
+                       ({"root": "centroid"}, "root"),
+                       ({"annulus_inner_fraction": 1.0}, "annulus_inner_fraction"),
+                       ({"radius_min": 0.5}, "radius_max"),
+                       ({"projection_tol": 0}, "projection_tol"),
+                       ({"max_iterations": 10}, "max_iterations")]:
+        with pytest.raises(ValueError, match=match):
+            AtlasParams(**bad)
+
+
+# --------------------------------------------------------------------------- pieces
+def test_choose_chart_bias_and_single_expandable():
+    rng = np.random.default_rng(1)
+    assert all(_choose_chart(np.array([7]), rng, 1.0) == 7 for _ in range(100))
+    picks = np.array([_choose_chart(np.array([0, 3, 5]), rng, 1.0) for _ in range(300)])
+    assert set(picks) == {0, 3}  # always an older one, uniformly
+    assert all(_choose_chart(np.array([0, 3, 5]), rng, 0.0) == 5 for _ in range(100))
+    picks = np.array([_choose_chart(np.arange(10), rng, 0.4) for _ in range(20000)])
+    assert np.mean(picks != 9) == pytest.approx(0.4, abs=0.015)
+    older = np.bincount(picks[picks != 9], minlength=9)
+    assert older.min() > 0.8 * older.mean()
+
+
+def test_inside_others_matches_brute_force():
+    rng = np.random.default_rng(2)
+    atlas = _Atlas(50)
+    for i in range(30):
+        c = rng.uniform(-1, 1, 3)
+        atlas.add(Chart(i, i - 1, c, [0, 0, 1], [1, 0, 0], [0, 1, 0],
+                        rng.uniform(0.05, 0.3), 0.01, 0.0))
+    pts = rng.uniform(-1, 1, (400, 3))
+    got = atlas.inside_others(pts, exclude=4)
+    ref = [any(np.linalg.norm(p - atlas.centres[j]) < atlas.radii[j]
+               for j in range(30) if j != 4) for p in pts]
+    np.testing.assert_array_equal(got, ref)
+    assert 0 < got.sum() < len(pts)
+
+
+def test_expansion_samples_lie_on_the_annulus(half_sphere):
+    params = AtlasParams()
+    planner = AtlasRRT(params).setup(half_sphere)
+    atlas = _Atlas(5)
+    chart = Chart(0, -1, [0.0, 0.0, 1.0], [0, 0, 1], [1, 0, 0], [0, 1, 0], 0.2, 0.01, 0.0)
+    atlas.add(chart)
+    s = np.vstack([planner._samples(atlas, 0, np.random.default_rng(i)) for i in range(200)])
+    assert len(s) == 200 * 40  # ceil(200 * 0.2)
+    off = s - chart.centre
+    assert np.max(np.abs(off @ chart.normal)) < 1e-15  # on the tangent plane
+    r = np.linalg.norm(off, axis=1)
+    assert r.min() >= np.sqrt(0.8) * 0.2 - 1e-12 and r.max() <= 0.2 + 1e-12
+    # Area-uniform: r² is uniform on [0.8, 1] ρ², so half the samples have r² below 0.9 ρ².
+    assert np.mean(r**2 < 0.9 * 0.04) == pytest.approx(0.5, abs=0.02)
+
+
+# --------------------------------------------------------------------------- whole plans
+def test_full_sphere_converges_and_covers_the_surface(full_sphere, full_plan):
+    plan = full_plan
+    assert plan.status == "converged", plan.message
+    assert len(plan.path_indices) == 0 and plan.leaf is None
+    var = np.array([c.variance for c in plan.charts])
+    assert np.all(var <= plan.params.variance_target)
+    assert 50 < plan.n_charts < plan.params.max_charts
+    assert sanity_check(full_sphere, plan) == []
+    # Converged means the atlas covers the sphere: every surface direction lies within some
+    # chart's radius (plus the sag of the sphere below the tangent disc).
+    centres = np.array([c.centre for c in plan.charts])
+    radii = np.array([c.radius for c in plan.charts])
+    probe = fibonacci_sphere(2000)
+    dist = np.linalg.norm(probe[:, None, :] - centres[None], axis=2)
+    assert np.all(np.min(dist - radii[None], axis=1) < 0.05)
+    assert 0 < plan.time_variance_s < plan.time_s
+
+
+def test_half_sphere_solution_on_the_unobserved_side(half_sphere):
+    for preset in ("default", "paper"):
+        params = AtlasParams.preset(preset)
+        for seed in range(3):
+            plan = plan_next_touch(half_sphere, np.random.default_rng(seed), params)
+            assert plan.status == "solution", plan.message
+            assert plan.leaf.variance > params.variance_target
+            assert plan.path_variances[-1] == plan.leaf.variance
+            assert plan.path_points[-1, 2] - CENTRE_M[2] < 0.0  # below the observed cap
+            assert plan.path_indices[0] == 0 and plan.charts[0].parent == -1
+            assert np.all(plan.path_variances[:-1] <= params.variance_target)
+            assert sanity_check(half_sphere, plan) == []
+
+
+def test_partial_view_statistics_over_20_seeds():
+    """Acceptance: solution in >= 95 % of partial views, leaves above the target and farther
+    from the data than the typical point of the predicted surface."""
+    params = AtlasParams()
+    solutions, leaf_d, median_d = 0, [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        pts = ellipsoid_view(rng)
+        model = ShapeModel().fit(pts)
+        plan = plan_next_touch(model, rng, params)
+        assert sanity_check(model, plan) == []
+        if plan.status != "solution":
+            continue
+        solutions += 1
+        assert plan.leaf.variance > params.variance_target
+        tree = cKDTree(pts)
+        surface = extract_surface(model, SurfaceParams(resolution=32)).vertices
+        leaf_d.append(tree.query(plan.path_points[-1])[0])
+        median_d.append(np.median(tree.query(surface)[0]))
+    assert solutions >= 19
+    assert np.mean(leaf_d) > np.mean(median_d)
+    assert np.mean(np.array(leaf_d) > np.array(median_d)) >= 0.9
+
+
+def test_determinism(half_sphere, full_sphere, full_plan):
+    a = plan_next_touch(half_sphere, np.random.default_rng(5))
+    b = plan_next_touch(half_sphere, np.random.default_rng(5))
+    assert a.status == b.status and a.n_charts == b.n_charts
+    np.testing.assert_array_equal(a.path_indices, b.path_indices)
+    np.testing.assert_array_equal(a.path_points, b.path_points)
+    np.testing.assert_array_equal([c.centre for c in a.charts], [c.centre for c in b.charts])
+    again = plan_next_touch(full_sphere, np.random.default_rng(0))
+    np.testing.assert_array_equal([c.centre for c in again.charts],
+                                  [c.centre for c in full_plan.charts])
+    others = [plan_next_touch(half_sphere, np.random.default_rng(s)) for s in (6, 7)]
+    assert any(o.n_charts != a.n_charts or not np.array_equal(o.path_points[0], a.path_points[0])
+               for o in others)
+
+
+def test_budget_status_is_not_converged(full_sphere):
+    params = AtlasParams(max_charts=5, variance_target=1e9)
+    plan = plan_next_touch(full_sphere, np.random.default_rng(0), params)
+    assert plan.status == "budget" and plan.n_charts == 5
+    assert "max_charts" in plan.message
+    best = int(np.argmax([c.variance for c in plan.charts]))
+    assert plan.path_indices[-1] == best  # best-effort path to the highest variance
+    assert sanity_check(full_sphere, plan) == []
+    tight = AtlasParams(max_charts=40, max_iterations=40, variance_target=1e9)
+    plan = plan_next_touch(full_sphere, np.random.default_rng(0), tight)
+    assert plan.status == "budget" and plan.n_charts <= 40
+
+
+def test_root_above_target_is_an_immediate_solution(half_sphere):
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0),
+                           AtlasParams(variance_target=0.0))
+    assert plan.status == "solution" and plan.n_charts == 1
+    np.testing.assert_array_equal(plan.path_indices, [0])
+    assert sanity_check(half_sphere, plan) == []
+
+
+def test_start_point_is_projected_onto_the_surface(half_sphere):
+    direction = np.array([0.0, 0.6, 0.8])
+    start = CENTRE_M + 1.3 * RADIUS_M * direction  # outside the sphere, metres
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0), start=start)
+    root = plan.path_points[0]
+    assert np.linalg.norm(root - CENTRE_M) == pytest.approx(RADIUS_M, rel=0.01)
+    line = half_sphere.normal(start)[0][0]  # projected along the gradient line at the start
+    assert np.linalg.norm(np.cross(root - start, line)) < 1e-9
+    assert np.linalg.norm(root - start) < 0.5 * RADIUS_M
+    assert abs(half_sphere.value(root)[0]) < 1e-3
+    assert sanity_check(half_sphere, plan) == []
+    with pytest.raises(ValueError, match="single point"):
+        plan_next_touch(half_sphere, np.random.default_rng(0), start=np.ones((2, 3)))
+
+
+def test_failed_when_no_root_chart_can_be_made(half_sphere):
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0),
+                           AtlasParams(min_gradient_norm=1e3))
+    assert plan.status == "failed" and plan.n_charts == 0 and plan.leaf is None
+    assert "degenerate" in plan.message
+    assert plan.to_dict()["path"]["points"] == []
+
+
+def test_bias_one_with_a_single_expandable_chart_terminates(half_sphere):
+    # With bias 1 the "older chart" branch is taken whenever possible; with one expandable
+    # chart it must fall back on that chart instead of retrying forever.
+    params = AtlasParams(expansion_bias=1.0, max_charts=40, variance_target=1e9)
+    plan = plan_next_touch(half_sphere, np.random.default_rng(3), params)
+    assert plan.status in ("budget", "converged") and plan.n_charts > 2
+    assert sanity_check(half_sphere, plan) == []
+    # Bias 1 always grows from an older chart, so chart 1 and chart 2 share the root.
+    assert plan.charts[2].parent == 0
+
+
+def test_plan_to_dict_is_json_in_metres(half_sphere):
+    plan = plan_next_touch(half_sphere, np.random.default_rng(1))
+    d = json.loads(json.dumps(plan.to_dict()))
+    assert set(d) == {"status", "message", "path", "n_charts", "time_s", "charts"}
+    assert set(d["path"]) == {"points", "normals", "variances", "radii"}
+    np.testing.assert_allclose(d["path"]["points"], plan.path_points)
+    assert len(d["charts"]) == plan.n_charts == d["n_charts"]
+    leaf = d["charts"][int(plan.path_indices[-1])]
+    np.testing.assert_allclose(leaf["centre"], plan.path_points[-1])
+    assert leaf["radius"] == pytest.approx(plan.leaf.radius * half_sphere.frame_.scale)
+    assert d["path"]["radii"][-1] == pytest.approx(leaf["radius"])
+    assert set(leaf) == {"centre", "normal", "radius", "variance", "parent"}
+
+
+def test_sanity_check_catches_corrupted_plans(half_sphere):
+    plan = plan_next_touch(half_sphere, np.random.default_rng(2))
+    assert plan.n_charts >= 3 and sanity_check(half_sphere, plan) == []
+    charts = list(plan.charts)
+    c = charts[1]
+    charts[1] = dataclasses.replace(c, centre=c.centre + 0.05 * c.normal)
+    problems = sanity_check(half_sphere, dataclasses.replace(plan, charts=tuple(charts)))
+    assert any("off the surface" in p for p in problems)
+    charts = list(plan.charts)
+    charts[2] = dataclasses.replace(charts[2], normal=charts[2].t1)
+    problems = sanity_check(half_sphere, dataclasses.replace(plan, charts=tuple(charts)))
+    assert any("normal differs" in p for p in problems)
+    assert any("tangent basis" in p for p in problems)
+    charts = list(plan.charts)
+    charts[1] = dataclasses.replace(charts[1], radius=charts[1].radius * 2)
+    problems = sanity_check(half_sphere, dataclasses.replace(plan, charts=tuple(charts)))
+    assert any("radius rule" in p for p in problems)
+    moved = plan.path_points.copy()
+    moved[-1] += 0.01
+    problems = sanity_check(half_sphere, dataclasses.replace(plan, path_points=moved))
+    assert any("path_points" in p for p in problems)
+    wrong = dataclasses.replace(plan, status="converged")
+    assert any("converged" in p for p in sanity_check(half_sphere, wrong))
+    far = np.array(plan.parents)
+    far_charts = list(plan.charts)
+    last = len(far_charts) - 1
+    far_charts[last] = dataclasses.replace(far_charts[last], parent=0)
+    far[last] = 0
+    problems = sanity_check(half_sphere, dataclasses.replace(plan, charts=tuple(far_charts),
+                                                             parents=far))
+    assert problems  # the leaf is no longer a child of its path predecessor (nor near the root)
+
+
+def test_solve_validates_inputs(half_sphere):
+    with pytest.raises(TypeError, match="Generator"):
+        plan_next_touch(half_sphere, 0)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        AtlasRRT().setup(ShapeModel())
+    with pytest.raises(ValueError, match="status"):
+        dataclasses.replace(plan_next_touch(half_sphere, np.random.default_rng(0)),
+                            status="maybe")
+    assert isinstance(AtlasRRT().setup(half_sphere).solve(half_sphere,
+                                                          np.random.default_rng(0)), Plan)

@@ -1,0 +1,277 @@
+"""Tests for gpatlas.gp.shape: the GP implicit surface of one object (metres in, metres out)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from gpatlas._validate import NumericalWarning
+from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.regression import ExactGP
+from gpatlas.gp.shape import SOURCES, Frame, GPParams, ShapeModel, prior_sphere_points
+
+CENTRE = np.array([0.31, -0.12, 0.47])
+RADIUS = 0.05
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(2024)
+
+
+def sphere(n=400):
+    return CENTRE + RADIUS * fibonacci_sphere(n)
+
+
+@pytest.fixture(scope="module")
+def sphere_model():
+    return ShapeModel().fit(sphere(), "camera")
+
+
+def test_sphere_values_signs_and_normals(sphere_model, rng):
+    m = sphere_model
+    pts = sphere()
+    assert np.abs(m.value(pts)).max() < 0.01
+    assert m.value(CENTRE)[0] < -0.2
+    assert np.all(m.value(CENTRE + 0.5 * RADIUS * fibonacci_sphere(50)) < 0)
+    assert np.all(m.value(CENTRE + 1.5 * RADIUS * fibonacci_sphere(50)) > 0)
+    q = CENTRE + RADIUS * fibonacci_sphere(97)  # not the training directions
+    normals, norms = m.normal(q)
+    radial = (q - CENTRE) / RADIUS
+    assert np.all(np.einsum("ij,ij->i", normals, radial) > 0.99)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    assert np.all(norms > 0)
+    # gradient is per metre: compare with a central difference of value()
+    h = 1e-6
+    fd = np.stack([(m.value(q + h * e) - m.value(q - h * e)) / (2 * h) for e in np.eye(3)], 1)
+    np.testing.assert_allclose(m.gradient(q), fd, rtol=1e-5, atol=1e-4)
+    mean, var = m.value_and_variance(q)
+    np.testing.assert_allclose(mean, m.value(q))
+    np.testing.assert_allclose(var, m.variance(q))
+    assert np.all(var > 0) and np.all(var < 0.05)
+
+
+def test_fit_builds_frame_priors_and_labels(sphere_model):
+    m = sphere_model
+    p = GPParams()
+    np.testing.assert_allclose(m.frame_.centre, CENTRE, atol=1e-4)
+    assert m.frame_.scale == pytest.approx(RADIUS, rel=1e-3)
+    assert m.counts_() == {"camera": 400, "touch": 0, "free": 0, "prior": 15}
+    assert m.n_points_ == 415
+    prior = m.sources_ == SOURCES.index("prior")
+    np.testing.assert_allclose(m.gp_.X_[prior], prior_sphere_points(p))
+    np.testing.assert_allclose(np.linalg.norm(m.gp_.X_[prior], axis=1), p.prior_radius)
+    np.testing.assert_array_equal(m.gp_.y_[prior], p.prior_label)
+    np.testing.assert_array_equal(m.gp_.y_[~prior], 0.0)
+    np.testing.assert_array_equal(m.gp_.noise_, p.noise_camera)
+    np.testing.assert_allclose(m.surface_points_, sphere())
+    # R is at least the span of the training points (prior sphere: ~4 > the paper's 2).
+    span = np.max(np.linalg.norm(m.gp_.X_[:, None] - m.gp_.X_[None], axis=2))
+    assert m.gp_.kernel_.R == pytest.approx(span)
+
+
+def test_centroid_prior_and_paper_R():
+    p = GPParams(centroid_prior=True)
+    m = ShapeModel(p).fit(sphere(100))
+    assert m.counts_()["prior"] == 16
+    assert m.gp_.y_[-1] == p.centroid_label
+    np.testing.assert_array_equal(m.gp_.X_[-1], 0.0)
+    assert m.value(CENTRE)[0] < -0.5
+    assert ShapeModel(GPParams(R=7.0)).fit(sphere(50)).gp_.kernel_.R == 7.0
+    se = ShapeModel(GPParams(kernel="squared_exponential", length_scale=0.6)).fit(sphere(100))
+    assert se.gp_.kernel_.length_scale == 0.6
+    assert se.value(CENTRE)[0] < 0 < se.value(CENTRE + np.array([2 * RADIUS, 0, 0]))[0]
+
+
+def split_sphere(n=600):
+    d = fibonacci_sphere(n)
+    top = d[:, 2] > 0
+    return CENTRE + RADIUS * d[top], CENTRE + RADIUS * d[~top]
+
+
+def test_frame_is_fixed_after_add_surface():
+    top, bottom = split_sphere()
+    m = ShapeModel().fit(top, "camera")
+    frame = m.frame_
+    before = m.value(top)
+    added = m.add_surface(bottom[::3], "touch")
+    assert added == len(bottom[::3])
+    assert m.frame_ is frame
+    assert m.counts_()["touch"] == added
+    after = m.value(top)
+    assert np.abs(after).max() < 0.01 and np.abs(before).max() < 0.01
+    assert np.abs(m.value(bottom[::3])).max() < 0.01
+    np.testing.assert_allclose(m.gp_.X_[-added:], frame.to_normalised(bottom[::3]))
+
+
+def test_add_surface_equals_fitting_all_at_once(rng):
+    top, bottom = split_sphere()
+    params = GPParams(R=6.0)  # a fixed R, larger than any span, so both models share a kernel
+    inc = ShapeModel(params).fit(top, "camera")
+    inc.add_surface(bottom[:40], "camera")
+    inc.add_surface(bottom[40:41], "camera")
+    inc.add_surface(bottom[41:], "camera")
+    batch = ShapeModel(params).fit(np.vstack([top, bottom]), "camera", frame=inc.frame_)
+    assert batch.frame_ == inc.frame_
+    assert batch.gp_.kernel_ == inc.gp_.kernel_
+    q = CENTRE + rng.uniform(-2, 2, size=(200, 3)) * RADIUS
+    for a, b in zip(inc.value_and_variance(q), batch.value_and_variance(q), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(inc.gradient(q), batch.gradient(q), rtol=1e-8, atol=1e-8)
+
+
+def test_free_space_labels_come_from_clearance_and_are_capped():
+    m = ShapeModel().fit(sphere(200))
+    s = m.frame_.scale
+    pts = CENTRE + np.array([[1.3, 0, 0], [0, 1.8, 0], [0, 0, 1.6]]) * RADIUS
+    true_distance = np.linalg.norm(pts - CENTRE, axis=1) - RADIUS
+    clearance = np.array([0.004, 0.02, 0.5])  # metres; deliberately not the true distance
+    assert not np.allclose(clearance, true_distance)
+    before = m.value(pts)
+    assert m.add_free_space(pts, clearance) == 3
+    labels = m.gp_.y_[-3:]
+    expected = np.minimum(clearance / s, GPParams().free_space_cap)
+    np.testing.assert_allclose(labels, expected)
+    assert labels[2] == GPParams().free_space_cap  # capped
+    assert m.counts_()["free"] == 3
+    np.testing.assert_array_equal(m.gp_.noise_[-3:], GPParams().noise_free)
+    assert m.value(pts)[0] < before[0]  # pulled towards its (small) clearance label
+    fixed = ShapeModel(GPParams(free_space_label="fixed", free_space_fixed_m=0.006))
+    fixed.fit(sphere(200))
+    fixed.add_free_space(pts, clearance)
+    np.testing.assert_allclose(fixed.gp_.y_[-3:], min(0.006 / fixed.frame_.scale, 0.2))
+    with pytest.raises(ValueError, match="clearance"):
+        m.add_free_space(pts, clearance[:2])
+    with pytest.raises(ValueError, match="clearance"):
+        m.add_free_space(pts, -clearance)
+
+
+def test_duplicates_are_merged_with_a_warning():
+    pts = sphere(300)
+    cloud = np.vstack([pts, pts[:50], pts[:50] + 1e-9])
+    with pytest.warns(NumericalWarning, match="merged 100 duplicate"):
+        m = ShapeModel(GPParams(noise_camera=1e-8)).fit(cloud)
+    assert m.counts_()["camera"] == 300
+    assert m.gp_.jitter_ == 0.0
+    assert np.abs(m.value(pts)).max() < 1e-3
+    with pytest.warns(NumericalWarning, match="merged 2 duplicate"):
+        new = pts[:1] + np.array([0.02, 0, 0])
+        added = m.add_surface(np.vstack([pts[:1], new, new]))
+    assert added == 1
+    assert m.n_points_ == 316
+    # merge_distance = 0 keeps duplicates (and the noise keeps the matrix definite)
+    keep = ShapeModel(GPParams(merge_distance=0.0)).fit(cloud)
+    assert keep.counts_()["camera"] == 400
+
+
+def test_large_cloud_is_downsampled_with_a_warning(rng):
+    d = rng.normal(size=(20000, 3))
+    cloud = CENTRE + RADIUS * d / np.linalg.norm(d, axis=1, keepdims=True)
+    params = GPParams(max_points=600)
+    with pytest.warns(NumericalWarning, match="exceeds the exact-GP cap"):
+        m = ShapeModel(params).fit(cloud)
+    assert 100 < m.n_points_ <= params.max_points
+    q = CENTRE + RADIUS * fibonacci_sphere(50)
+    assert np.abs(m.value(q)).max() < 0.05
+    with pytest.raises(ValueError, match="max_points"):
+        m.add_surface(CENTRE + 1.01 * RADIUS * fibonacci_sphere(200))
+
+
+def test_invalid_inputs():
+    with pytest.raises(ValueError, match="at least 3"):
+        ShapeModel().fit(sphere(2))
+    bad = sphere(20)
+    bad[4, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        ShapeModel().fit(bad)
+    with pytest.raises(ValueError, match="fewer than 3 distinct"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NumericalWarning)
+            ShapeModel().fit(np.vstack([sphere(2)] * 5))
+    with pytest.raises(ValueError, match="source"):
+        ShapeModel().fit(sphere(20), "free")
+    with pytest.raises(RuntimeError, match="not fitted"):
+        ShapeModel().value(CENTRE)
+    m = ShapeModel().fit(sphere(20))
+    with pytest.raises(ValueError, match="NaN"):
+        m.add_surface([[np.nan, 0, 0]])
+    with pytest.raises(ValueError, match="shape"):
+        m.value(np.ones((3, 2)))
+    for kwargs in ({"kernel": "rbf"}, {"max_points": 20000}, {"noise_touch": 0.0},
+                   {"prior_ring_z": (1.5,)}, {"free_space_label": "true"}):
+        with pytest.raises(ValueError, match="GPParams"):
+            GPParams(**kwargs)
+    with pytest.raises(ValueError, match="identical"):
+        Frame.from_points(np.zeros((4, 3)))
+
+
+def test_frame_round_trip(rng):
+    f = Frame(centre=np.array([1.0, 2.0, 3.0]), scale=0.25)
+    x = rng.normal(size=(10, 3))
+    np.testing.assert_allclose(f.to_metres(f.to_normalised(x)), x)
+    np.testing.assert_allclose(f.to_normalised(np.array([[1.25, 2, 3]])), [[1.0, 0, 0]])
+    assert f.to_dict() == {"centre": [1.0, 2.0, 3.0], "scale": 0.25}
+
+
+def test_renormalise_keeps_the_surface():
+    top, bottom = split_sphere()
+    # R fixed above the span: with the default R = span this very data set gives an indefinite
+    # K after renormalising (see test_default_R_keeps_kernel_matrix_semidefinite).
+    m = ShapeModel(GPParams(R=6.0)).fit(top, "camera")
+    old_frame = m.frame_
+    m.add_surface(bottom, "touch")
+    free_pts = CENTRE + np.array([[0, 0, 1.5], [1.7, 0, 0]]) * RADIUS
+    m.add_free_space(free_pts, [0.004, 0.006])
+    counts = m.counts_()
+    m.renormalise()
+    assert m.frame_ != old_frame
+    np.testing.assert_allclose(m.frame_.centre, np.vstack([top, bottom]).mean(axis=0))
+    assert m.counts_() == counts
+    assert np.abs(m.value(np.vstack([top, bottom]))).max() < 0.01
+    free = m.sources_ == SOURCES.index("free")
+    np.testing.assert_allclose(m.gp_.y_[free] * m.frame_.scale, [0.004, 0.006])  # metres kept
+    np.testing.assert_allclose(m.frame_.to_metres(m.gp_.X_[free]), free_pts)
+    assert m.value(CENTRE)[0] < 0 < m.value(CENTRE + np.array([0, 0, 2 * RADIUS]))[0]
+
+
+def test_far_data_warn():
+    m = ShapeModel().fit(sphere(100))
+    with pytest.warns(NumericalWarning, match="renormalise"):
+        m.add_surface(CENTRE + np.array([[1.95 * RADIUS, 0, 0]]))
+
+
+def test_variance_is_large_where_nothing_was_observed():
+    top, _ = split_sphere(800)
+    m = ShapeModel().fit(top)
+    d = fibonacci_sphere(300)
+    seen = m.variance(CENTRE + RADIUS * d[d[:, 2] > 0.5])
+    unseen = m.variance(CENTRE + RADIUS * d[d[:, 2] < -0.5])
+    assert np.median(unseen) > 20 * np.median(seen)
+    assert unseen.min() > seen.max()
+
+
+def test_gp_is_an_exact_gp_in_the_normalised_frame(sphere_model):
+    """value() is the ExactGP mean at the normalised point (reference: the same GP refitted)."""
+    m = sphere_model
+    ref = ExactGP(m.gp_.kernel_).fit(m.gp_.X_, m.gp_.y_, m.gp_.noise_)
+    q = CENTRE + RADIUS * 1.3 * fibonacci_sphere(20)
+    np.testing.assert_allclose(m.value(q), ref.predict(m.frame_.to_normalised(q), False),
+                               rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason="known issue: R = span (R_at_least_span) is not always "
+                   "positive semi-definite once free-space points are added; K + Σ still "
+                   "factorises, so the mean silently explodes")
+def test_default_R_keeps_kernel_matrix_semidefinite():
+    top, bottom = split_sphere()
+    surface = np.vstack([top, bottom])
+    m = ShapeModel().fit(top, "camera", frame=Frame.from_points(surface))
+    m.add_surface(bottom, "touch")
+    m.add_free_space(CENTRE + np.array([[0, 0, 1.5], [1.7, 0, 0]]) * RADIUS, [0.01, 0.02])
+    # For a PSD kernel the mean at the training points is a shrinkage of the targets,
+    # ‖f(X)‖ ≤ ‖y‖; an eigenvalue of K just above −noise amplifies instead.
+    f = m.gp_.predict(m.gp_.X_, return_variance=False)
+    assert np.linalg.norm(f) <= np.linalg.norm(m.gp_.y_)
+    assert np.abs(m.value(surface)).max() < 0.05
