@@ -64,6 +64,29 @@ def training_set(rng: np.random.Generator, n: int):
     return gp.X_.copy(), gp.y_.copy(), gp.noise_.copy(), gp.kernel_
 
 
+def legacy_predict(gp: ExactGP, Xq: np.ndarray):
+    """The first version of ``ExactGP.predict`` (before the in-place rewrite), thin-plate only:
+    four (n, c) temporaries per chunk and a C-to-Fortran copy before the solve."""
+    n, m = gp.n_, Xq.shape[0]
+    X, kernel = gp.X_, gp.kernel_
+    mean, var = np.empty(m), np.empty(m)
+    step = max(64, int(gp.chunk_bytes // (8 * n * 4)))
+    for start in range(0, m, step):
+        s = slice(start, min(m, start + step))
+        Y = Xq[s]
+        sq = (np.einsum("ij,ij->i", X, X)[:, None] + np.einsum("ij,ij->i", Y, Y)[None, :]
+              - 2.0 * (X @ Y.T))
+        np.maximum(sq, 0.0, out=sq)
+        r = np.sqrt(sq, out=sq)
+        Ks = (2.0 * r - 3.0 * kernel.R) * r * r + kernel.R**3
+        mean[s] = gp.alpha_ @ Ks
+        V = np.asfortranarray(Ks)
+        trsm_left_lower(gp._L, n, V)
+        var[s] = kernel.prior_variance - np.einsum("ij,ij->j", V, V)
+    np.maximum(var, 0.0, out=var)
+    return mean, var
+
+
 def queries(rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(-1.2, 1.2, size=(N_QUERIES, 3))
 
@@ -79,7 +102,7 @@ def dgemm_gflops(rng: np.random.Generator) -> float:
 def trsm_gflops(gp: ExactGP, Xq: np.ndarray) -> float:
     """The triangular solve alone, on the chunk shape ``predict`` uses (n² m flops)."""
     n = gp.n_
-    c = min(next(iter(gp._chunks(len(Xq)))).stop, len(Xq))
+    c = min(next(iter(gp._chunks(len(Xq), arrays=2))).stop, len(Xq))  # as predict does
     rhs = np.asfortranarray(gp.kernel_(gp.X_, Xq[:c]))
     work = np.empty_like(rhs, order="F")
 
@@ -105,14 +128,16 @@ def main() -> None:
         f"All times: best of {REPEATS} warm repeats (one untimed warm-up call first), "
         "one run of this script.",
         f"Setup: N noisy-sphere points normalised as ShapeModel does + 15 prior points, "
-        f"thin-plate R = span, noise 0.05; predict = mean + variance at {N_QUERIES:,} queries.",
+        "thin-plate R from the GPParams defaults (column R), noise 0.05; "
+        f"predict = mean + variance at {N_QUERIES:,} queries.",
         "",
         f"Machine dgemm (numpy matmul {DGEMM_N}×{DGEMM_N}, same run): **{gemm:.1f} GFLOP/s**",
         "",
-        "| N (+15 priors) | fit (s) | predict mean+var (s) | variance GFLOP/s (n²m / "
-        "predict time) | % of dgemm | trsm alone GFLOP/s |",
-        "|---:|---:|---:|---:|---:|---:|",
+        "| N (+15 priors) | R | fit (s) | predict mean+var (s) | variance GFLOP/s (n²m / "
+        "predict time) | % of dgemm | trsm alone GFLOP/s | previous predict (s) | speed-up |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    print("\n".join(lines), flush=True)
     for size in SIZES:
         X, y, noise, kernel = training_set(rng, size)
         n = len(X)
@@ -122,10 +147,17 @@ def main() -> None:
         if gp.jitter_:
             print(f"warning: N={n} needed jitter {gp.jitter_:.3g}", file=sys.stderr)
         t_pred = best_of(lambda _, gp=gp: gp.predict(Xq))
+        t_old = best_of(lambda _, gp=gp: legacy_predict(gp, Xq))
+        check = max(float(np.abs(a - b).max()) for a, b in
+                    zip(gp.predict(Xq[:1000]), legacy_predict(gp, Xq[:1000]), strict=True))
+        if check > 1e-10:
+            print(f"warning: N={n} new and previous predict differ by {check:.2e}",
+                  file=sys.stderr)
         flops = n * n * N_QUERIES
         gf = flops / t_pred / 1e9
-        lines.append(f"| {size} (+15) | {t_fit:.3f} | {t_pred:.3f} | {gf:.1f} | "
-                     f"{100 * gf / gemm:.0f}% | {trsm_gflops(gp, Xq):.1f} |")
+        lines.append(f"| {size} (+15) | {kernel.R:.2f} | {t_fit:.3f} | {t_pred:.3f} | "
+                     f"{gf:.1f} | {100 * gf / gemm:.0f}% | {trsm_gflops(gp, Xq):.1f} | "
+                     f"{t_old:.3f} | {t_old / t_pred:.2f}× |")
         print(lines[-1], flush=True)
 
     # ---- incremental update vs refit vs scikit-learn at N = 2000
@@ -153,6 +185,7 @@ def main() -> None:
     m_ref, v_ref = ref.predict(Xq[:2000])
     err = max(np.abs(m_inc - m_ref).max() / np.abs(m_ref).max(),
               np.abs(v_inc - v_ref).max() / np.abs(v_ref).max())
+    first_update_line = len(lines)
     lines += [
         "",
         f"## Incremental update: {N_APPEND} points appended to N = {n0} "
@@ -172,8 +205,10 @@ def main() -> None:
         f"(same kernel) = {t_sk / t_se:.1f}×. Update vs refit predictions agree to "
         f"{err:.1e} (max relative).",
     ]
+    lines += ["", "Load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+              + " (other processes on this 2-core machine inflate the times)."]
     text = "\n".join(lines) + "\n"
-    print("\n".join(lines[-12:]))
+    print("\n".join(lines[first_update_line:]))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(text)
 

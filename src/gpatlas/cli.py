@@ -106,14 +106,17 @@ def _load_target(object_name: str | None, mesh_file: Path | None, units: str):
 @app.command()
 @handles_bad_input
 def explore(
-    out: Annotated[Path, typer.Option(help="Run folder to write.")],
+    ctx: typer.Context,
+    out: Annotated[Path | None, typer.Option(
+        help="Run folder to write (required unless --resume).")] = None,
     object_name: Annotated[str | None, typer.Option("--object", help="Built-in object name "
                                                     "(see `gpatlas objects`).")] = None,
     mesh: Annotated[Path | None, typer.Option(help="Object mesh file (STL, PLY, OBJ).")] = None,
     units: Annotated[str, typer.Option(help="Units of --mesh and --initial-cloud: m or mm.")
                      ] = "m",
     initial_cloud: Annotated[Path | None, typer.Option(
-        help="Initial partial cloud (else a simulated depth camera view).")] = None,
+        help="Initial partial cloud (else a simulated depth camera view). NaN/inf points, "
+             "duplicates and far outliers are dropped with a warning.")] = None,
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
@@ -123,47 +126,118 @@ def explore(
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
                     ] = 0,
+    history_resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid of the per-touch metrics and report frames; 0 skips them "
+             "(much faster). Default: the preset's (40).")] = None,
+    resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid of the final surface. Default: the preset's (64).")] = None,
+    resume: Annotated[Path | None, typer.Option(
+        help="Continue the run in this folder from its session log (after a crash or a "
+             "kill: the result equals an uninterrupted run's). The other options are taken "
+             "from the log; any option given must equal the logged one.")] = None,
+    report: Annotated[bool, typer.Option(
+        help="Write DIR/report.html (--no-report skips it, e.g. for batch runs).")] = True,
 ) -> None:
-    """Explore one object in simulation and write result.json, surface.ply and a report."""
+    """Explore one object in simulation and write result.json, surface.ply, the session log
+    (session.sqlite) and a report."""
+    import hashlib
     from dataclasses import replace
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from gpatlas.eval.run import RunSpec, run_simulated
+    from gpatlas.eval.run import RunSpec, logged_run, run_simulated
+    from gpatlas.eval.surface import SurfaceParams
+    from gpatlas.perception.clean import clean_cloud
     from gpatlas.perception.io import read_cloud
     from gpatlas.presets import get_preset
 
-    p = get_preset(preset)
-    if units not in ("m", "mm"):
-        raise ValueError(f"--units must be m or mm, got {units!r}")
+    flags = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
+             "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
+             "max_variance": "--max-variance", "max_touches": "--max-touches",
+             "probe": "--probe", "seed": "--seed", "history_resolution": "--history-resolution",
+             "resolution": "--resolution"}
+    given_values = {"object_name": object_name, "mesh": mesh, "units": units,
+                    "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
+                    "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
+                    "seed": seed, "history_resolution": history_resolution,
+                    "resolution": resolution}
+    options = {k: str(v.resolve()) if isinstance(v, Path) else v
+               for k, v in given_values.items()}
+    if resume is not None:
+        if out is not None and out.resolve() != resume.resolve():
+            raise ValueError(f"--out {out} and --resume {resume} differ: a run is resumed in "
+                             "its own folder")
+        out = resume
+        logged = logged_run(resume).get("cli")
+        if not isinstance(logged, dict):
+            raise ValueError(f"{resume}: the session log was not written by `gpatlas explore` "
+                             "(resume it with Explorer.resume)")
+        sources = {k: ctx.get_parameter_source(k) for k in flags}
+        given = [k for k, source in sources.items()  # typer vendors click: compare names
+                 if source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP")]
+        diffs = [f"{flags[k]} {options[k]!r} (log: {logged.get(k)!r})" for k in given
+                 if options[k] != logged.get(k)]
+        if diffs:
+            raise ValueError(f"{resume}: refusing to resume with different options: "
+                             + ", ".join(diffs))
+        options = {k: logged.get(k) for k in flags}
+    elif out is None:
+        raise ValueError("give --out DIR (or --resume DIR to continue an interrupted run)")
+
+    p = get_preset(options["preset"])
+    if options["units"] not in ("m", "mm"):
+        raise ValueError(f"--units must be m or mm, got {options['units']!r}")
     stop = p.stop
-    if max_variance is not None:
-        if not max_variance > 0:
-            raise ValueError(f"--max-variance must be > 0, got {max_variance!r}")
-        stop = replace(stop, variance_target=max_variance)
-    if max_touches is not None:
-        if max_touches < 0:
-            raise ValueError(f"--max-touches must be >= 0, got {max_touches!r}")
-        stop = replace(stop, max_touches=max_touches)
+    if options["max_variance"] is not None:
+        if not options["max_variance"] > 0:
+            raise ValueError(f"--max-variance must be > 0, got {options['max_variance']!r}")
+        stop = replace(stop, variance_target=options["max_variance"])
+    if options["max_touches"] is not None:
+        if options["max_touches"] < 0:
+            raise ValueError(f"--max-touches must be >= 0, got {options['max_touches']!r}")
+        stop = replace(stop, max_touches=options["max_touches"])
     p = p.with_(stop=stop)
-    name, target = _load_target(object_name, mesh, units)
-    spec = RunSpec(name, strategy, p, seed, probe)
-    cloud = None
-    if initial_cloud is not None:
-        cloud = read_cloud(initial_cloud) * (1e-3 if units == "mm" else 1.0)
+    if options["history_resolution"] is not None:
+        if options["history_resolution"] < 0:
+            raise ValueError(f"--history-resolution must be >= 0, "
+                             f"got {options['history_resolution']!r}")
+        if options["history_resolution"]:
+            SurfaceParams(resolution=options["history_resolution"])  # validates
+        p = p.with_(history_resolution=options["history_resolution"])
+    if options["resolution"] is not None:
+        p = p.with_(surface=replace(p.surface, resolution=options["resolution"]))
+    mesh_path = None if options["mesh"] is None else Path(options["mesh"])
+    name, target = _load_target(options["object_name"], mesh_path, options["units"])
+    spec = RunSpec(name, options["strategy"], p, options["seed"], options["probe"])
+    digest = hashlib.sha256(mesh_path.read_bytes()).hexdigest() if mesh_path else None
+    cloud, run_info = None, {"cli": options, "mesh_sha256": digest}
+    if resume is not None:
+        if digest != logged_run(resume).get("mesh_sha256"):
+            raise ValueError(f"{resume}: the mesh file {mesh_path} changed since the run began")
+    elif options["initial_cloud"] is not None:
+        cloud_path = Path(options["initial_cloud"])
+        cloud = read_cloud(cloud_path, drop_invalid=True) * (
+            1e-3 if options["units"] == "mm" else 1.0)
+        cloud, cleaning = clean_cloud(cloud, name=str(cloud_path))
+        if cleaning.n_out < cleaning.n_in:
+            warnings.warn(f"{cloud_path}: kept {cleaning.n_out} of {cleaning.n_in} points ("
+                          + "; ".join(cleaning.messages) + ")", UserWarning, stacklevel=1)
+        run_info["initial_cloud_cleaning"] = cleaning.to_dict()
     columns = [TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.completed}/{task.total} touches  max var {task.fields[var]}"),
                TimeElapsedColumn()]
     with Progress(*columns, transient=True) as bar:
-        task = bar.add_task(f"{name} {strategy}", total=stop.max_touches, var="-")
+        task = bar.add_task(f"{name} {options['strategy']}", total=stop.max_touches, var="-")
 
         def progress(record, entry):
             var = entry.get("max_variance")
             bar.update(task, completed=record.index + 1,
                        var=f"{var:.3f}" if isinstance(var, float) else "-")
 
-        result = run_simulated(spec, target, out, initial_cloud=cloud, progress=progress)
-    _write_report(out)
+        result = run_simulated(spec, target, out, initial_cloud=cloud, progress=progress,
+                               resume=resume is not None, run_info=run_info)
+    if report:
+        _write_report(out)
     summary = {k: result[k] for k in ("object", "strategy", "touches", "converged",
                                       "stop_reason", "max_variance", "paper_rmse_m")}
     typer.echo(json.dumps(summary))
@@ -219,3 +293,252 @@ def plan(
                                   result.path_variances, strict=True):
         typer.echo(f"  point {np.round(point, 4).tolist()}  normal "
                    f"{np.round(normal, 3).tolist()}  variance {var:.3f}")
+
+
+def _split_list(text: str, option: str) -> list[str]:
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise ValueError(f"{option} must be a comma-separated list, got {text!r}")
+    return items
+
+
+def _parse_seeds(text: str) -> list[int]:
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or not all(t.isdigit() for t in items):
+        raise ValueError(f"--seeds must be comma-separated integers >= 0, got {text!r}")
+    seeds = [int(t) for t in items]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must be distinct, got {text!r}")
+    return seeds
+
+
+def _benchmark_command(options: dict) -> str:
+    """The complete command line (every option explicit) that reproduces a campaign."""
+    import shlex
+
+    words = ["gpatlas", "benchmark"]
+    for name, value in options.items():
+        if value is not None:
+            words += [f"--{name}", str(value)]
+    return shlex.join(words)
+
+
+def _write_campaign_report(folder: Path) -> None:
+    try:
+        import gpatlas.report as report
+
+        write = report.write_campaign_report
+    except (ImportError, AttributeError):  # the report module is optional until it lands
+        return
+    try:
+        write(folder)
+    except Exception as err:  # the campaign's results are written; the report is extra
+        warnings.warn(f"campaign report not written ({type(err).__name__}: {err})",
+                      UserWarning, stacklevel=2)
+
+
+@app.command()
+@handles_bad_input
+def benchmark(
+    out: Annotated[Path, typer.Option(help="Campaign folder (runs/, results.csv, "
+                                      "summary.md); rerun to resume.")],
+    objects: Annotated[str | None, typer.Option(
+        help="Comma-separated built-in objects (default: all of them).")] = None,
+    mesh_dir: Annotated[Path | None, typer.Option(
+        help="Every NAME.stl|ply|obj in this folder is an object.")] = None,
+    initial_dir: Annotated[Path | None, typer.Option(
+        help="Initial clouds NAME.pcd|ply|xyz paired with the meshes by name.")] = None,
+    gt_dir: Annotated[Path | None, typer.Option(
+        help="Ground-truth clouds NAME.pcd|ply|xyz paired by name (else the mesh).")] = None,
+    units: Annotated[str, typer.Option(help="Units of --mesh-dir meshes and clouds: m or mm.")
+                     ] = "m",
+    strategies: Annotated[str, typer.Option(help="Comma-separated strategies.")
+                          ] = "atlas-slide,atlas-poke,random,max-variance",
+    seeds: Annotated[str, typer.Option(help="Comma-separated seeds.")] = "0,1,2",
+    preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
+    max_variance: Annotated[float | None, typer.Option(
+        help="Variance target V_max (default: the preset's).")] = None,
+    max_touches: Annotated[int | None, typer.Option(
+        help="Touch budget (default: the preset's).")] = None,
+    probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
+    workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
+    dask_scheduler: Annotated[str | None, typer.Option(
+        help="Submit the runs to this Dask scheduler (e.g. tcp://host:8786); needs the "
+             "'cluster' extra and an --out folder the workers share.")] = None,
+) -> None:
+    """Run a campaign (objects × strategies × seeds) and write results.csv and summary.md."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from gpatlas.eval.benchmark import (
+        CampaignSpec,
+        builtin_campaign_objects,
+        discover_objects,
+        run_campaign,
+    )
+
+    if units not in ("m", "mm"):
+        raise ValueError(f"--units must be m or mm, got {units!r}")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers!r}")
+    if workers > 1 and dask_scheduler is not None:
+        raise ValueError("give either --workers N or --dask-scheduler ADDRESS, not both")
+    if objects is not None and mesh_dir is not None:
+        raise ValueError("give either --objects or --mesh-dir, not both")
+    if mesh_dir is None:
+        for option, value in (("--initial-dir", initial_dir), ("--gt-dir", gt_dir)):
+            if value is not None:
+                raise ValueError(f"{option} needs --mesh-dir")
+        if units != "m":
+            raise ValueError("--units applies to --mesh-dir meshes (built-in objects are in m)")
+        names = None if objects is None else _split_list(objects, "--objects")
+        campaign_objects = builtin_campaign_objects(names)
+    else:
+        campaign_objects = discover_objects(mesh_dir, initial_dir, gt_dir, units)
+    spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
+                        tuple(_parse_seeds(seeds)), preset, max_variance, max_touches, probe)
+    command = _benchmark_command({
+        "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
+        "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
+        "units": units if mesh_dir is not None else None,
+        "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
+        "preset": preset, "max-variance": max_variance, "max-touches": max_touches,
+        "probe": probe, "workers": workers if dask_scheduler is None else None,
+        "dask-scheduler": dask_scheduler, "out": out})
+    columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("runs  {task.fields[errors]} failed  {task.fields[last]}"),
+               TimeElapsedColumn(), TimeRemainingColumn()]
+    failed = []
+    with Progress(*columns, transient=True) as bar:
+        task = bar.add_task("campaign", total=None, errors=0, last="")
+
+        def progress(row, done, total):
+            if row["status"] != "ok":
+                failed.append(row)
+            bar.update(task, completed=done, total=total, errors=len(failed),
+                       last=row["run_id"])
+
+        rows = run_campaign(spec, out, workers=workers, dask_scheduler=dask_scheduler,
+                            progress=progress, command=command)
+    _write_campaign_report(out)
+    summary = (out / "summary.md").read_text()
+    typer.echo(summary.split("## Details")[0].rstrip())
+    typer.echo(f"\n{len(rows)} runs; results: {out / 'results.csv'}, summary: "
+               f"{out / 'summary.md'}")
+    if failed:
+        typer.echo(f"gpatlas: warning: {len(failed)} runs failed (status 'error' in "
+                   f"results.csv; rerun the same command to retry them)", err=True)
+
+
+@app.command()
+@handles_bad_input
+def segment(
+    scene: Annotated[Path, typer.Option(help="Scene point cloud (PCD, PLY, XYZ, CSV, NPY), "
+                                        "metres.")],
+    boxes: Annotated[Path, typer.Option(help='Robot geometry, JSON {"boxes": [{"center": '
+                                        '[x, y, z], "size": [sx, sy, sz], "rotation": '
+                                        '[[3x3 row-major]]}, ...]}, metres.')],
+    out: Annotated[Path, typer.Option(help="Object cloud to write (PCD, PLY, XYZ, CSV, NPY).")],
+    inflate: Annotated[float, typer.Option(help="κ: scale factor (>= 1) of the boxes about "
+                                           "their centres.")] = 1.1,
+    voxel: Annotated[float, typer.Option(help="δ: voxel edge of the downsampling (m).")
+                     ] = 0.005,
+    table: Annotated[bool, typer.Option("--table", help="Also remove the dominant plane "
+                                        "(the table) by RANSAC.")] = False,
+    workspace_center: Annotated[tuple[float, float, float] | None, typer.Option(
+        help="With --workspace-radius: keep only points within the radius of X Y Z.")] = None,
+    workspace_radius: Annotated[float | None, typer.Option(
+        help="Radius (m) of the workspace ball around --workspace-center.")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed of the plane fit.")] = 0,
+) -> None:
+    """Segment the object held by the robot out of a scene cloud (paper Algorithm 1).
+
+    Removes the points inside the robot's boxes inflated by κ, optionally the table plane and
+    everything outside a workspace ball, voxel-downsamples at δ, writes the object cloud and
+    prints the removed counts by reason as JSON.
+    """
+    import numpy as np
+
+    from gpatlas.perception.io import read_cloud, write_cloud
+    from gpatlas.perception.segment import SegmentParams, read_boxes, segment_in_hand
+
+    params = SegmentParams(inflate=inflate, voxel_size=voxel, remove_plane=table,
+                           workspace_center=workspace_center,
+                           workspace_radius=workspace_radius)
+    try:
+        robot = read_boxes(boxes)
+    except UnicodeDecodeError:
+        raise ValueError(f"{boxes}: not a UTF-8 JSON text file") from None
+    points = read_cloud(scene)
+    result = segment_in_hand(points, robot, params, np.random.default_rng(seed))
+    write_cloud(out, result.points)
+    typer.echo(json.dumps({
+        "scene": str(scene), "points": len(points), "boxes": len(robot),
+        "object_points": len(result.points), "removed": result.removed,
+        "plane": None if result.plane is None else result.plane.tolist(), "out": str(out)}))
+
+
+@app.command()
+@handles_bad_input
+def scene(
+    out: Annotated[Path, typer.Option(help="Folder to write scene.pcd, boxes.json and "
+                                      "labels.npy into.")],
+    object_name: Annotated[str | None, typer.Option("--object", help="Built-in object name "
+                                                    "(see `gpatlas objects`).")] = None,
+    mesh: Annotated[Path | None, typer.Option(help="Object mesh file (STL, PLY, OBJ).")] = None,
+    units: Annotated[str, typer.Option(help="Units of --mesh: m or mm.")] = "m",
+    seed: Annotated[int, typer.Option(help="Random seed (clutter, viewpoint, noise).")] = 0,
+) -> None:
+    """Simulate an object held by a gripper above a table, seen by a depth camera.
+
+    Writes the scene cloud (scene.pcd), the gripper boxes (boxes.json, the input of
+    `gpatlas segment`) and the ground-truth part of every point (labels.npy: 0 object,
+    1 gripper, 2 table, 3 clutter), and prints a `gpatlas segment` command to try.
+    """
+    import numpy as np
+
+    from gpatlas.perception.io import write_cloud
+    from gpatlas.sim.scene import PART_NAMES, make_in_hand_scene
+
+    if units not in ("m", "mm"):
+        raise ValueError(f"--units must be m or mm, got {units!r}")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    _, target = _load_target(object_name, mesh, units)
+    rng = np.random.default_rng(seed)
+    held = make_in_hand_scene(target, None, rng)
+    points, labels = held.capture(rng)
+    out.mkdir(parents=True, exist_ok=True)
+    write_cloud(out / "scene.pcd", points)
+    rows = ",\n  ".join(json.dumps(box) for box in held.boxes_dict()["boxes"])
+    (out / "boxes.json").write_text(f'{{"boxes": [\n  {rows}\n]}}\n')
+    np.save(out / "labels.npy", labels)
+    center = " ".join(f"{v:.4f}" for v in held.workspace_center)
+    command = (f"gpatlas segment --scene {out / 'scene.pcd'} --boxes {out / 'boxes.json'} "
+               f"--table --workspace-center {center} --workspace-radius "
+               f"{held.workspace_radius:.4f} --out {out / 'object.pcd'}")
+    counts = np.bincount(labels, minlength=len(PART_NAMES))
+    typer.echo(json.dumps({
+        "scene": str(out / "scene.pcd"), "boxes": str(out / "boxes.json"),
+        "labels": str(out / "labels.npy"), "points": len(points),
+        "by_part": dict(zip(PART_NAMES, counts.tolist(), strict=True)),
+        "table_z": held.table_z, "workspace_center": held.workspace_center.tolist(),
+        "workspace_radius": held.workspace_radius, "segment": command}))
+
+
+@app.command()
+@handles_bad_input
+def report(
+    folder: Annotated[Path, typer.Argument(help="A run folder (with result.json) or a campaign "
+                                           "folder (with results.csv).")],
+) -> None:
+    """Write report.html (and, for a run, convergence.png and surface.png) into a folder."""
+    from gpatlas.report import write_report
+
+    typer.echo(str(write_report(folder)))

@@ -11,11 +11,13 @@ from gpatlas.atlas.chart import (
     DEGENERATE,
     LEFT_DOMAIN,
     MAX_ITERATIONS,
+    STALLED,
     Chart,
     chart_radius,
     make_chart,
     project_to_surface,
     tangent_basis,
+    value_and_gradient,
 )
 from gpatlas.atlas.planner import AtlasParams
 from gpatlas.geometry import fibonacci_sphere
@@ -154,6 +156,14 @@ def test_projection_failure_status_codes(sphere):
     res = project_to_surface(gp, [[0.3, 0.0, 1.5]], [1.0, 0.0, 0.0], AtlasParams())
     assert res.status[0] != CONVERGED
     assert not res.converged[0]
+    # Passing 1.3 from the centre, Newton bounces around the minimum of f on the line: the
+    # stall rule stops it early instead of spending the whole iteration budget.
+    miss = [[0.05, 0.0, 1.3]]
+    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0], AtlasParams())
+    assert res.status[0] == STALLED and res.iterations[0] <= 5
+    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0],
+                             AtlasParams(projection_stall_iterations=1000))
+    assert res.status[0] == MAX_ITERATIONS and res.iterations[0] == 30
 
 
 def test_projection_validates_inputs(sphere):
@@ -163,6 +173,21 @@ def test_projection_validates_inputs(sphere):
         project_to_surface(sphere.gp_, [[np.nan, 0, 0]], [1.0, 0, 0], AtlasParams())
     empty = project_to_surface(sphere.gp_, np.zeros((0, 3)), [1.0, 0, 0], AtlasParams())
     assert empty.points.shape == (0, 3) and empty.status.shape == (0,)
+
+
+def test_value_and_gradient_fast_path_matches_separate_calls(sphere):
+    gp = sphere.gp_
+    U = np.random.default_rng(3).uniform(-1.2, 1.2, (37, 3))
+    f, g = value_and_gradient(gp, U)
+    np.testing.assert_allclose(f, gp.predict(U, return_variance=False), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(g, gp.gradient(U), rtol=1e-12, atol=1e-14)
+
+    class Separate:  # a GP without the fused method uses predict + gradient
+        predict, gradient = gp.predict, gp.gradient
+
+    f2, g2 = value_and_gradient(Separate(), U)
+    np.testing.assert_allclose(f2, f, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(g2, g, rtol=1e-12, atol=1e-14)
 
 
 # --------------------------------------------------------------------------- charts

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -26,6 +28,7 @@ from gpatlas.gp.shape import ShapeModel
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
+SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +131,14 @@ def test_expansion_samples_lie_on_the_annulus(half_sphere):
     assert r.min() >= np.sqrt(0.8) * 0.2 - 1e-12 and r.max() <= 0.2 + 1e-12
     # Area-uniform: r² is uniform on [0.8, 1] ρ², so half the samples have r² below 0.9 ρ².
     assert np.mean(r**2 < 0.9 * 0.04) == pytest.approx(0.5, abs=0.02)
+    # After two failed expansions with failure_radius_shrink 0.5 the annulus is ρ/4 wide.
+    shrinking = AtlasRRT(params.with_(failure_radius_shrink=0.5)).setup(half_sphere)
+    atlas.failures[0] = 2
+    r = np.linalg.norm(shrinking._samples(atlas, 0, np.random.default_rng(0)) - chart.centre,
+                       axis=1)
+    assert r.min() >= np.sqrt(0.8) * 0.05 - 1e-12 and r.max() <= 0.05 + 1e-12
+    assert np.all(np.linalg.norm(planner._samples(atlas, 0, np.random.default_rng(0))
+                                 - chart.centre, axis=1) > 0.17)  # shrink 1: unchanged
 
 
 # --------------------------------------------------------------------------- whole plans
@@ -179,7 +190,7 @@ def test_partial_view_statistics_over_20_seeds():
         solutions += 1
         assert plan.leaf.variance > params.variance_target
         tree = cKDTree(pts)
-        surface = extract_surface(model, SurfaceParams(resolution=32)).vertices
+        surface = extract_surface(model, SurfaceParams(resolution=24)).vertices
         leaf_d.append(tree.query(plan.path_points[-1])[0])
         median_d.append(np.median(tree.query(surface)[0]))
     assert solutions >= 19
@@ -314,3 +325,20 @@ def test_solve_validates_inputs(half_sphere):
                             status="maybe")
     assert isinstance(AtlasRRT().setup(half_sphere).solve(half_sphere,
                                                           np.random.default_rng(0)), Plan)
+
+
+@pytest.mark.skipif(not (SCANNED / "container_with_handle.stl").exists(),
+                    reason="scanned meshes not available")
+def test_partial_view_of_a_scanned_mesh():
+    """A real, non-convex object (millimetre STL): plans are consistent and found."""
+    mesh = trimesh.load(SCANNED / "container_with_handle.stl")
+    mesh.apply_scale(1e-3)
+    pts, faces = trimesh.sample.sample_surface(mesh, 4000, seed=1)
+    view = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    visible = pts[mesh.face_normals[faces] @ view > 0.1]
+    model = ShapeModel().fit(visible[np.random.default_rng(0).choice(len(visible), 400,
+                                                                     replace=False)])
+    for seed in range(3):
+        plan = plan_next_touch(model, np.random.default_rng(seed))
+        assert plan.status == "solution", plan.message
+        assert sanity_check(model, plan) == []

@@ -77,6 +77,21 @@ def test_grad_factor_is_derivative_over_r(kernel):
         assert g0 == pytest.approx(second[0], rel=1e-4)
 
 
+@pytest.mark.parametrize("kernel", ALL_KERNELS, ids=IDS)
+def test_out_argument_writes_in_place(kernel, rng):
+    r = rng.uniform(0, 2, size=(13, 17))
+    for fn in (kernel.value, kernel.grad_factor):
+        expected = fn(r.copy())
+        out = np.full((17, 13), np.nan).T  # a Fortran-ordered target
+        assert fn(r, out=out) is out
+        np.testing.assert_allclose(out, expected, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(r, r.copy())  # r itself is not modified
+    D = np.empty((5, 7))
+    X, Y = rng.normal(size=(5, 3)), rng.normal(size=(7, 3))
+    assert pairwise_distances(X, Y, out=D) is D
+    np.testing.assert_allclose(D, pairwise_distances(X, Y), rtol=1e-15)
+
+
 @pytest.mark.parametrize("R", [0.5, 2.0, 3.7])
 def test_thin_plate_values(R):
     k = ThinPlate(R=R)

@@ -192,14 +192,22 @@ def test_chunking_gives_same_predictions(kernel, rng):
     X, y, noise = data(rng, n=70)
     Xq = rng.uniform(-1, 1, size=(333, 3))
     big = ExactGP(kernel).fit(X, y, noise)
-    tiny = ExactGP(kernel, chunk_bytes=1).fit(X, y, noise)
-    assert len(list(tiny._chunks(333))) > 1
+    tiny = ExactGP(kernel, chunk_bytes=1, block_bytes=1).fit(X, y, noise)  # 64-query
+    assert len(list(tiny._chunks(333))) > 1          # chunks, 8-query cache blocks
     assert len(list(big._chunks(333))) == 1
     for a, b in zip(big.predict_full(Xq), tiny.predict_full(Xq), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     for a, b in zip(big.predict(Xq), tiny.predict(Xq), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(big.gradient(Xq), tiny.gradient(Xq), rtol=1e-12, atol=1e-14)
+
+
+def test_empty_query_set(rng):
+    X, y, noise = data(rng, n=10)
+    gp = ExactGP(ThinPlate(R=4.0)).fit(X, y, noise)
+    mean, var = gp.predict(np.zeros((0, 3)))
+    assert mean.shape == (0,) and var.shape == (0,)
+    assert gp.gradient(np.zeros((0, 3))).shape == (0, 3)
 
 
 def test_mild_indefiniteness_is_fixed_by_jitter(rng):

@@ -30,7 +30,7 @@ def sphere_model():
     return ShapeModel().fit(sphere(), "camera")
 
 
-def test_sphere_values_signs_and_normals(sphere_model, rng):
+def test_sphere_values_signs_and_normals(sphere_model):
     m = sphere_model
     pts = sphere()
     assert np.abs(m.value(pts)).max() < 0.01
@@ -69,7 +69,8 @@ def test_fit_builds_frame_priors_and_labels(sphere_model):
     np.testing.assert_allclose(m.surface_points_, sphere())
     # R is at least the span of the training points (prior sphere: ~4 > the paper's 2).
     span = np.max(np.linalg.norm(m.gp_.X_[:, None] - m.gp_.X_[None], axis=2))
-    assert m.gp_.kernel_.R == pytest.approx(span)
+    assert span > p.R
+    assert m.gp_.kernel_.R == pytest.approx(p.R_span_factor * span)
 
 
 def test_centroid_prior_and_paper_R():
@@ -125,18 +126,19 @@ def test_add_surface_equals_fitting_all_at_once(rng):
 def test_free_space_labels_come_from_clearance_and_are_capped():
     m = ShapeModel().fit(sphere(200))
     s = m.frame_.scale
-    pts = CENTRE + np.array([[1.3, 0, 0], [0, 1.8, 0], [0, 0, 1.6]]) * RADIUS
+    p = GPParams()
+    pts = CENTRE + np.array([[1.2, 0, 0], [0, 1.35, 0], [0, 0, 1.45]]) * RADIUS
     true_distance = np.linalg.norm(pts - CENTRE, axis=1) - RADIUS
     clearance = np.array([0.004, 0.02, 0.5])  # metres; deliberately not the true distance
     assert not np.allclose(clearance, true_distance)
     before = m.value(pts)
     assert m.add_free_space(pts, clearance) == 3
     labels = m.gp_.y_[-3:]
-    expected = np.minimum(clearance / s, GPParams().free_space_cap)
-    np.testing.assert_allclose(labels, expected)
-    assert labels[2] == GPParams().free_space_cap  # capped
+    np.testing.assert_allclose(labels, np.minimum(clearance / s, p.free_space_cap))
+    assert labels[2] == p.free_space_cap  # capped
+    assert labels[0] < p.free_space_cap
     assert m.counts_()["free"] == 3
-    np.testing.assert_array_equal(m.gp_.noise_[-3:], GPParams().noise_free)
+    np.testing.assert_array_equal(m.gp_.noise_[-3:], p.noise_free)
     assert m.value(pts)[0] < before[0]  # pulled towards its (small) clearance label
     fixed = ShapeModel(GPParams(free_space_label="fixed", free_space_fixed_m=0.006))
     fixed.fit(sphere(200))
@@ -146,6 +148,15 @@ def test_free_space_labels_come_from_clearance_and_are_capped():
         m.add_free_space(pts, clearance[:2])
     with pytest.raises(ValueError, match="clearance"):
         m.add_free_space(pts, -clearance)
+
+
+def test_free_space_far_from_the_object_is_ignored():
+    m = ShapeModel().fit(sphere(200))
+    r = GPParams().free_space_max_radius
+    pts = CENTRE + np.array([[0.9 * r, 0, 0], [0, 1.1 * r, 0]]) * m.frame_.scale
+    assert m.add_free_space(pts, [0.001, 0.001]) == 1
+    np.testing.assert_allclose(m.frame_.to_metres(m.gp_.X_[-1]), pts[0])
+    assert m.counts_()["free"] == 1
 
 
 def test_duplicates_are_merged_with_a_warning():
@@ -222,7 +233,7 @@ def test_renormalise_keeps_the_surface():
     m = ShapeModel(GPParams(R=6.0)).fit(top, "camera")
     old_frame = m.frame_
     m.add_surface(bottom, "touch")
-    free_pts = CENTRE + np.array([[0, 0, 1.5], [1.7, 0, 0]]) * RADIUS
+    free_pts = CENTRE + np.array([[0, 0, 1.4], [1.3, 0, 0]]) * RADIUS
     m.add_free_space(free_pts, [0.004, 0.006])
     counts = m.counts_()
     m.renormalise()
@@ -240,6 +251,23 @@ def test_far_data_warn():
     m = ShapeModel().fit(sphere(100))
     with pytest.warns(NumericalWarning, match="renormalise"):
         m.add_surface(CENTRE + np.array([[1.95 * RADIUS, 0, 0]]))
+
+
+def test_update_beyond_kernel_support_refits_with_larger_R():
+    m = ShapeModel().fit(sphere(100))
+    R0 = m.gp_.kernel_.R
+    far = CENTRE + np.array([[2.5 * RADIUS, 0, 0]])  # beyond the prior sphere
+    before = m.value(far)[0]
+    with pytest.warns(NumericalWarning) as record:
+        assert m.add_surface(far) == 1
+    messages = " ".join(str(w.message) for w in record)
+    assert "refitting" in messages and "renormalise" in messages
+    assert m.gp_.kernel_.R > R0
+    assert m.n_points_ == 116 and m.counts_()["touch"] == 1
+    assert m.value(far)[0] < 0.5 * before  # pulled towards its target 0
+    # The refit works (no error) but a surface point beyond the prior sphere conflicts with
+    # the +1 priors: measured |f| ≤ 0.072 on the sphere with R = span (0.008 with 1.5 × span).
+    assert np.abs(m.value(sphere(100))).max() < 0.1
 
 
 def test_variance_is_large_where_nothing_was_observed():
@@ -261,17 +289,20 @@ def test_gp_is_an_exact_gp_in_the_normalised_frame(sphere_model):
                                rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="known issue: R = span (R_at_least_span) is not always "
-                   "positive semi-definite once free-space points are added; K + Σ still "
-                   "factorises, so the mean silently explodes")
-def test_default_R_keeps_kernel_matrix_semidefinite():
-    top, bottom = split_sphere()
-    surface = np.vstack([top, bottom])
-    m = ShapeModel().fit(top, "camera", frame=Frame.from_points(surface))
-    m.add_surface(bottom, "touch")
-    m.add_free_space(CENTRE + np.array([[0, 0, 1.5], [1.7, 0, 0]]) * RADIUS, [0.01, 0.02])
-    # For a PSD kernel the mean at the training points is a shrinkage of the targets,
-    # ‖f(X)‖ ≤ ‖y‖; an eigenvalue of K just above −noise amplifies instead.
+@pytest.mark.xfail(strict=True, reason="known issue: the default R = span (R_span_factor = 1)"
+                   " is not positive definite once free-space points are added (10/10 seeds "
+                   "fail; R_span_factor 1.25 or 1.5: 0/10)")
+def test_default_R_copes_with_free_space_points():
+    rng = np.random.default_rng(0)
+    m = ShapeModel().fit(sphere(400))
+    dirs = rng.normal(size=(10, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    free = CENTRE + RADIUS * dirs * rng.uniform(1.1, 1.5, size=(10, 1))  # inside max radius
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NumericalWarning)
+        m.add_free_space(free, rng.uniform(0.001, 0.01, size=10))
+    # For a positive semi-definite kernel the mean at the training points shrinks the
+    # targets, ‖f(X)‖ ≤ ‖y‖; an eigenvalue of K just above −noise amplifies instead.
     f = m.gp_.predict(m.gp_.X_, return_variance=False)
     assert np.linalg.norm(f) <= np.linalg.norm(m.gp_.y_)
-    assert np.abs(m.value(surface)).max() < 0.05
+    assert np.abs(m.value(sphere(400))).max() < 0.05

@@ -25,6 +25,7 @@ __all__ = [
     "DEGENERATE",
     "LEFT_DOMAIN",
     "MAX_ITERATIONS",
+    "STALLED",
     "Chart",
     "ProjectionResult",
     "ProjectionStatus",
@@ -44,12 +45,14 @@ class ProjectionStatus(IntEnum):
     MAX_ITERATIONS = 1  #: iteration bound reached without convergence
     LEFT_DOMAIN = 2  #: |t| > projection_max_distance or outside the ball of domain_radius
     DEGENERATE = 3  #: |∇f · d| < min_gradient_norm: the line is (nearly) tangent to a level set
+    STALLED = 4  #: |f| stopped decreasing: the line (probably) misses the surface
 
 
 CONVERGED = ProjectionStatus.CONVERGED
 MAX_ITERATIONS = ProjectionStatus.MAX_ITERATIONS
 LEFT_DOMAIN = ProjectionStatus.LEFT_DOMAIN
 DEGENERATE = ProjectionStatus.DEGENERATE
+STALLED = ProjectionStatus.STALLED
 
 
 # --------------------------------------------------------------------------- geometry
@@ -263,9 +266,11 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
     Each sample s moves on the line x = s + t·d only: t ← t − f(x) / (∇f(x) · d), the step
     clipped to ±``projection_max_step``, until |f| < ``projection_tol``. A row fails with
     ``DEGENERATE`` when |∇f · d| < ``min_gradient_norm``, ``LEFT_DOMAIN`` when |t| exceeds
-    ``projection_max_distance`` or ‖x‖ exceeds ``domain_radius``, and ``MAX_ITERATIONS`` after
-    ``projection_max_iterations`` steps. All rows are iterated together (one GP call per
-    iteration on the still-active rows).
+    ``projection_max_distance`` or ‖x‖ exceeds ``domain_radius``, ``STALLED`` when the best |f|
+    of the row has not dropped by 1 % for ``projection_stall_iterations`` consecutive steps (a
+    line that misses the surface makes Newton bounce around a positive minimum of |f|), and
+    ``MAX_ITERATIONS`` after ``projection_max_iterations`` steps. All rows are iterated
+    together (one GP call per iteration on the still-active rows).
 
     Parameters
     ----------
@@ -296,6 +301,8 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
     iterations = np.zeros(k, dtype=np.int32)
     values = np.full(k, np.nan)
     grads = np.full((k, 3), np.nan)
+    best = np.full(k, np.inf)  # smallest |f| seen per row
+    stall = np.zeros(k, dtype=np.int32)  # consecutive steps without 1 % progress on it
     active = np.arange(k)
     for it in range(params.projection_max_iterations + 1):
         if active.size == 0:
@@ -310,6 +317,14 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
             active, f, g = active[~done], f[~done], g[~done]
         if it == params.projection_max_iterations or active.size == 0:
             break
+        af = np.abs(f)
+        progress = af < 0.99 * best[active]
+        best[active] = np.minimum(best[active], af)
+        stall[active] = np.where(progress, 0, stall[active] + 1)
+        stalled = stall[active] >= params.projection_stall_iterations
+        if np.any(stalled):
+            status[active[stalled]] = STALLED
+            active, f, g = active[~stalled], f[~stalled], g[~stalled]
         gd = np.einsum("ij,ij->i", g, d[active])
         degenerate = np.abs(gd) < params.min_gradient_norm
         if np.any(degenerate):

@@ -81,10 +81,17 @@ class AtlasParams:
     max_expansion_failures : int
         A chart that had free samples but produced no child this many times is marked
         non-expandable (a chart without any free sample is marked at once, as in the paper).
+    failure_radius_shrink : float
+        After each such failure the chart's next samples are drawn on its annulus scaled by
+        this factor (1: never, as the original; < 1 helps on thin parts and sharp rims, where
+        samples near ρ have no surface under them along the normal).
     projection_tol : float
         Newton stops when |f| < this (f is unitless; ‖∇f‖ ≈ 0.1–0.7 per normalised unit).
     projection_max_iterations : int
         Newton iteration bound.
+    projection_stall_iterations : int
+        A projection whose best |f| has not dropped by 1 % for this many consecutive Newton
+        steps stops as ``STALLED`` (its line misses the surface).
     projection_max_step : float
         Largest Newton step along the line (normalised).
     projection_max_distance : float
@@ -117,8 +124,10 @@ class AtlasParams:
     sample_variance: str = "projected"
     projection_candidates: int = 3
     max_expansion_failures: int = 3
+    failure_radius_shrink: float = 1.0
     projection_tol: float = 1e-4
     projection_max_iterations: int = 30
+    projection_stall_iterations: int = 4
     projection_max_step: float = 0.1
     projection_max_distance: float = 0.3
     domain_radius: float = 1.9
@@ -142,12 +151,16 @@ class AtlasParams:
         if not 0.0 <= self.annulus_inner_fraction < 1.0:
             raise ValueError(f"AtlasParams.annulus_inner_fraction must be in [0, 1), "
                              f"got {self.annulus_inner_fraction!r}")
+        if not 0.0 < self.failure_radius_shrink <= 1.0:
+            raise ValueError(f"AtlasParams.failure_radius_shrink must be in (0, 1], "
+                             f"got {self.failure_radius_shrink!r}")
         if not 0.0 <= self.expansion_bias <= 1.0:
             raise ValueError(f"AtlasParams.expansion_bias must be in [0, 1], "
                              f"got {self.expansion_bias!r}")
         ints = {"min_samples": 1, "max_charts": 1, "max_iterations": 1,
                 "projection_candidates": 1, "max_expansion_failures": 1,
-                "projection_max_iterations": 1, "root_attempts": 1}
+                "projection_max_iterations": 1, "projection_stall_iterations": 1,
+                "root_attempts": 1}
         for name, low in ints.items():
             object.__setattr__(self, name, _int_at_least(getattr(self, name), name, low))
         if self.max_iterations < self.max_charts:
@@ -160,7 +173,8 @@ class AtlasParams:
             raise ValueError(f"AtlasParams.root must be one of {_ROOTS}, got {self.root!r}")
         for name in ("radius_intercept", "radius_slope", "radius_high_variance_threshold",
                      "radius_min", "radius_max", "samples_per_radius", "annulus_inner_fraction",
-                     "expansion_bias", "variance_target", "projection_tol",
+                     "expansion_bias", "failure_radius_shrink", "variance_target",
+                     "projection_tol",
                      "projection_max_step", "projection_max_distance", "domain_radius",
                      "min_gradient_norm"):
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -300,6 +314,7 @@ class _Atlas:
         self.expandable = np.zeros(capacity, dtype=bool)
         self.failures = np.zeros(capacity, dtype=np.int32)
         self.charts: list[Chart] = []
+        self.time_variance = 0.0  # seconds spent in GP variance evaluation
 
     @property
     def n(self) -> int:
@@ -392,14 +407,13 @@ class AtlasRRT:
         self._ensure_setup(model)
         p = self.params_
         gp, frame = model.gp_, model.frame_
-        self._t_var = 0.0
         stats = {"iterations": 0, "expansions_without_free_sample": 0,
                  "samples_rejected_by_charts": 0, "projection_failures": 0,
                  "projected_inside_other_chart": 0, "degenerate_normals": 0,
                  "charts_exhausted_by_failures": 0}
         atlas = _Atlas(p.max_charts)
 
-        root, why = self._root(gp, frame, rng, start, stats)
+        root, why = self._root(gp, atlas, frame, rng, start, stats)
         if root is None:
             return self._plan("failed", f"no root chart: {why}", atlas, None, frame, t0, stats)
         atlas.add(root)
@@ -444,13 +458,14 @@ class AtlasRRT:
         return self._plan(status, msg, atlas, best, frame, t0, stats)
 
     # ---------------------------------------------------------------- pieces
-    def _variance(self, gp, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _variance(gp, atlas: _Atlas, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = time.perf_counter()
         f, v = gp.predict(U)
-        self._t_var += time.perf_counter() - t
+        atlas.time_variance += time.perf_counter() - t
         return f, v
 
-    def _root(self, gp, frame, rng, start, stats) -> tuple[Chart | None, str]:
+    def _root(self, gp, atlas: _Atlas, frame, rng, start, stats) -> tuple[Chart | None, str]:
         p = self.params_
         if start is not None:
             cand = frame.to_normalised(as_points(start, "start", allow_empty=False))
@@ -469,7 +484,7 @@ class AtlasRRT:
         proj = project_to_surface(gp, cand[usable], directions[usable], p)
         for i in np.flatnonzero(proj.converged):
             centre = proj.points[i]
-            _, var = self._variance(gp, centre[None, :])
+            _, var = self._variance(gp, atlas, centre[None, :])
             chart, _status = chart_from_values(0, -1, centre, proj.values[i], proj.gradients[i],
                                               var[0], p)
             if chart is not None:
@@ -482,7 +497,8 @@ class AtlasRRT:
         p = self.params_
         c = atlas.charts[j]
         k = max(p.min_samples, math.ceil(p.samples_per_radius * c.radius - 1e-9))
-        r = c.radius * np.sqrt(rng.uniform(p.annulus_inner_fraction**2, 1.0, k))
+        rho = c.radius * p.failure_radius_shrink ** int(atlas.failures[j])
+        r = rho * np.sqrt(rng.uniform(p.annulus_inner_fraction**2, 1.0, k))
         theta = rng.uniform(0.0, 2.0 * np.pi, k)
         return (c.centre + (r * np.cos(theta))[:, None] * c.t1
                 + (r * np.sin(theta))[:, None] * c.t2)
@@ -499,16 +515,13 @@ class AtlasRRT:
             stats["expansions_without_free_sample"] += 1
             return None
         samples = samples[free]
+        cand_var = None  # variances at the projected candidates ("projected" mode)
         if p.sample_variance == "tangent":
-            _, v = self._variance(gp, samples)
-            order = np.argsort(-v, kind="stable")[: p.projection_candidates]
-            proj = project_to_surface(gp, samples[order], parent.normal, p)
-            candidates = np.arange(order.size)
-            cand_var = None
-        else:
-            proj = project_to_surface(gp, samples, parent.normal, p)
-            candidates = np.arange(samples.shape[0])
-            cand_var = None
+            # Rank on the tangent plane, project only the best few (in one Newton batch).
+            _, v = self._variance(gp, atlas, samples)
+            samples = samples[np.argsort(-v, kind="stable")[: p.projection_candidates]]
+        proj = project_to_surface(gp, samples, parent.normal, p)
+        candidates = np.arange(samples.shape[0])
         ok = proj.converged[candidates]
         stats["projection_failures"] += int(np.sum(~ok))
         candidates = candidates[ok]
@@ -517,13 +530,13 @@ class AtlasRRT:
             stats["projected_inside_other_chart"] += int(np.sum(inside))
             candidates = candidates[~inside]
         if candidates.size and p.sample_variance == "projected":
-            _, cand_var = self._variance(gp, proj.points[candidates])
+            _, cand_var = self._variance(gp, atlas, proj.points[candidates])
             rank = np.argsort(-cand_var, kind="stable")
             candidates, cand_var = candidates[rank], cand_var[rank]
         for pos, i in enumerate(candidates):
             centre = proj.points[i]
             if cand_var is None:
-                _, var = self._variance(gp, centre[None, :])
+                _, var = self._variance(gp, atlas, centre[None, :])
                 var = var[0]
             else:
                 var = cand_var[pos]
@@ -558,7 +571,7 @@ class AtlasRRT:
         return Plan(status=status, message=full, charts=charts, parents=parents,
                     path_indices=path, path_points=points, path_normals=normals,
                     path_radii=radii, path_variances=variances, n_charts=len(charts),
-                    time_s=time.perf_counter() - t0, time_variance_s=self._t_var,
+                    time_s=time.perf_counter() - t0, time_variance_s=atlas.time_variance,
                     frame=frame, params=self.params_, stats=dict(stats))
 
 

@@ -16,16 +16,23 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.eval.metrics import ci95_coverage, reconstruction_points, sample_surface, \
-    surface_metrics
+from gpatlas.eval.metrics import (
+    ci95_coverage,
+    reconstruction_points,
+    sample_surface,
+    surface_metrics,
+)
 from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.explore.loop import Explorer
+from gpatlas.explore.session import FILENAME as SESSION_FILE
+from gpatlas.explore.session import SessionLog, differences
 from gpatlas.explore.strategies import make_strategy
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
-__all__ = ["RunSpec", "evaluate_model", "run_simulated", "write_json_atomic"]
+__all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated",
+           "write_json_atomic"]
 
 PROBES = {"ray": RayProbe, "sphere": SphereProbe}
 N_GROUND_TRUTH = 20000
@@ -105,8 +112,55 @@ def _add_frame(frames: dict, touch: int, surface) -> None:
     frames[f"variance_{touch}"] = np.asarray(variance, dtype=np.float32)
 
 
+class _PerTouchNoise:
+    """A simulated probe whose noise generator is derived from (probe seed, touch index).
+
+    Before each action the probe gets ``default_rng(seed.spawn(...)[touch])`` (computed
+    without advancing ``seed``), so the noise of touch k does not depend on the touches before
+    it and a resumed run draws exactly what the uninterrupted run drew.
+    """
+
+    def __init__(self, probe, seed: np.random.SeedSequence, touch_index):
+        self.probe = probe
+        self.seed = seed
+        self.touch_index = touch_index
+
+    @property
+    def name(self) -> str:
+        return self.probe.name
+
+    def execute(self, action):
+        key = (*self.seed.spawn_key, int(self.touch_index()))
+        self.probe.rng = np.random.default_rng(
+            np.random.SeedSequence(self.seed.entropy, spawn_key=key,
+                                   pool_size=self.seed.pool_size))
+        return self.probe.execute(action)
+
+
+def _remove_log(path: Path) -> None:
+    for suffix in ("", "-wal", "-shm", "-journal"):
+        Path(f"{path}{suffix}").unlink(missing_ok=True)
+
+
+def _run_meta(spec: RunSpec, run_info: dict | None) -> dict:
+    return {"spec": {"object": spec.object_name, "strategy": spec.strategy,
+                     "preset": spec.preset.name, "probe": spec.probe, "seed": int(spec.seed)},
+            "preset": spec.preset.to_dict(), **(run_info or {})}
+
+
+def logged_run(out_dir) -> dict:
+    """What ``run_simulated`` stored about a run in its session log (``meta["run"]``): the
+    ``spec``, the ``preset`` (``Preset.to_dict()``) and the caller's ``run_info``."""
+    with SessionLog.open(Path(out_dir) / SESSION_FILE) as log:
+        run = log.meta().get("run")
+    if not isinstance(run, dict):
+        raise ValueError(f"{Path(out_dir) / SESSION_FILE}: not the log of a simulated run")
+    return run
+
+
 def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_cloud=None,
-                  ground_truth=None, progress=None) -> dict:
+                  ground_truth=None, progress=None, resume: bool = False,
+                  run_info: dict | None = None) -> dict:
     """Run one exploration on a simulated object and return (and write) its result.json.
 
     Parameters
@@ -115,30 +169,80 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
     mesh : trimesh.Trimesh, metres
         The object the simulated camera and probe see.
     out_dir : Path, optional
-        Run folder: ``result.json``, ``surface.ply`` (reconstruction), ``initial_cloud.ply``,
-        ``touches.json`` (every action and observation), ``ground_truth.ply`` (the object),
-        ``frames.npz`` (the surface after each touch: ``vertices_k``, ``faces_k``,
-        ``variance_k``; k = 0 is the initial model), ``plan.json`` (the last atlas).
+        Run folder: ``session.sqlite`` (the session log, written as the run goes: see
+        ``gpatlas.explore.session``), ``result.json``, ``surface.ply`` (reconstruction),
+        ``initial_cloud.ply``, ``touches.json`` (every action and observation),
+        ``ground_truth.ply`` (the object), ``frames.npz`` (the surface after each touch:
+        ``vertices_k``, ``faces_k``, ``variance_k``; k = 0 is the initial model),
+        ``plan.json`` (the last atlas). A fresh run replaces an old session log there.
     initial_cloud : (n, 3) float, optional
-        Instead of the simulated camera view.
+        Instead of the simulated camera view (used as given: clean raw clouds with
+        ``gpatlas.perception.clean.clean_cloud`` first).
     ground_truth : (m, 3) float, optional
         Ground-truth surface points for the metrics (default: samples of ``mesh``).
     progress : callable(record, history_entry), optional
+    resume : bool
+        Continue the run whose session log is in ``out_dir``: the spec and preset must equal
+        the logged ones (``ValueError`` naming the differences), the initial cloud is the
+        logged one, the logged touches are replayed (their history entries and frames are
+        recomputed) and the exploration goes on. The result equals that of an uninterrupted
+        run, except the times (``wall_time_s`` is this call's).
+    run_info : dict, optional
+        JSON-able facts stored in the log's ``meta["run"]`` beside the spec and preset (the
+        CLI stores its options there to resume with ``--resume DIR``).
     """
-    from gpatlas.perception.io import write_cloud, write_mesh
-
     preset = spec.preset
     camera_seed, explorer_seed, probe_seed, metric_seed = np.random.SeedSequence(
         spec.seed).spawn(4)
-    if initial_cloud is None:
-        initial_cloud = DepthCamera(preset.camera).capture(mesh, np.random.default_rng(camera_seed))
+    log_path = None if out_dir is None else Path(out_dir) / SESSION_FILE
+    strategy = make_strategy(spec.strategy, preset.atlas)
+    run_meta = _run_meta(spec, run_info)
+    if resume:
+        if log_path is None:
+            raise ValueError("resume=True needs the run folder out_dir")
+        logged = logged_run(out_dir)
+        diffs = differences({"spec": logged.get("spec"), "preset": logged.get("preset")},
+                            {"spec": run_meta["spec"], "preset": run_meta["preset"]})
+        if diffs:
+            raise ValueError(f"{log_path}: refusing to resume with different parameters: "
+                             + "; ".join(diffs))
+        explorer = Explorer.from_log(log_path, strategy, preset.gp, preset.stop,
+                                     preset.explorer)
+        logged_cloud = explorer.session_.initial_cloud()
+        if initial_cloud is not None and not np.array_equal(
+                np.asarray(initial_cloud, dtype=float), logged_cloud):
+            explorer.close()
+            raise ValueError(f"{log_path}: the initial cloud differs from the logged one")
+        initial_cloud = logged_cloud
+    else:
+        if initial_cloud is None:
+            initial_cloud = DepthCamera(preset.camera).capture(
+                mesh, np.random.default_rng(camera_seed))
+        if log_path is not None:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            _remove_log(log_path)
+        explorer = Explorer(strategy, preset.gp, preset.stop, preset.explorer,
+                            np.random.default_rng(explorer_seed)).start(
+            initial_cloud, log=log_path, log_meta={"run": run_meta})
+    try:
+        return _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth,
+                                  progress, resume, probe_seed, metric_seed)
+    finally:
+        explorer.close()
+
+
+def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth, progress,
+                       resume, probe_seed, metric_seed) -> dict:
+    """The exploration and its outputs (``run_simulated`` after the explorer is set up)."""
+    from gpatlas.perception.io import write_cloud, write_mesh
+
+    preset = spec.preset
     metric_rng = np.random.default_rng(metric_seed)
     gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
                                                                       metric_rng)
-    probe = PROBES[spec.probe](mesh, preset.probe, rng=np.random.default_rng(probe_seed))
-    strategy = make_strategy(spec.strategy, preset.atlas)
-    explorer = Explorer(strategy, preset.gp, preset.stop, preset.explorer,
-                        np.random.default_rng(explorer_seed)).start(initial_cloud)
+    probe = _PerTouchNoise(PROBES[spec.probe](mesh, preset.probe,
+                                              rng=np.random.default_rng(probe_seed)),
+                           probe_seed, lambda: len(explorer.records_))
     history = []
     frames = {}
     history_params = SurfaceParams(resolution=preset.history_resolution) \
@@ -159,6 +263,8 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
     if history_params is not None:
         _add_frame(frames, 0, extract_surface(explorer.model_, history_params))
     t0 = time.perf_counter()
+    if resume:
+        explorer.replay(callback=on_touch)
     result = explorer.run(probe, callback=on_touch)
     wall = time.perf_counter() - t0
     mesh_out = extract_surface(explorer.model_, preset.surface)
@@ -174,7 +280,7 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         "fscore_5mm": metrics["fscore_5mm"], "ci95_coverage": metrics["ci95_coverage"],
         "time_plan_s": result.time_plan_s, "time_update_s": result.time_update_s,
         "wall_time_s": wall, "n_points": result.n_points,
-        "n_initial_points": int(len(initial_cloud)),
+        "n_initial_points": len(initial_cloud),
         "params": {**preset.to_dict(), "run": explorer.params_dict()},
         "history": history,
     }
@@ -192,5 +298,9 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         last = explorer.last_proposal_
         if last is not None and last.plan is not None:
             write_json_atomic(out_dir / "plan.json", last.plan.to_dict())
+        elif last is None and explorer.session_ is not None:  # resumed after the last plan
+            plan = explorer.session_.last_plan()
+            if plan is not None:
+                write_json_atomic(out_dir / "plan.json", plan)
         write_json_atomic(out_dir / "result.json", data)
     return data

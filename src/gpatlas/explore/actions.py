@@ -1,19 +1,29 @@
-"""Tactile actions and what a probe reports back.
+"""Tactile actions, what a probe reports back, and the ``Probe`` protocol.
 
 These are the plain values that cross the boundary between the planner/strategy side and a
 probe (simulated or a real robot). Everything is in metres, in the frame of the initial cloud
-(the robot's or the simulator's world frame).
+(the robot's or the simulator's world frame). ``docs/robot.md`` explains how a robot driver
+executes them.
+
+The :class:`Probe` protocol lives here (not in ``gpatlas.sim``) because the explorer is what
+uses probes; the simulated probes and a user's robot driver implement it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from gpatlas._validate import as_points
 
-__all__ = ["Observation", "Poke", "Slide", "as_points"]
+__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict", "as_points"]
+
+
+#: Directions whose norm is this close to 1 are kept as given, so that normalising is
+#: idempotent and ``from_dict(to_dict())`` is exact (v / |v| can move a unit vector by an ulp).
+_UNIT_TOL = 8 * np.finfo(float).eps
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -21,7 +31,7 @@ def _unit(v, name: str) -> np.ndarray:
     norms = np.linalg.norm(v, axis=-1, keepdims=True)
     if not np.all(np.isfinite(v)) or np.any(norms < 1e-12):
         raise ValueError(f"{name} must be finite, non-zero directions")
-    return v / norms
+    return np.where(np.abs(norms - 1.0) <= _UNIT_TOL, v, v / norms)
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,11 @@ class Poke:
     def to_dict(self) -> dict:
         return {"kind": "poke", "target": self.target.tolist(),
                 "direction": self.direction.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Poke:
+        """Inverse of :meth:`to_dict` (exact: JSON floats round-trip float64)."""
+        return cls(target=d["target"], direction=d["direction"])
 
 
 @dataclass(frozen=True)
@@ -85,6 +100,21 @@ class Slide:
         return {"kind": "slide", "waypoints": self.waypoints.tolist(),
                 "directions": self.directions.tolist()}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Slide:
+        """Inverse of :meth:`to_dict`."""
+        return cls(waypoints=d["waypoints"], directions=d["directions"])
+
+
+def action_from_dict(d: dict) -> Poke | Slide:
+    """A :class:`Poke` or :class:`Slide` from its ``to_dict()`` form (``ValueError`` if the
+    ``kind`` is unknown)."""
+    kinds = {"poke": Poke, "slide": Slide}
+    kind = d.get("kind") if isinstance(d, dict) else None
+    if kind not in kinds:
+        raise ValueError(f"action kind must be 'poke' or 'slide', got {kind!r}")
+    return kinds[kind].from_dict(d)
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -102,6 +132,9 @@ class Observation:
         distance to the surface is never used. ``inf`` is not allowed: use the travel length.
     contact_normals : (k, 3) float, optional
         Measured contact normals (outward), when the sensor gives them.
+    contact_forces : (k,) float, optional
+        Measured contact force magnitudes (newtons, >= 0), when the sensor gives them. They
+        are logged with the observation; the shape model does not use them.
     status : str
         ``"contact"``, ``"no_contact"``, ``"infeasible"`` (the action could not be executed,
         e.g. an obstruction) or ``"error"`` (the probe failed).
@@ -115,6 +148,7 @@ class Observation:
     contact_normals: np.ndarray | None = None
     status: str = "contact"
     message: str = ""
+    contact_forces: np.ndarray | None = None
 
     STATUSES = ("contact", "no_contact", "infeasible", "error")
 
@@ -133,10 +167,24 @@ class Observation:
             normals = as_points(normals, "Observation.contact_normals")
             if normals.shape != contacts.shape:
                 raise ValueError("Observation.contact_normals must match contacts in shape")
+        forces = self.contact_forces
+        if forces is not None:
+            forces = np.asarray(forces, dtype=float).reshape(-1)
+            if forces.shape[0] != contacts.shape[0]:
+                raise ValueError(f"Observation.contact_forces has {forces.shape[0]} values for "
+                                 f"{contacts.shape[0]} contacts")
+            if not np.all(np.isfinite(forces)) or np.any(forces < 0):
+                raise ValueError("Observation.contact_forces must be finite and >= 0")
         if self.status not in self.STATUSES:
             raise ValueError(f"Observation.status must be one of {self.STATUSES}, "
                              f"got {self.status!r}")
+        if self.status in ("no_contact", "infeasible", "error") and contacts.shape[0]:
+            raise ValueError(f"Observation.status {self.status!r} with {contacts.shape[0]} "
+                             "contact(s): report contacts with status 'contact'")
+        if not isinstance(self.message, str):
+            raise ValueError(f"Observation.message must be a str, got {self.message!r}")
         object.__setattr__(self, "contacts", contacts)
+        object.__setattr__(self, "contact_forces", forces)
         object.__setattr__(self, "free_space", free)
         object.__setattr__(self, "free_space_clearance", clearance)
         object.__setattr__(self, "contact_normals", normals)
@@ -154,11 +202,40 @@ class Observation:
             else self.contact_normals.tolist(),
             "status": self.status,
             "message": self.message,
+            "contact_forces": None if self.contact_forces is None
+            else self.contact_forces.tolist(),
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> Observation:
+        """Inverse of :meth:`to_dict` (exact)."""
         return cls(contacts=d.get("contacts", []), free_space=d.get("free_space", []),
                    free_space_clearance=d.get("free_space_clearance", []),
                    contact_normals=d.get("contact_normals"),
-                   status=d.get("status", "contact"), message=d.get("message", ""))
+                   status=d.get("status", "contact"), message=d.get("message", ""),
+                   contact_forces=d.get("contact_forces"))
+
+    @classmethod
+    def failed(cls, status: str, message: str) -> Observation:
+        """An observation without contact: ``"no_contact"``, ``"infeasible"`` (the robot could
+        not execute the action) or ``"error"`` (the robot or sensor failed)."""
+        if status not in ("no_contact", "infeasible", "error"):
+            raise ValueError(f"Observation.failed status must be 'no_contact', 'infeasible' or "
+                             f"'error', got {status!r}")
+        return cls(status=status, message=message)
+
+
+@runtime_checkable
+class Probe(Protocol):
+    """Anything that executes tactile actions: a simulated probe or a robot driver.
+
+    ``execute`` takes a :class:`Poke` or :class:`Slide` (metres, robot frame) and returns an
+    :class:`Observation`. It may raise: ``Explorer.run`` records the exception as an
+    ``"error"`` observation and goes on. ``isinstance(obj, Probe)`` checks the attributes.
+    """
+
+    name: str
+
+    def execute(self, action: Poke | Slide) -> Observation:
+        """Execute one action and report what was felt."""
+        ...

@@ -1,28 +1,40 @@
 """The exploration loop (paper Algorithm 4): model → plan → touch → update, until known.
 
-Robots drive it step by step::
+Robots drive it step by step (``docs/robot.md``)::
 
-    explorer = Explorer(strategy).start(cloud)
+    explorer = Explorer(strategy, rng=seed).start(cloud, log="run/session.sqlite")
     while (action := explorer.propose()) is not None:
         explorer.observe(robot.execute(action))
 
 ``run(probe)`` is exactly that loop. The explorer sees observations only, never the object.
+
+With a session log (``start(..., log=path)``) every observation is committed to the log
+*before* the model is updated; ``Explorer.resume(path)`` rebuilds the model from the log by
+re-applying the observations with the same update code, restores the random generator and the
+counters, and continues exactly where the run stopped (see ``gpatlas.explore.session``).
 """
 
 from __future__ import annotations
 
+import threading
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+import gpatlas
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.explore.actions import Observation, Poke, Slide, action_from_dict
+from gpatlas.explore.session import LogEntry, SessionLog, differences
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 
-__all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "TouchRecord"]
+__all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "TimeoutProbe",
+           "TouchRecord"]
+
+#: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
+_MIN_GRADIENT_PER_M = 1e-9
 
 
 @dataclass(frozen=True)
@@ -37,7 +49,8 @@ class StopCriteria:
         Touch budget (tactile actions executed).
     max_consecutive_failures : int
         Stop after this many touches in a row without contact (regions the probe cannot
-        reach, e.g. occluded by a grasping hand).
+        reach, e.g. occluded by a grasping hand; probe errors and infeasible actions count
+        too). 0: never stop for this reason.
     schedule_start : float or None
         The original's variance-target schedule: start at this target and lower it by
         ``schedule_step`` each time the strategy finds nothing, down to ``variance_target``.
@@ -90,6 +103,17 @@ class ExplorerParams:
     renormalise_radius : float
         If a contact lands farther than this from the frame origin (normalised units), call
         ``ShapeModel.renormalise`` (explicit and logged in the touch record).
+    planner_retries : int
+        When the strategy fails to plan (status ``failed`` or ``budget``: e.g. no projection
+        onto the predicted surface converged), plan again this many times (each attempt draws
+        new random numbers) before stopping with ``stop_reason = "planner_<status>"``.
+    contradiction_depth : float
+        A contact that lies deeper than this inside the predicted object (normalised units,
+        i.e. a fraction of the initial cloud's radius; first-order depth −f/‖∇f‖ before the
+        update) is flagged ``contradicts_model`` in its touch record. It is still added to the
+        model with the usual touch noise: a touch is the most direct measurement there is, and
+        a contact far inside the prediction is usually a real surface the camera could not see
+        (a concavity). The flag lets the user audit or drop such touches.
     """
 
     use_free_space: bool = False
@@ -97,21 +121,31 @@ class ExplorerParams:
     naive_probe_directions: int = 14
     min_initial_contacts: int = 3
     renormalise_radius: float = 1.6
+    planner_retries: int = 2
+    contradiction_depth: float = 0.2
 
     def __post_init__(self):
-        for name in ("free_space_per_touch", "naive_probe_directions", "min_initial_contacts"):
+        for name in ("free_space_per_touch", "naive_probe_directions", "min_initial_contacts",
+                     "planner_retries"):
             v = getattr(self, name)
-            if int(v) != v or v < 0:
+            if isinstance(v, bool) or int(v) != v or v < 0:
                 raise ValueError(f"ExplorerParams.{name} must be an integer >= 0, got {v!r}")
         if self.min_initial_contacts < 3:
             raise ValueError("ExplorerParams.min_initial_contacts must be >= 3, got "
                              f"{self.min_initial_contacts!r}")
         positive(self.renormalise_radius, "ExplorerParams.renormalise_radius")
+        positive(self.contradiction_depth, "ExplorerParams.contradiction_depth")
 
 
 @dataclass(frozen=True)
 class TouchRecord:
-    """One executed action and what came of it."""
+    """One executed action and what came of it.
+
+    ``extra`` holds ``depth_inside_m`` (how deep the deepest contact lay inside the predicted
+    object before the update, metres; 0 when every contact was outside, None without contacts
+    or model) and ``contradicts_model`` (``depth_inside_m`` above
+    ``ExplorerParams.contradiction_depth``).
+    """
 
     index: int
     action: dict
@@ -150,6 +184,89 @@ class ExplorationResult:
     records: tuple[TouchRecord, ...]
 
 
+class TimeoutProbe:
+    """A probe wrapper that gives up on an ``execute`` call after ``timeout_s`` seconds.
+
+    The call runs in a daemon thread; if it has not returned within the limit, an ``"error"``
+    observation saying so is returned and the explorer goes on. Python cannot stop the thread:
+    a robot driver must abort its own motion (the wrapper refuses new actions, with an
+    ``"error"`` observation, while the timed-out call is still running). Exceptions of the
+    wrapped probe propagate (``Explorer.run`` records them as ``"error"``).
+
+    Parameters
+    ----------
+    probe : Probe
+    timeout_s : float
+        Time limit of one ``execute`` call, seconds.
+    """
+
+    def __init__(self, probe, timeout_s: float):
+        self.probe = probe
+        self.timeout_s = timeout_s
+
+    @property
+    def name(self) -> str:
+        return str(getattr(self.probe, "name", type(self.probe).__name__))
+
+    def execute(self, action: Poke | Slide) -> Observation:
+        limit = positive(self.timeout_s, "TimeoutProbe.timeout_s")
+        busy = getattr(self, "busy_", None)
+        if busy is not None:
+            busy.join(limit)
+            if busy.is_alive():
+                return Observation(status="error", message=(
+                    f"probe still busy with an action that timed out "
+                    f"(TimeoutProbe.timeout_s = {limit:g} s)"))
+            self.busy_ = None
+        box: dict = {}
+
+        def work():
+            try:
+                box["observation"] = self.probe.execute(action)
+            except BaseException as err:  # handed to the caller's thread below
+                box["error"] = err
+
+        worker = threading.Thread(target=work, name="gpatlas-probe", daemon=True)
+        worker.start()
+        worker.join(limit)
+        if worker.is_alive():
+            self.busy_ = worker
+            return Observation(status="error", message=(
+                f"probe timed out after {limit:g} s (TimeoutProbe.timeout_s)"))
+        if "error" in box:
+            raise box["error"]
+        return box["observation"]
+
+
+def _generator(state: dict) -> np.random.Generator:
+    """A Generator whose bit generator has ``state`` (a ``bit_generator.state`` dict)."""
+    name = state.get("bit_generator") if isinstance(state, dict) else None
+    cls = getattr(np.random, str(name), None)
+    if cls is None or not isinstance(cls, type) or not issubclass(cls, np.random.BitGenerator):
+        raise ValueError(f"unknown bit generator {name!r} in the session log")
+    bit = cls()
+    bit.state = state
+    return np.random.Generator(bit)
+
+
+def _params_of(strategy, gp_params, stop, params) -> dict:
+    strategy_params = getattr(strategy, "atlas_params", None)
+    return {"gp": (gp_params or GPParams()).to_dict(), "stop": asdict(stop or StopCriteria()),
+            "explorer": asdict(params or ExplorerParams()),
+            "strategy": getattr(strategy, "name", "custom"),
+            "atlas": strategy_params.to_dict() if strategy_params is not None else None}
+
+
+def _plan_summary(proposal, retries: int) -> dict | None:
+    if proposal is None:
+        return None
+    plan = proposal.plan
+    return {"status": proposal.status, "converged": bool(proposal.converged),
+            "max_variance": float(proposal.max_variance), "time_s": float(proposal.time_s),
+            "retries": int(retries),
+            "atlas": plan.to_dict() if plan is not None and plan.frame is not None else None}
+
+
 class Explorer:
     """Algorithm 4: plan and execute touches until the shape is known within the target.
 
@@ -169,6 +286,8 @@ class Explorer:
     stop_reason_ : str or None
         Set when ``propose`` returns None.
     last_proposal_ : Proposal or None
+    session_ : SessionLog or None
+        The open session log (``start(log=...)``, ``from_log``, ``resume``).
     """
 
     def __init__(self, strategy, gp_params: GPParams | None = None,
@@ -182,9 +301,34 @@ class Explorer:
 
     # ------------------------------------------------------------ set-up
     def start(self, cloud=None, workspace_centre=None, workspace_radius: float = 0.15,
-              source: str = "camera") -> Explorer:
-        """Begin from an initial surface cloud (metres), or, if it is empty or None, with
-        naive probes towards ``workspace_centre`` from ``workspace_radius`` away."""
+              source: str = "camera", log=None, log_meta: dict | None = None) -> Explorer:
+        """Begin from an initial surface cloud, or, if it is empty or None, with naive probes
+        towards ``workspace_centre`` from ``workspace_radius`` away.
+
+        Parameters
+        ----------
+        cloud : (n, 3) float, metres, optional
+            Object surface points (robot frame). NaN/inf raise ``ValueError``; duplicates are
+            merged and clouds above ``GPParams.max_points`` voxel-downsampled by the shape
+            model (with a warning). Clean raw sensor clouds first with
+            ``gpatlas.perception.clean.clean_cloud`` (outliers, units, size).
+        workspace_centre : (3,) float, metres, optional
+            Needed when ``cloud`` has fewer than 3 points.
+        workspace_radius : float
+            Distance of the naive probes' targets from the centre, metres.
+        source : str
+            ``"camera"`` or ``"touch"``: the noise of the initial points.
+        log : str or Path, optional
+            Create a session log there (``ValueError`` if the file exists); every observation
+            is committed to it before the model update.
+        log_meta : dict, optional
+            Extra JSON-able metadata for the log (e.g. how to rebuild the probe).
+
+        Returns
+        -------
+        self
+        """
+        self.close()  # a log of an earlier start
         self.stop_ = self.stop or StopCriteria()
         self.params_ = self.params or ExplorerParams()
         self.rng_ = self.rng if isinstance(self.rng, np.random.Generator) \
@@ -192,25 +336,152 @@ class Explorer:
         self.records_: list[TouchRecord] = []
         self.stop_reason_ = None
         self.last_proposal_ = None
+        self.session_ = None
+        self._to_replay: list[LogEntry] = []
         self._targets = self.stop_.targets()
         self._target_index = 0
         self._failures = 0
         self._pending = None
+        self._naive: list[Poke] = []
         self._initial_contacts = np.zeros((0, 3))
         self.model_ = ShapeModel(self.gp_params)
+        rng_initial = self.rng_.bit_generator.state
         pts = as_points(cloud if cloud is not None else [], "initial cloud")
+        start_args = {"workspace_centre": None, "workspace_radius": float(workspace_radius),
+                      "source": source}
         if len(pts) >= 3:
             self.model_.fit(pts, source=source)
-            return self
-        if workspace_centre is None:
-            raise ValueError("an initial cloud of at least 3 points or a workspace_centre "
-                             "for naive probing is needed")
-        centre = as_points(workspace_centre, "workspace_centre")[0]
-        radius = positive(workspace_radius, "workspace_radius")
-        dirs = fibonacci_sphere(self.params_.naive_probe_directions)
-        self._naive = [Poke(centre + radius * d, -d) for d in dirs]
-        self._initial_contacts = pts
+        else:
+            if workspace_centre is None:
+                raise ValueError("an initial cloud of at least 3 points or a workspace_centre "
+                                 "for naive probing is needed")
+            centre = as_points(workspace_centre, "workspace_centre")[0]
+            radius = positive(workspace_radius, "workspace_radius")
+            dirs = fibonacci_sphere(self.params_.naive_probe_directions)
+            self._naive = [Poke(centre + radius * d, -d) for d in dirs]
+            self._initial_contacts = pts
+            start_args["workspace_centre"] = centre.tolist()
+        if log is not None:
+            seed = self.rng if isinstance(self.rng, int | np.integer) else None
+            meta = {**(log_meta or {}), "package_version": gpatlas.__version__,
+                    "params": self.params_dict(), "strategy": self.params_dict()["strategy"],
+                    "seed": None if seed is None else int(seed), "rng_initial": rng_initial,
+                    "start": start_args}
+            self.session_ = SessionLog.create(log, meta, pts)
         return self
+
+    @classmethod
+    def from_log(cls, path, strategy=None, gp_params: GPParams | None = None,
+                 stop: StopCriteria | None = None, params: ExplorerParams | None = None
+                 ) -> Explorer:
+        """The explorer of a session log as it was right after ``start``, with the log open
+        and its observations waiting for :meth:`replay` (``propose`` refuses until then).
+
+        Parameters
+        ----------
+        path : str or Path
+            The session log.
+        strategy, gp_params, stop, params : optional
+            None: as logged (a strategy is rebuilt by name with the logged atlas parameters;
+            a custom strategy must be passed). Given: they must equal the logged ones, else
+            ``ValueError`` naming every differing key.
+
+        Returns
+        -------
+        Explorer
+        """
+        from gpatlas.atlas.planner import AtlasParams
+        from gpatlas.explore.strategies import make_strategy
+
+        log = SessionLog.open(path)
+        try:
+            meta = log.meta()
+            logged = meta["params"]
+            try:
+                if strategy is None:
+                    atlas = AtlasParams(**logged["atlas"]) if logged["atlas"] else None
+                    strategy = make_strategy(logged["strategy"], atlas)
+                gp_params = gp_params or GPParams(**logged["gp"])
+                stop = stop or StopCriteria(**logged["stop"])
+                params = params or ExplorerParams(**logged["explorer"])
+            except TypeError as err:
+                raise ValueError(f"{log.path}: logged parameters do not fit this gpatlas "
+                                 f"({err})") from None
+            diffs = differences(logged, _params_of(strategy, gp_params, stop, params))
+            if diffs:
+                raise ValueError(f"{log.path}: refusing to resume with different parameters: "
+                                 + "; ".join(diffs))
+            if meta.get("package_version") != gpatlas.__version__:
+                warnings.warn(f"{log.path} was written by gpatlas "
+                              f"{meta.get('package_version')}, this is {gpatlas.__version__}: "
+                              "the replayed model may differ", UserWarning, stacklevel=2)
+            explorer = cls(strategy, gp_params, stop, params, _generator(meta["rng_initial"]))
+            explorer.start(log.initial_cloud(), **meta["start"])
+        except BaseException:
+            log.close()
+            raise
+        explorer.session_ = log
+        explorer._to_replay = log.entries()
+        return explorer
+
+    @classmethod
+    def resume(cls, path, strategy=None, gp_params: GPParams | None = None,
+               stop: StopCriteria | None = None, params: ExplorerParams | None = None,
+               callback=None) -> Explorer:
+        """Rebuild an exploration from its session log and continue it.
+
+        ``from_log(...)`` then ``replay(callback)``: the model is rebuilt by re-applying every
+        logged observation with the same update code, the random generator, the variance
+        target schedule and the failure count are restored, and ``propose()`` continues as
+        the interrupted run would have (the touch that was in flight is planned again).
+        Works for a finished run too (replaying it gives the same model).
+        """
+        return cls.from_log(path, strategy, gp_params, stop, params).replay(callback)
+
+    def replay(self, callback=None) -> Explorer:
+        """Re-apply the observations of the log opened by :meth:`from_log`.
+
+        ``callback(explorer, record)`` is called after each, as in :meth:`run`. A replay that
+        does not reproduce the logged counts (training points, renormalisation, failures)
+        warns: the code or its dependencies changed since the log was written.
+        """
+        entries, self._to_replay = self._to_replay, []
+        for entry in entries:
+            action = action_from_dict(entry.action)
+            obs = Observation.from_dict(entry.observation)
+            if entry.plan_status == "naive":
+                if not self._naive or self._naive[0].to_dict() != entry.action:
+                    raise ValueError(f"{self.session_.path}: touch {entry.touch} was a naive "
+                                     "probe this explorer would not make")
+                self._naive.pop(0)
+            self._target_index = entry.target_index
+            record = self._apply(action, obs, entry.plan_status, entry.max_variance,
+                                 entry.time_plan_s, entry.time_update_s)
+            if entry.completed:
+                if (record.n_points, record.renormalised) != (entry.n_points,
+                                                              entry.renormalised):
+                    warnings.warn(f"{self.session_.path}: replay of touch {entry.touch} gives "
+                                  f"{record.n_points} training points (log: {entry.n_points})"
+                                  "; the model differs from the logged run", UserWarning,
+                                  stacklevel=2)
+            else:  # killed between the observation's commit and the update's
+                self.session_.complete(record.index, record.n_points, record.renormalised,
+                                       record.time_update_s, record.extra)
+            if entry.failures != self._failures:
+                warnings.warn(f"{self.session_.path}: replay of touch {entry.touch} counts "
+                              f"{self._failures} consecutive failures (log: {entry.failures})",
+                              UserWarning, stacklevel=2)
+            if callback is not None:
+                callback(self, record)
+        if entries:
+            self.rng_.bit_generator.state = entries[-1].rng_state
+            self._target_index = entries[-1].target_index
+        return self
+
+    def close(self) -> None:
+        """Close the session log (if any)."""
+        if getattr(self, "session_", None) is not None:
+            self.session_.close()
 
     @property
     def fitted(self) -> bool:
@@ -222,7 +493,13 @@ class Explorer:
 
     # ------------------------------------------------------------ stepping
     def propose(self) -> Poke | Slide | None:
-        """The next action, or None when exploration is over (see ``stop_reason_``)."""
+        """The next action, or None when exploration is over (see ``stop_reason_``).
+
+        Calling it again before ``observe`` returns the same pending action.
+        """
+        if self._to_replay:
+            raise RuntimeError("the session log has observations to replay: call replay() "
+                               "first (or use Explorer.resume)")
         if self._pending is not None:
             return self._pending[0]
         if self.stop_reason_ is not None:
@@ -234,48 +511,91 @@ class Explorer:
         if not self.fitted:
             return self._propose_naive()
         t0 = time.perf_counter()
+        retries = 0
         while True:
             proposal = self.strategy.propose(self.model_, self.rng_, self.variance_target_)
             self.last_proposal_ = proposal
             if proposal.action is not None:
                 break
             if not proposal.converged:
-                return self._finish(f"planner_{proposal.status}")
+                if retries >= self.params_.planner_retries:
+                    return self._finish(f"planner_{proposal.status}")
+                retries += 1  # plan again: the strategy draws new random numbers
+                continue
             if self._target_index + 1 >= len(self._targets):
                 return self._finish("converged")
             self._target_index += 1  # the original's schedule: lower the target, re-plan
-        self._pending = (proposal.action, proposal, time.perf_counter() - t0)
+        self._pending = (proposal.action, proposal, time.perf_counter() - t0,
+                         self.rng_.bit_generator.state, self._target_index, time.time(),
+                         retries)
         return proposal.action
 
     def _propose_naive(self):
         if not self._naive:
             return self._finish("no_initial_contact")
         action = self._naive.pop(0)
-        self._pending = (action, None, 0.0)
+        self._pending = (action, None, 0.0, self.rng_.bit_generator.state, self._target_index,
+                         time.time(), 0)
         return action
 
     def observe(self, observation: Observation) -> TouchRecord:
-        """Add what the probe felt for the last proposed action, update the model."""
+        """Add what the probe felt for the last proposed action, update the model.
+
+        With a session log, the observation is committed to the log first; if that fails
+        (e.g. a full disk) the exception propagates and the action stays pending.
+        """
+        if self._to_replay:
+            raise RuntimeError("observe() before replay(): the session log has observations "
+                               "to replay first")
         if self._pending is None:
             raise RuntimeError("observe() called without a pending action from propose()")
         if not isinstance(observation, Observation):
             raise TypeError(f"observe() needs an Observation, got {type(observation).__name__}")
-        action, proposal, t_plan = self._pending
+        action, proposal, t_plan, rng_state, target_index, t_proposed, retries = self._pending
+        plan_status = proposal.status if proposal else "naive"
+        max_variance = float(proposal.max_variance) if proposal else float("nan")
+        if self.session_ is not None:
+            self.session_.append(LogEntry(
+                touch=len(self.records_), action=action.to_dict(),
+                observation=observation.to_dict(), plan_status=plan_status,
+                plan=_plan_summary(proposal, retries), rng_state=rng_state,
+                target_index=target_index,
+                failures=self._failures + 1 if observation.n_contacts == 0 else 0,
+                variance_target=self._targets[target_index], max_variance=max_variance,
+                time_plan_s=t_plan, t_proposed=t_proposed, t_observed=time.time()))
         self._pending = None
+        record = self._apply(action, observation, plan_status, max_variance, t_plan)
+        if self.session_ is not None:
+            self.session_.complete(record.index, record.n_points, record.renormalised,
+                                   record.time_update_s, record.extra)
+        return record
+
+    def _apply(self, action, obs: Observation, plan_status: str, max_variance: float,
+               t_plan: float, time_update_s: float | None = None) -> TouchRecord:
+        """The one update code path (used by ``observe`` and ``replay``)."""
+        extra = self._check_against_model(obs)
         t0 = time.perf_counter()
-        renormalised = self._update(observation)
-        t_update = time.perf_counter() - t0
-        failed = observation.n_contacts == 0
-        self._failures = self._failures + 1 if failed else 0
+        renormalised = self._update(obs)
+        t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
+        self._failures = self._failures + 1 if obs.n_contacts == 0 else 0
         record = TouchRecord(
-            index=len(self.records_), action=action.to_dict(), observation=observation,
-            plan_status=proposal.status if proposal else "naive",
-            variance_target=self.variance_target_,
-            max_variance=proposal.max_variance if proposal else float("nan"),
-            time_plan_s=t_plan, time_update_s=t_update,
-            n_points=self.model_.n_points_ if self.fitted else 0, renormalised=renormalised)
+            index=len(self.records_), action=action.to_dict(), observation=obs,
+            plan_status=plan_status, variance_target=self.variance_target_,
+            max_variance=max_variance, time_plan_s=t_plan, time_update_s=t_update,
+            n_points=self.model_.n_points_ if self.fitted else 0, renormalised=renormalised,
+            extra=extra)
         self.records_.append(record)
         return record
+
+    def _check_against_model(self, obs: Observation) -> dict:
+        """How deep the contacts lie inside the predicted object (before the update)."""
+        if not self.fitted or obs.n_contacts == 0 or obs.status == "error":
+            return {"depth_inside_m": None, "contradicts_model": False}
+        f = self.model_.value(obs.contacts)
+        g = np.linalg.norm(self.model_.gradient(obs.contacts), axis=1)
+        depth = float(max(0.0, np.max(-f / np.maximum(g, _MIN_GRADIENT_PER_M))))
+        limit = self.params_.contradiction_depth * self.model_.frame_.scale
+        return {"depth_inside_m": depth, "contradicts_model": bool(depth > limit)}
 
     def _update(self, obs: Observation) -> bool:
         if obs.status == "error":
@@ -283,12 +603,15 @@ class Explorer:
         if not self.fitted:
             self._initial_contacts = np.vstack([self._initial_contacts, obs.contacts])
             if len(self._initial_contacts) >= self.params_.min_initial_contacts:
-                self.model_.fit(self._initial_contacts, source="touch")
+                try:
+                    self.model_.fit(self._initial_contacts, source="touch")
+                except ValueError:  # e.g. fewer than 3 distinct contacts: wait for more
+                    self.model_ = ShapeModel(self.gp_params)
             return False
         if obs.n_contacts:
             self.model_.add_surface(obs.contacts, source="touch")
         if self.params_.use_free_space and len(obs.free_space):
-            keep = np.argsort(obs.free_space_clearance)
+            keep = np.argsort(obs.free_space_clearance, kind="stable")
             if self.params_.free_space_per_touch:
                 keep = keep[: self.params_.free_space_per_touch]
             self.model_.add_free_space(obs.free_space[keep], obs.free_space_clearance[keep])
@@ -311,7 +634,8 @@ class Explorer:
         """Propose, execute with ``probe``, observe, until a stop criterion holds.
 
         ``callback(explorer, record)`` is called after every touch (progress bars, metrics);
-        a probe that raises is recorded as an ``error`` observation and the loop goes on.
+        a probe that raises is recorded as an ``error`` observation and the loop goes on
+        (wrap a probe that may hang in :class:`TimeoutProbe`).
         """
         while (action := self.propose()) is not None:
             try:
@@ -327,13 +651,17 @@ class Explorer:
         """Summary so far."""
         planned = [r for r in self.records_ if r.plan_status != "naive"]
         last = self.last_proposal_
+        if last is not None:
+            max_variance = float(last.max_variance)
+        else:  # resumed from a log: the last logged proposal
+            max_variance = self.records_[-1].max_variance if self.records_ else float("nan")
         return ExplorationResult(
             strategy=getattr(self.strategy, "name", type(self.strategy).__name__),
             touches=len(self.records_),
             contacts=int(sum(r.observation.n_contacts for r in self.records_)),
             converged=self.stop_reason_ == "converged",
             stop_reason=self.stop_reason_ or "running",
-            max_variance=float(last.max_variance) if last is not None else float("nan"),
+            max_variance=max_variance,
             time_plan_s=float(np.mean([r.time_plan_s for r in planned])) if planned else 0.0,
             time_update_s=float(np.mean([r.time_update_s for r in planned])) if planned
             else 0.0,
@@ -342,8 +670,4 @@ class Explorer:
 
     def params_dict(self) -> dict:
         """Every parameter in use, JSON-able."""
-        gp = self.model_.params_
-        strategy_params = getattr(self.strategy, "atlas_params", None)
-        return {"gp": gp.to_dict(), "stop": asdict(self.stop_), "explorer": asdict(self.params_),
-                "strategy": getattr(self.strategy, "name", "custom"),
-                "atlas": strategy_params.to_dict() if strategy_params is not None else None}
+        return _params_of(self.strategy, self.model_.params_, self.stop_, self.params_)

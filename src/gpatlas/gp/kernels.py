@@ -22,26 +22,36 @@ __all__ = [
 ]
 
 
-def pairwise_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+def pairwise_distances(X: np.ndarray, Y: np.ndarray, out: np.ndarray | None = None
+                       ) -> np.ndarray:
     """Euclidean distances between the rows of ``X`` (n, 3) and ``Y`` (m, 3), as (n, m).
 
-    Uses the GEMM expansion ‖x‖² + ‖y‖² − 2 x·y (the fast path for large sets), clipped at 0.
+    Uses the GEMM expansion ‖x‖² + ‖y‖² − 2 x·y (the fast path for large sets), clipped at 0,
+    computed in place in one (n, m) array (``out`` if given, any memory order).
     """
-    sq = (np.einsum("ij,ij->i", X, X)[:, None] + np.einsum("ij,ij->i", Y, Y)[None, :]
-          - 2.0 * (X @ Y.T))
+    sq = np.matmul(X, Y.T, out=out)
+    sq *= -2.0
+    sq += np.einsum("ij,ij->i", X, X)[:, None]
+    sq += np.einsum("ij,ij->i", Y, Y)[None, :]
     np.maximum(sq, 0.0, out=sq)
     return np.sqrt(sq, out=sq)
 
 
 class Kernel:
-    """Base class: subclasses define ``value(r)``, ``grad_factor(r)`` and ``prior_variance``."""
+    """Base class: subclasses define ``value(r)``, ``grad_factor(r)`` and ``prior_variance``.
+
+    Both scalar functions accept ``out``: an array of ``r``'s shape (not ``r`` itself) that
+    receives the result without allocating (prediction evaluates them block by block).
+    """
 
     name = "kernel"
 
-    def value(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def value(self, r: np.ndarray, out: np.ndarray | None = None
+              ) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def grad_factor(self, r: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def grad_factor(self, r: np.ndarray, out: np.ndarray | None = None
+                    ) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     @property
@@ -90,13 +100,20 @@ class ThinPlate(Kernel):
         if not np.isfinite(self.R) or self.R <= 0:
             raise ValueError(f"ThinPlate.R must be > 0, got {self.R!r}")
 
-    def value(self, r):
+    def value(self, r, out=None):
         R = self.R
-        return (2.0 * r - 3.0 * R) * r * r + R**3
+        out = np.multiply(r, 2.0, out=out)  # (2r − 3R) r r + R³, in place
+        out -= 3.0 * R
+        out *= r
+        out *= r
+        out += R**3
+        return out
 
-    def grad_factor(self, r):
+    def grad_factor(self, r, out=None):
         # κ'(r) = 6r² − 6Rr, so κ'(r)/r = 6(r − R): no division, exact at r = 0.
-        return 6.0 * (r - self.R)
+        out = np.subtract(r, self.R, out=out)
+        out *= 6.0
+        return out
 
     def params(self) -> dict:
         return {"name": self.name, "R": self.R}
@@ -124,11 +141,18 @@ class SquaredExponential(Kernel):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"SquaredExponential.{field_name} must be > 0, got {v!r}")
 
-    def value(self, r):
-        return self.variance * np.exp(-0.5 * (r / self.length_scale) ** 2)
+    def value(self, r, out=None):
+        out = np.divide(r, self.length_scale, out=out)  # σ² exp(−(r/ℓ)²/2), in place
+        np.square(out, out=out)
+        out *= -0.5
+        np.exp(out, out=out)
+        out *= self.variance
+        return out
 
-    def grad_factor(self, r):
-        return -self.value(r) / self.length_scale**2
+    def grad_factor(self, r, out=None):
+        out = self.value(r, out=out)
+        out /= -self.length_scale**2
+        return out
 
     def params(self) -> dict:
         return {"name": self.name, "length_scale": self.length_scale, "variance": self.variance}
@@ -154,14 +178,21 @@ class Matern52(Kernel):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"Matern52.{field_name} must be > 0, got {v!r}")
 
-    def value(self, r):
+    def value(self, r, out=None):
         s = np.sqrt(5.0) * r / self.length_scale
-        return self.variance * (1.0 + s + s * s / 3.0) * np.exp(-s)
+        out = np.add(1.0, s, out=out)
+        out += s * s / 3.0
+        out *= self.variance
+        out *= np.exp(-s)
+        return out
 
-    def grad_factor(self, r):
+    def grad_factor(self, r, out=None):
         # κ'(r)/r = −σ² (5 / (3ℓ²)) (1 + s) e^{−s}, s = √5 r / ℓ.
         s = np.sqrt(5.0) * r / self.length_scale
-        return -self.variance * 5.0 / (3.0 * self.length_scale**2) * (1.0 + s) * np.exp(-s)
+        out = np.add(1.0, s, out=out)
+        out *= -self.variance * 5.0 / (3.0 * self.length_scale**2)
+        out *= np.exp(-s)
+        return out
 
     def params(self) -> dict:
         return {"name": self.name, "length_scale": self.length_scale, "variance": self.variance}

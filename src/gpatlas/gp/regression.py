@@ -59,7 +59,10 @@ class ExactGP:
     jitter_max : float
         Largest relative jitter tried (×10 steps) before raising ``NotPositiveDefiniteError``.
     chunk_bytes : int
-        Memory bound for one block of cross-covariances during prediction.
+        Memory bound for the blocks of cross-covariances alive during prediction.
+    block_bytes : int
+        Size of the cache-resident sub-blocks in which ``predict`` evaluates distances and
+        kernel values (they are written once into the chunk's cross-covariance block).
 
     Attributes
     ----------
@@ -75,11 +78,13 @@ class ExactGP:
     """
 
     def __init__(self, kernel: Kernel | None = None, jitter_start: float = 1e-10,
-                 jitter_max: float = 1e-4, chunk_bytes: int = 64 * 2**20):
+                 jitter_max: float = 1e-4, chunk_bytes: int = 64 * 2**20,
+                 block_bytes: int = 2**18):
         self.kernel = kernel
         self.jitter_start = jitter_start
         self.jitter_max = jitter_max
         self.chunk_bytes = chunk_bytes
+        self.block_bytes = block_bytes
 
     # ------------------------------------------------------------------ state
     @property
@@ -235,10 +240,30 @@ class ExactGP:
         self.alpha_ = B[:, 0]
 
     # ---------------------------------------------------------------- predict
-    def _chunks(self, m: int):
-        step = max(64, int(self.chunk_bytes // (8 * max(self._n, 1) * 4)))
+    def _chunks(self, m: int, arrays: int = 4):
+        """Query ranges such that ``arrays`` (n, c) float arrays fit in ``chunk_bytes``."""
+        step = max(64, int(self.chunk_bytes // (8 * max(self._n, 1) * arrays)))
         for start in range(0, m, step):
             yield slice(start, min(m, start + step))
+
+    def _cross_covariance(self, Xq: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """k(X_, Xq) written into ``out``, an (n, c) Fortran-ordered block.
+
+        Distances and kernel values are computed for ``block_bytes``-sized groups of queries
+        in a small scratch array that stays in cache, so the large block is written once
+        (no (n, c) temporaries, no C-to-Fortran copy before the triangular solve).
+        """
+        n, c = self._n, Xq.shape[0]
+        X = self._X[:n]
+        width = max(8, int(self.block_bytes // (8 * max(n, 1))))
+        scratch = np.empty(min(width, c) * n)
+        out_t = out.T  # (c, n), C-ordered: one query per row
+        for j in range(0, c, width):
+            w = min(width, c - j)
+            D = scratch[: w * n].reshape(w, n)
+            pairwise_distances(Xq[j:j + w], X, out=D)
+            self.kernel_.value(D, out=out_t[j:j + w])
+        return out
 
     def _check_fitted(self):
         if not hasattr(self, "alpha_"):
@@ -262,15 +287,17 @@ class ExactGP:
         m, n = Xq.shape[0], self._n
         mean = np.empty(m)
         var = np.empty(m) if return_variance else None
-        k0 = self.kernel_.prior_variance
-        for s in self._chunks(m):
-            Ks = self.kernel_.value(pairwise_distances(self._X[:n], Xq[s]))  # (n, c)
-            mean[s] = self.alpha_ @ Ks
+        chunks = list(self._chunks(m, arrays=2))
+        # One work block reused by every chunk (freshly touched memory is slow).
+        work = np.empty((n, chunks[0].stop - chunks[0].start if chunks else 0), order="F")
+        for s in chunks:
+            Ks = self._cross_covariance(Xq[s], work[:, : s.stop - s.start])  # (n, c)
+            np.matmul(self.alpha_, Ks, out=mean[s])
             if return_variance:
-                V = np.asfortranarray(Ks)
-                trsm_left_lower(self._L, n, V)
-                var[s] = k0 - np.einsum("ij,ij->j", V, V)
+                trsm_left_lower(self._L, n, Ks)  # in place: Ks becomes L⁻¹ k*
+                np.einsum("ij,ij->j", Ks, Ks, out=var[s])
         if return_variance:
+            np.subtract(self.kernel_.prior_variance, var, out=var)
             np.maximum(var, 0.0, out=var)
             return mean, var
         return mean
@@ -285,6 +312,23 @@ class ExactGP:
             W = self.kernel_.grad_factor(pairwise_distances(Xq[s], X)) * self.alpha_  # (c, n)
             out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X
         return out
+
+    def mean_and_gradient(self, Xq) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean (m,) and its gradient (m, 3) from one distance matrix.
+
+        The fast path of the atlas' Newton projection (one call per iteration on a few
+        points); equals ``predict(Xq, return_variance=False)`` and ``gradient(Xq)``.
+        """
+        self._check_fitted()
+        Xq = as_points(Xq, "Xq")
+        mean, out = np.empty(Xq.shape[0]), np.empty((Xq.shape[0], 3))
+        X = self._X[: self._n]
+        for s in self._chunks(Xq.shape[0]):
+            r = pairwise_distances(Xq[s], X)  # (c, n)
+            mean[s] = self.kernel_.value(r) @ self.alpha_
+            W = self.kernel_.grad_factor(r) * self.alpha_
+            out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X
+        return mean, out
 
     def predict_full(self, Xq):
         """Mean, variance, mean gradient and variance gradient in one pass.

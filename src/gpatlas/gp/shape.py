@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.geometry import unit_rows, voxel_downsample
+from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
 from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
@@ -48,12 +48,16 @@ class GPParams:
     R : float
         Thin-plate support radius (ALGORITHM.md: 2.0).
     R_at_least_span : bool
-        Use R = max(``R``, the largest distance between the training points at ``fit``).
+        Use R = max(``R``, ``R_span_factor`` × the largest distance between the training
+        points at ``fit``).
         The paper defines R as "the largest r in the training set" and the original regressor
         did exactly that (it set R to the largest pairwise distance, ≈ 4 with the radius-2
         prior sphere, and solved with a robust LDLT). With R = 2 and prior points 4 apart the
         thin-plate matrix is strongly indefinite (eigenvalues near −100 measured), so a
-        Cholesky factorisation fails; with R at least the span it is positive definite.
+        Cholesky factorisation fails; with R at least the span it is positive definite for
+        surface data, but dense prior points and small noise can still fail at R = span.
+    R_span_factor : float
+        1.0 reproduces the original; MEASURED.md found 1.5 safe for every set tried.
     length_scale, kernel_variance : float
         For the squared-exponential and Matérn kernels.
     prior_radius : float
@@ -64,6 +68,10 @@ class GPParams:
         (the original: z = −4/3, 0, 4/3 at radius 2, i.e. −2/3, 0, 2/3).
     prior_azimuths : int
         Points per ring (the original: 5, so 15 prior points).
+    prior_count : int or None
+        If set, use this many nearly uniform points (golden-angle spiral) on the prior sphere
+        instead of the rings: with only 15 points the mean dips below 0 between them and
+        marching cubes finds spurious lobes far from the data.
     prior_label : float
         Target of the outer prior points (+1).
     centroid_prior : bool
@@ -91,6 +99,10 @@ class GPParams:
     max_points : int
         Cap on training points handed to the exact factorisation (OpenBLAS crashed at 16,000
         on this machine). A larger initial cloud is voxel-downsampled with a warning.
+    frame_scale_factor : float
+        The normalised unit is this many times the first cloud's largest centroid distance.
+        A partial view under-estimates the object's size; a factor above 1 keeps the unseen
+        side of the object away from the prior sphere (the original: 1).
     far_warning_radius : float
         Warn when data land farther than this from the frame origin (normalised).
     """
@@ -98,11 +110,13 @@ class GPParams:
     kernel: str = "thin_plate"
     R: float = 2.0
     R_at_least_span: bool = True
+    R_span_factor: float = 1.0
     length_scale: float = 0.5
     kernel_variance: float = 1.0
     prior_radius: float = 2.0
     prior_ring_z: tuple[float, ...] = (-2.0 / 3.0, 0.0, 2.0 / 3.0)
     prior_azimuths: int = 5
+    prior_count: int | None = None
     prior_label: float = 1.0
     centroid_prior: bool = False
     centroid_label: float = -1.0
@@ -116,15 +130,16 @@ class GPParams:
     free_space_max_radius: float = 1.5
     merge_distance: float = 1e-4
     max_points: int = 12000
+    frame_scale_factor: float = 1.0
     far_warning_radius: float = 1.9
 
     def __post_init__(self):
         if self.kernel not in KERNELS:
             raise ValueError(f"GPParams.kernel must be one of {sorted(KERNELS)}, "
                              f"got {self.kernel!r}")
-        for name in ("R", "length_scale", "kernel_variance", "prior_radius",
+        for name in ("R", "R_span_factor", "length_scale", "kernel_variance", "prior_radius",
                      "free_space_fixed_m", "free_space_cap", "free_space_max_radius",
-                     "far_warning_radius"):
+                     "far_warning_radius", "frame_scale_factor"):
             positive(getattr(self, name), f"GPParams.{name}")
         for name in ("noise_camera", "noise_touch", "noise_free", "noise_prior"):
             positive(getattr(self, name), f"GPParams.{name}")
@@ -132,6 +147,10 @@ class GPParams:
         if self.prior_azimuths < 0 or int(self.prior_azimuths) != self.prior_azimuths:
             raise ValueError(f"GPParams.prior_azimuths must be an integer >= 0, "
                              f"got {self.prior_azimuths!r}")
+        if self.prior_count is not None and (int(self.prior_count) != self.prior_count
+                                             or self.prior_count < 1):
+            raise ValueError(f"GPParams.prior_count must be None or an integer >= 1, "
+                             f"got {self.prior_count!r}")
         if any(abs(z) > 1 for z in self.prior_ring_z):
             raise ValueError(f"GPParams.prior_ring_z must lie in [-1, 1], "
                              f"got {self.prior_ring_z!r}")
@@ -159,7 +178,7 @@ class GPParams:
     def make_kernel(self, span: float = 0.0) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points."""
         if self.kernel == "thin_plate":
-            R = max(self.R, span) if self.R_at_least_span else self.R
+            R = max(self.R, self.R_span_factor * span) if self.R_at_least_span else self.R
             return make_kernel("thin_plate", R=R)
         return make_kernel(self.kernel, length_scale=self.length_scale,
                            variance=self.kernel_variance)
@@ -230,7 +249,10 @@ def _span(points: np.ndarray) -> float:
 
 
 def prior_sphere_points(params: GPParams) -> np.ndarray:
-    """The outer prior points (normalised frame): rings of azimuths on the prior sphere."""
+    """The outer prior points (normalised frame): rings of azimuths on the prior sphere, or
+    ``prior_count`` spiral points."""
+    if params.prior_count is not None:
+        return fibonacci_sphere(params.prior_count) * params.prior_radius
     pts = []
     for z_frac in params.prior_ring_z:
         ring_radius = np.sqrt(max(0.0, 1.0 - z_frac**2))
@@ -286,7 +308,10 @@ class ShapeModel:
         p = self.params_
         if pts.shape[0] > p.max_points - self._n_priors(p):
             pts = self._downsample_to(pts, p.max_points - self._n_priors(p))
-        self.frame_ = frame if frame is not None else Frame.from_points(pts)
+        if frame is None:
+            frame = Frame.from_points(pts)
+            frame = Frame(frame.centre, frame.scale * p.frame_scale_factor)
+        self.frame_ = frame
         surface = self._drop_duplicates(self.frame_.to_normalised(pts), None)
         if surface.shape[0] < 3:
             raise ValueError(f"points has fewer than 3 distinct points "
@@ -452,7 +477,7 @@ class ShapeModel:
 
     @staticmethod
     def _n_priors(p: GPParams) -> int:
-        return len(p.prior_ring_z) * p.prior_azimuths + int(p.centroid_prior)
+        return len(prior_sphere_points(p)) + int(p.centroid_prior)
 
     def _not_duplicate_mask(self, u: np.ndarray, existing: np.ndarray | None) -> np.ndarray:
         tol = self.params_.merge_distance

@@ -41,13 +41,12 @@ in the message.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 import trimesh
 
 from gpatlas._validate import positive
-from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.explore.actions import Observation, Poke, Probe, Slide  # Probe: re-export
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.sim.raycast import RayCaster, as_caster
 
@@ -116,17 +115,6 @@ class ProbeParams:
     def travel(self) -> float:
         """Total tip travel of one poke: ``approach_distance + max_travel``."""
         return self.approach_distance + self.max_travel
-
-
-@runtime_checkable
-class Probe(Protocol):
-    """Anything that executes tactile actions (a simulated probe or a robot driver)."""
-
-    name: str
-
-    def execute(self, action: Poke | Slide) -> Observation:
-        """Execute one action and report what was felt."""
-        ...
 
 
 # --- shared helpers ------------------------------------------------------------------------

@@ -1,0 +1,168 @@
+"""Benchmark of the GPAtlasRRT planner (``gpatlas.atlas.planner``).
+
+Run ``python benchmarks/bench_planner.py [--repeats R] [--views V]``: prints a markdown report
+and writes ``benchmarks/results/bench_planner.md``.
+
+Setup: partial views of a sphere-ish ellipsoid (semi-axes 10, 9, 8 cm; random pose, the half
+facing a random camera, 0.5 mm noise), N training points in total (N − 15 surface points + the
+15 prior points of ``GPParams``), ``ShapeModel`` defaults. For every N, ``V`` views × ``R`` planner
+seeds are timed (after one untimed warm-up solve per view, because memory touched for the
+first time is slow here):
+
+- "solve": a normal next-touch plan (variance target 0.1, stops at the first solution);
+- "full atlas": variance target 1e9, so no chart is a solution and the atlas grows to
+  ``max_charts`` = 300 (status "budget") unless it covers the surface first ("converged").
+
+Both presets are measured (``paper``: variance ranked on the tangent plane; ``default``: at the
+projected point). When threadpoolctl is importable the whole run is repeated with BLAS limited
+to one thread: the GP's many small triangular solves suffer from thread hand-off on this
+2-core machine, especially when other processes compete for the cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gpatlas.atlas.planner import AtlasParams, AtlasRRT
+from gpatlas.gp.shape import ShapeModel
+
+SIZES = (250, 700, 2000)
+AXES_M = np.array([0.10, 0.09, 0.08])
+N_PRIORS = 15
+SEED = 20240612
+TARGET_S = 0.5  # full 300-chart atlas at N = 700
+RESULTS = Path(__file__).resolve().parent / "results" / "bench_planner.md"
+
+
+def ellipsoid_view(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` noisy points on the camera-facing half of a randomly posed ellipsoid (metres)."""
+    d = rng.normal(size=(8 * n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    normals = d / AXES_M
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    view = rng.normal(size=3)
+    visible = np.flatnonzero(normals @ (view / np.linalg.norm(view)) > 0.1)
+    pick = rng.choice(visible, n, replace=False)
+    rot = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    return (d[pick] * AXES_M + rng.normal(scale=5e-4, size=(n, 3))) @ rot.T
+
+
+def run_case(models, params: AtlasParams, repeats: int) -> dict:
+    times, cpu, var_times, charts, statuses = [], [], [], [], {}
+    planner = AtlasRRT(params)
+    for v, model in enumerate(models):
+        planner.solve(model, np.random.default_rng(10_000 + v))  # warm-up, untimed
+        for r in range(repeats):
+            c0 = time.process_time()
+            plan = planner.solve(model, np.random.default_rng(1000 * v + r))
+            cpu.append(time.process_time() - c0)
+            times.append(plan.time_s)
+            var_times.append(plan.time_variance_s)
+            charts.append(plan.n_charts)
+            statuses[plan.status] = statuses.get(plan.status, 0) + 1
+    times, charts = np.array(times), np.array(charts)
+    return {"time": np.percentile(times, [25, 50, 75]),
+            "charts": np.percentile(charts, [25, 50, 75]),
+            "cpu": float(np.median(cpu)),
+            "var_share": float(np.sum(var_times) / np.sum(times)),
+            "ms_per_chart": float(1e3 * np.sum(times) / np.sum(charts)),
+            "statuses": statuses}
+
+
+def fmt_iqr(q, scale=1.0, digits=3) -> str:
+    lo, med, hi = (x * scale for x in q)
+    return f"{med:.{digits}f} [{lo:.{digits}f}–{hi:.{digits}f}]"
+
+
+def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
+    rows, headline = [], {}
+    for n in SIZES:
+        rng = np.random.default_rng(SEED + n)
+        models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS)) for _ in range(views)]
+        assert all(m.gp_.n_ == n for m in models)
+        for preset in ("paper", "default"):
+            base = AtlasParams.preset(preset)
+            for mode, params in (("solve", base), ("full atlas", base.with_(variance_target=1e9))):
+                res = run_case(models, params, repeats)
+                st = ", ".join(f"{k} {v}" for k, v in sorted(res["statuses"].items()))
+                rows.append(f"| {label} | {n} | {preset} | {mode} | {fmt_iqr(res['time'])} | "
+                            f"{res['cpu']:.3f} | {fmt_iqr(res['charts'], digits=0)} | "
+                            f"{res['ms_per_chart']:.2f} | "
+                            f"{100 * res['var_share']:.0f} % | {st} |")
+                print(rows[-1], flush=True)
+                headline[(n, preset, mode)] = res
+    return rows, headline
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5, help="planner seeds per view")
+    ap.add_argument("--views", type=int, default=4, help="partial views per training size")
+    args = ap.parse_args()
+    try:
+        from threadpoolctl import threadpool_info, threadpool_limits
+    except ImportError:  # optional: only the default threading is measured
+        threadpool_limits, threadpool_info = None, None
+    blas = ([f"{i['internal_api']} {i.get('version')} ({i['num_threads']} threads)"
+             for i in threadpool_info() if i["user_api"] == "blas"] if threadpool_info else [])
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    header = ("| BLAS threads | N | preset | mode | wall s, median [IQR] | CPU s, median "
+              "| charts, median [IQR] | wall ms / chart | variance share | statuses |\n"
+              "|---|---|---|---|---|---|---|---|---|---|")
+    print(header)
+    rows, head_default = measure(args.repeats, args.views, "default")
+    head_one = None
+    if threadpool_limits is not None:
+        with threadpool_limits(limits=1, user_api="blas"):
+            more, head_one = measure(args.repeats, args.views, "1")
+        rows += more
+    load1 = os.getloadavg()
+    lines = [
+        "# GPAtlasRRT planner benchmark",
+        "",
+        f"Generated by `benchmarks/bench_planner.py --repeats {args.repeats} --views "
+        f"{args.views}` in {time.perf_counter() - t0:.0f} s on {platform.machine()}, "
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}"
+        f"{'; BLAS: ' + ', '.join(blas) if blas else ''}.",
+        f"Load average at start / end: {load0[0]:.2f} / {load1[0]:.2f} (other processes on "
+        f"the machine inflate the multi-threaded BLAS numbers most).",
+        "",
+        "Partial views of a sphere-ish ellipsoid (semi-axes 10, 9, 8 cm), N training points "
+        "(15 of them priors); "
+        f"{args.views} views × {args.repeats} planner seeds per row, warm runs. 'solve' = "
+        "variance target 0.1; 'full atlas' = variance target 1e9 (no solution can stop the "
+        "atlas before max_charts = 300). 'variance share' = wall time in GP variance evaluation "
+        "/ plan wall time. 'CPU s' = process CPU time per plan (all threads): with one BLAS "
+        "thread it is what the plan costs without competing processes; with several threads "
+        "it also counts the threads' spin-waiting.",
+        "",
+        header,
+        *rows,
+        "",
+    ]
+    for label, head in (("default BLAS threads", head_default), ("1 BLAS thread", head_one)):
+        if head is None:
+            continue
+        for preset in ("paper", "default"):
+            res = head[(700, preset, "full atlas")]
+            med, cpu = res["time"][1], res["cpu"]
+            verdict = "meets" if med < TARGET_S else "misses"
+            lines.append(f"- Target (full 300-chart atlas < {TARGET_S} s at N = 700), "
+                         f"{label}, {preset} preset: median wall {med:.3f} s ({verdict} it), "
+                         f"CPU {cpu:.3f} s.")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[-4:]))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

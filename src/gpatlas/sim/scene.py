@@ -1,0 +1,758 @@
+"""A simulated in-hand scene: the object held by a gripper above a table, seen by a camera.
+
+:func:`make_in_hand_scene` places a simple parallel gripper (a palm and two fingers, as
+:class:`~gpatlas.perception.segment.OrientedBox` es) around the object, a table below it and a
+little clutter on the table, and joins everything into one triangle mesh whose faces carry a
+part label (:data:`PART_NAMES`). :meth:`InHandScene.capture` renders it with the simulated
+depth camera: the scene cloud and the ground-truth part of every point, the input of the
+segmentation (paper Algorithm 1).
+
+Frames and units: everything is in metres in the frame of the object mesh as given (the
+ground truth the probes and metrics use is never moved). The grasp is horizontal: the grasp
+axis ``a`` (fingers on ``+a`` and ``-a``) has azimuth ``SceneParams.grasp_azimuth_deg``; the
+hand comes from ``-b`` with ``b = (sin φ, -cos φ, 0)`` (the palm is on the ``-b`` side, the
+camera looks from around ``+b``). Each finger's inner face sits ``finger_penetration`` inside
+the object's outermost surface (along ``a``) within the finger's footprint, found by casting
+a grid of rays, so the fingers touch the object from two sides and hide part of it.
+
+:class:`ObstructedProbe` makes a probe respect the hand and the table, and
+:func:`reachable_mask` tells which surface points a probe could touch at all.
+
+How obstruction is simulated (the wrapped probe only sees the object mesh). The probe's
+*swept line* is its tip path plus a tool body of ``tool_length`` behind the tip, i.e. for a
+poke with tip start ``s = target - approach_distance * d`` the points ``s + t d`` for
+``t in [-tool_length, stop]``. A spherical tip is handled by checking its centre line against
+obstacles grown by the tip radius. Obstacles are the gripper boxes grown by ``clearance`` (+
+tip radius) on every side, and the half-space below ``table_z + clearance`` (+ tip radius);
+the table is treated as an infinite plane. The check is exact (a slab test per box):
+
+1. before executing, the line up to the target (``t <= approach_distance``) must be free,
+   otherwise nothing is executed and the observation is ``"infeasible"``;
+2. after executing, the line up to where the probe stopped must be free; if it is not, the
+   real probe would have touched the hand (or the table) first: contacts are discarded, free
+   space is kept only before the obstacle (clearances measured to it), status
+   ``"infeasible"``.
+
+Slides: waypoints whose approach fails step 1 are dropped, the remaining consecutive runs are
+executed as separate slides (the probe lifts off around the obstacle); step 2 is applied
+exactly to the first sample of each run (the only one with free space) and, for the
+interpolated samples, contacts within an obstacle (grown by ``clearance``) are removed — an
+approximation: an interpolated approach that only clips a box between two free waypoints is
+not detected.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+import trimesh
+
+from gpatlas._validate import as_points, positive
+from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.perception.segment import OrientedBox
+from gpatlas.sim.camera import CameraParams, DepthCamera
+from gpatlas.sim.probe import SphereProbe
+from gpatlas.sim.raycast import RayCaster
+
+__all__ = [
+    "PART_CLUTTER",
+    "PART_GRIPPER",
+    "PART_NAMES",
+    "PART_OBJECT",
+    "PART_TABLE",
+    "TABLE",
+    "InHandScene",
+    "ObstructedProbe",
+    "SceneParams",
+    "first_obstruction",
+    "make_in_hand_scene",
+    "reachable_mask",
+]
+
+PART_OBJECT, PART_GRIPPER, PART_TABLE, PART_CLUTTER = 0, 1, 2, 3
+#: Name of each part label (index = label).
+PART_NAMES = ("object", "gripper", "table", "clutter")
+#: ``first_obstruction`` obstacle code of the table (box obstacles are 0, 1, ...).
+TABLE = -2
+#: Rays start this far outside the object's bounding box when measuring the grasp.
+_RAY_OFFSET = 1.0
+#: Direction components below this are treated as zero in the slab test.
+_TINY = 1e-15
+#: Icosphere subdivisions of spherical clutter.
+_SPHERE_SUBDIVISIONS = 2
+
+
+def _is_int(value, minimum: int) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """Parameters of the simulated in-hand scene (metres, degrees).
+
+    Parameters
+    ----------
+    grasp_azimuth_deg : float
+        Azimuth of the grasp axis ``a`` (the fingers are on ``±a``); the palm is on the
+        ``-b`` side, ``b = (sin φ, -cos φ, 0)``. The default (90°) grasps along ``y`` with the
+        palm on ``-x``.
+    grasp_height_fraction : float
+        Height of the grasp within the object's vertical extent, in [0, 1].
+    finger_length : float
+        Finger extent along ``b``, from the palm's front face towards the camera side.
+    finger_thickness : float
+        Finger extent along the grasp axis ``a``.
+    finger_width : float
+        Finger extent along ``z``.
+    finger_penetration : float
+        How far each finger's inner face lies inside the object's outermost surface.
+    palm_thickness : float
+        Palm extent along ``b``.
+    palm_height : float
+        Palm extent along ``z``.
+    palm_gap : float
+        Gap between the palm's front face and the object.
+    grasp_rays : int
+        Rays per side of the grid used to find the object's surface under a finger or the palm.
+    table_gap : float
+        The table plane is this far below the object's lowest point (the object is held).
+    table_half_extent : float
+        Half the edge of the square table, centred under the object.
+    table_thickness : float
+        Thickness of the table slab.
+    n_clutter : int
+        Number of clutter objects (boxes and spheres) on the table.
+    clutter_size_min, clutter_size_max : float
+        Range of clutter edge lengths / diameters.
+    clutter_gap : float
+        Horizontal gap between the clutter and the workspace ball around the object.
+    clutter_azimuth_spread_deg : float
+        Clutter lies behind the object as seen from the camera, its azimuth (about the object)
+        within ± this of the camera's horizontal viewing direction, so that it is in view.
+    workspace_margin : float
+        The workspace ball (object bounding-box centre) has radius = farthest object vertex
+        + this margin: clutter is placed outside it.
+    camera_distance : float
+        Eye distance from the object's bounding-box centre.
+    camera_elevation_deg : float
+        Elevation of the eye above the horizontal.
+    camera_azimuth_spread_deg : float
+        The eye's azimuth is uniform within ± this of the ``+b`` direction (facing the palm
+        from the front).
+    image_width, image_height : int
+        Camera resolution (one ray per pixel).
+    fov_deg : float
+        Horizontal field of view.
+    depth_noise_std : float
+        Standard deviation of the depth noise along each ray.
+    """
+
+    grasp_azimuth_deg: float = 90.0
+    grasp_height_fraction: float = 0.5
+    finger_length: float = 0.08
+    finger_thickness: float = 0.03
+    finger_width: float = 0.03
+    finger_penetration: float = 0.002
+    palm_thickness: float = 0.05
+    palm_height: float = 0.06
+    palm_gap: float = 0.01
+    grasp_rays: int = 16
+    table_gap: float = 0.07
+    table_half_extent: float = 0.4
+    table_thickness: float = 0.02
+    n_clutter: int = 3
+    clutter_size_min: float = 0.02
+    clutter_size_max: float = 0.05
+    clutter_gap: float = 0.02
+    clutter_azimuth_spread_deg: float = 40.0
+    workspace_margin: float = 0.02
+    camera_distance: float = 0.6
+    camera_elevation_deg: float = 35.0
+    camera_azimuth_spread_deg: float = 60.0
+    image_width: int = 160
+    image_height: int = 120
+    fov_deg: float = 40.0
+    depth_noise_std: float = 0.001
+
+    def __post_init__(self):
+        for name in ("grasp_azimuth_deg", "camera_elevation_deg", "camera_azimuth_spread_deg",
+                     "clutter_azimuth_spread_deg"):
+            if not np.isfinite(float(getattr(self, name))):
+                raise ValueError(f"SceneParams.{name} must be finite, got {getattr(self, name)!r}")
+        if not 0.0 <= float(self.grasp_height_fraction) <= 1.0:
+            raise ValueError("SceneParams.grasp_height_fraction must be in [0, 1], got "
+                             f"{self.grasp_height_fraction!r}")
+        for name in ("finger_length", "finger_thickness", "finger_width", "palm_thickness",
+                     "palm_height", "table_gap", "table_half_extent", "table_thickness",
+                     "clutter_size_min", "clutter_size_max", "camera_distance"):
+            positive(getattr(self, name), f"SceneParams.{name}")
+        for name in ("finger_penetration", "palm_gap", "clutter_gap", "workspace_margin",
+                     "depth_noise_std"):
+            positive(getattr(self, name), f"SceneParams.{name}", allow_zero=True)
+        if self.finger_penetration >= self.finger_thickness:
+            raise ValueError(f"SceneParams.finger_penetration ({self.finger_penetration}) must "
+                             f"be < finger_thickness ({self.finger_thickness})")
+        if self.clutter_size_min > self.clutter_size_max:
+            raise ValueError(f"SceneParams.clutter_size_min ({self.clutter_size_min}) must be "
+                             f"<= clutter_size_max ({self.clutter_size_max})")
+        if not -90.0 < float(self.camera_elevation_deg) < 90.0:
+            raise ValueError("SceneParams.camera_elevation_deg must be in (-90, 90), got "
+                             f"{self.camera_elevation_deg!r}")
+        for name, minimum in (("grasp_rays", 2), ("n_clutter", 0), ("image_width", 1),
+                              ("image_height", 1)):
+            if not _is_int(getattr(self, name), minimum):
+                raise ValueError(f"SceneParams.{name} must be an integer >= {minimum}, got "
+                                 f"{getattr(self, name)!r}")
+        if not 0.0 < float(self.fov_deg) < 180.0:
+            raise ValueError(f"SceneParams.fov_deg must be in (0, 180), got {self.fov_deg!r}")
+
+    def camera_params(self) -> CameraParams:
+        """The :class:`~gpatlas.sim.camera.CameraParams` of the scene camera."""
+        return CameraParams(width=self.image_width, height=self.image_height,
+                            fov_deg=self.fov_deg, depth_noise_std=self.depth_noise_std,
+                            distance=self.camera_distance)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True, eq=False)
+class InHandScene:
+    """An object held by a gripper above a table with clutter (see :func:`make_in_hand_scene`).
+
+    Attributes
+    ----------
+    object_mesh : trimesh.Trimesh
+        The held object (ground truth), unchanged from the input.
+    gripper_boxes : tuple of OrientedBox
+        Palm first, then the ``+a`` and ``-a`` fingers: the robot geometry the robot knows
+        from its state (exactly the rendered gripper).
+    table_z : float
+        Height of the table's top plane.
+    scene_mesh : trimesh.Trimesh
+        Object, gripper, table and clutter in one mesh (parts in that order).
+    face_labels : (f,) int
+        Part label (:data:`PART_NAMES` index) of every face of ``scene_mesh``.
+    workspace_center : (3,) float
+        The object's bounding-box centre (where the hand holds it).
+    workspace_radius : float
+        Radius of a ball around ``workspace_center`` holding the whole object; the clutter is
+        outside it (pass both to ``SegmentParams`` as the workspace).
+    eye, target : (3,) float
+        The camera viewpoint drawn for this scene.
+    params : SceneParams
+    """
+
+    object_mesh: trimesh.Trimesh
+    gripper_boxes: tuple[OrientedBox, ...]
+    table_z: float
+    scene_mesh: trimesh.Trimesh
+    face_labels: np.ndarray
+    workspace_center: np.ndarray
+    workspace_radius: float
+    eye: np.ndarray
+    target: np.ndarray
+    params: SceneParams
+
+    @functools.cached_property
+    def caster_(self) -> RayCaster:
+        """Ray caster of :attr:`scene_mesh` (built on first use)."""
+        return RayCaster(self.scene_mesh)
+
+    def capture(self, rng: np.random.Generator, eye=None, target=None):
+        """Render the scene with the depth camera (no downsampling).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            Draws the depth noise.
+        eye, target : (3,) float, optional
+            Override the scene's viewpoint.
+
+        Returns
+        -------
+        points : (n, 3) float
+            The scene cloud, metres.
+        labels : (n,) int
+            Ground-truth part of every point (``labels == PART_OBJECT``: the object's points).
+        """
+        eye = self.eye if eye is None else eye
+        target = self.target if target is None else target
+        points, face = DepthCamera(self.params.camera_params()).raycast(
+            self.caster_, eye, target, rng)
+        return points, self.face_labels[face]
+
+    def boxes_dict(self) -> dict:
+        """The gripper boxes as JSON-ready ``{"boxes": [...]}`` (the ``--boxes`` file format)."""
+        return {"boxes": [b.to_dict() for b in self.gripper_boxes]}
+
+
+# ----------------------------------------------------------------------------- construction
+
+
+def _grasp_frame(azimuth_deg: float):
+    phi = np.radians(azimuth_deg)
+    a = np.array([np.cos(phi), np.sin(phi), 0.0])
+    b = np.array([np.sin(phi), -np.cos(phi), 0.0])
+    return a, b, np.column_stack([b, a, [0.0, 0.0, 1.0]])  # box axes (b, a, z), det +1
+
+
+def _extreme_along(caster: RayCaster, direction, u_axis, u_range, z_range, n, start):
+    """Smallest coordinate along ``direction`` of the mesh inside a footprint.
+
+    Rays along ``direction`` from the plane ``start`` (a coordinate along ``direction``,
+    outside the mesh) over an n×n grid of (u, z) in the footprint; their first hits are the
+    mesh's first surface along ``direction``. Also uses the vertices inside the footprint.
+    Returns NaN when nothing of the mesh is in the footprint.
+    """
+    u = np.linspace(*u_range, n)
+    z = np.linspace(*z_range, n)
+    uu, zz = (g.ravel() for g in np.meshgrid(u, z))
+    origins = (start * direction + uu[:, None] * u_axis + zz[:, None] * np.array([0, 0, 1.0]))
+    t, _, face = caster.first_hits(origins, np.broadcast_to(direction, origins.shape))
+    best = np.min(start + t[face >= 0]) if np.any(face >= 0) else np.inf
+    v = caster.mesh.vertices
+    vu, vz = v @ u_axis, v[:, 2]
+    inside = (vu >= u_range[0]) & (vu <= u_range[1]) & (vz >= z_range[0]) & (vz <= z_range[1])
+    if np.any(inside):
+        best = min(best, float(np.min(v[inside] @ direction)))
+    return best if np.isfinite(best) else np.nan
+
+
+def _box(frame, b_range, a_range, z_range) -> OrientedBox:
+    lo = np.array([b_range[0], a_range[0], z_range[0]])
+    hi = np.array([b_range[1], a_range[1], z_range[1]])
+    return OrientedBox(frame @ ((lo + hi) / 2), hi - lo, frame)
+
+
+def _gripper(mesh: trimesh.Trimesh, p: SceneParams) -> list[OrientedBox]:
+    """Palm and two fingers around ``mesh`` (see the module docstring)."""
+    a, b, frame = _grasp_frame(p.grasp_azimuth_deg)
+    caster = RayCaster(mesh)
+    v = mesh.vertices
+    lo_z, hi_z = mesh.bounds[:, 2]
+    z_g = lo_z + p.grasp_height_fraction * (hi_z - lo_z)
+    va, vb = v @ a, v @ b
+    t = p.finger_thickness
+    far_a = (va.min() - _RAY_OFFSET, va.max() + _RAY_OFFSET)
+    far_b = vb.min() - _RAY_OFFSET
+    # palm: in front of the object's nearest point (along +b) within the palm's footprint
+    palm_z = (z_g - p.palm_height / 2, z_g + p.palm_height / 2)
+    nearest = _extreme_along(caster, b, a, (va.min() - t, va.max() + t), palm_z,
+                             p.grasp_rays, far_b)
+    b_front = (vb.min() if np.isnan(nearest) else nearest) - p.palm_gap
+    # fingers: touch the object's outermost points along ±a within the finger footprint
+    b_range = (b_front, b_front + p.finger_length)
+    finger_z = (z_g - p.finger_width / 2, z_g + p.finger_width / 2)
+    top = -_extreme_along(caster, -a, b, b_range, finger_z, p.grasp_rays, -far_a[1])
+    bottom = _extreme_along(caster, a, b, b_range, finger_z, p.grasp_rays, far_a[0])
+    if np.isnan(top) or np.isnan(bottom):
+        raise ValueError(
+            f"the grasp misses the object: no surface between the fingers at height {z_g:.4g} m "
+            f"(grasp_height_fraction={p.grasp_height_fraction}, grasp_azimuth_deg="
+            f"{p.grasp_azimuth_deg}, finger_length={p.finger_length})")
+    pen = p.finger_penetration
+    plus = (top - pen, top - pen + t)
+    minus = (bottom + pen - t, bottom + pen)
+    palm = _box(frame, (b_front - p.palm_thickness, b_front), (minus[0], plus[1]), palm_z)
+    return [palm, _box(frame, b_range, plus, finger_z), _box(frame, b_range, minus, finger_z)]
+
+
+def _box_mesh(box: OrientedBox) -> trimesh.Trimesh:
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = box.rotation, box.center
+    return trimesh.creation.box(extents=box.size, transform=transform)
+
+
+def _clutter(p: SceneParams, center_xy, table_z, r_min, view_az, rng) -> list[trimesh.Trimesh]:
+    """Boxes and spheres on the table, outside ``r_min`` of the object, behind it in view."""
+    r_max = p.table_half_extent - np.sqrt(2) * p.clutter_size_max
+    r_min = r_min + p.clutter_gap + np.sqrt(2) * p.clutter_size_max
+    if p.n_clutter == 0:
+        return []
+    if r_min > r_max:
+        warnings.warn(f"no room for clutter on the table (needs {r_min:.3g} m from the object, "
+                      f"table allows {r_max:.3g} m): scene made without clutter", stacklevel=3)
+        return []
+    parts = []
+    for _ in range(p.n_clutter):
+        size = rng.uniform(p.clutter_size_min, p.clutter_size_max)
+        r = np.sqrt(rng.uniform(r_min**2, r_max**2))
+        ang = view_az + np.radians(rng.uniform(-1.0, 1.0) * p.clutter_azimuth_spread_deg)
+        xy = center_xy + r * np.array([np.cos(ang), np.sin(ang)])
+        if rng.random() < 0.5:
+            ext = rng.uniform(p.clutter_size_min, size, 3)
+            part = trimesh.creation.box(extents=ext)
+            part.apply_transform(trimesh.transformations.rotation_matrix(
+                rng.uniform(0, np.pi), [0, 0, 1]))
+            part.apply_translation([xy[0], xy[1], table_z + ext[2] / 2])
+        else:
+            part = trimesh.creation.icosphere(_SPHERE_SUBDIVISIONS, radius=size / 2)
+            part.apply_translation([xy[0], xy[1], table_z + size / 2])
+        parts.append(part)
+    return parts
+
+
+def make_in_hand_scene(object_mesh: trimesh.Trimesh, params: SceneParams | None,
+                       rng: np.random.Generator) -> InHandScene:
+    """Hold ``object_mesh`` in a simulated gripper above a table with clutter.
+
+    Parameters
+    ----------
+    object_mesh : trimesh.Trimesh
+        The object in metres (any mesh; watertightness is not required). Not modified.
+    params : SceneParams or None
+        None: the defaults.
+    rng : numpy.random.Generator
+        Draws the camera azimuth and the clutter.
+
+    Returns
+    -------
+    InHandScene
+
+    Raises
+    ------
+    ValueError
+        If the fingers' footprint misses the object.
+    """
+    if not isinstance(object_mesh, trimesh.Trimesh) or len(object_mesh.faces) == 0:
+        raise ValueError(f"object_mesh must be a non-empty trimesh.Trimesh, got {object_mesh!r}")
+    p = SceneParams() if params is None else params
+    if not isinstance(p, SceneParams):
+        raise TypeError(f"params must be a SceneParams, got {type(p).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    boxes = _gripper(object_mesh, p)
+    center = object_mesh.bounds.mean(axis=0)
+    radius = float(np.linalg.norm(object_mesh.vertices - center, axis=1).max()
+                   + p.workspace_margin)
+    table_z = float(object_mesh.bounds[0, 2] - p.table_gap)
+    table = trimesh.creation.box(
+        extents=[2 * p.table_half_extent, 2 * p.table_half_extent, p.table_thickness])
+    table.apply_translation([center[0], center[1], table_z - p.table_thickness / 2])
+    # camera: around +b (the side away from the palm), at the given elevation
+    _, b, _ = _grasp_frame(p.grasp_azimuth_deg)
+    az = np.arctan2(b[1], b[0]) + np.radians(rng.uniform(-1.0, 1.0)
+                                             * p.camera_azimuth_spread_deg)
+    el = np.radians(p.camera_elevation_deg)
+    eye = center + p.camera_distance * np.array(
+        [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    clutter = _clutter(p, center[:2], table_z, radius, az + np.pi, rng)
+    parts = [(object_mesh, PART_OBJECT)] + [(_box_mesh(b), PART_GRIPPER) for b in boxes]
+    parts += [(table, PART_TABLE)] + [(c, PART_CLUTTER) for c in clutter]
+    scene = trimesh.util.concatenate([m for m, _ in parts])
+    labels = np.concatenate([np.full(len(m.faces), k, dtype=np.int64) for m, k in parts])
+    for arr in (labels, center, eye):
+        arr.setflags(write=False)
+    return InHandScene(object_mesh=object_mesh, gripper_boxes=tuple(boxes), table_z=table_z,
+                       scene_mesh=scene, face_labels=labels, workspace_center=center,
+                       workspace_radius=radius, eye=eye, target=center, params=p)
+
+
+# ----------------------------------------------------------------------------- obstruction
+
+
+def first_obstruction(origins, directions, t_start, t_end, boxes: Sequence[OrientedBox],
+                      table_z: float, margin: float):
+    """Where each line segment first enters an obstacle.
+
+    Segment ``i`` is ``origins[i] + t * directions[i]`` for ``t`` in
+    ``[t_start[i], t_end[i]]``. Obstacles: every box grown by ``margin`` on each side (its
+    size + 2 margin) and the half-space ``z < table_z + margin``. Exact slab test.
+
+    Parameters
+    ----------
+    origins, directions : (n, 3) float
+        Directions need not be unit (``t`` is in units of their length).
+    t_start, t_end : float or (n,) float
+    boxes : sequence of OrientedBox
+    table_z : float or None
+        None: no table.
+    margin : float
+        >= 0.
+
+    Returns
+    -------
+    t_hit : (n,) float
+        Entry parameter (``t_start`` if the segment starts inside), ``inf`` when free.
+    obstacle : (n,) int
+        Index of the box entered first, :data:`TABLE` (-2) for the table, -1 when free.
+    """
+    o = as_points(origins, "origins")
+    d = as_points(directions, "directions")
+    if o.shape != d.shape:
+        raise ValueError(f"origins {o.shape} and directions {d.shape} must have the same shape")
+    margin = positive(margin, "margin", allow_zero=True)
+    n = o.shape[0]
+    t0 = np.broadcast_to(np.asarray(t_start, dtype=float), (n,))
+    t1 = np.broadcast_to(np.asarray(t_end, dtype=float), (n,))
+    best = np.full(n, np.inf)
+    which = np.full(n, -1, dtype=np.int64)
+    for i, box in enumerate(boxes):
+        lo = (o - box.center) @ box.rotation
+        dl = d @ box.rotation
+        dl = np.where(np.abs(dl) < _TINY, np.where(dl < 0, -_TINY, _TINY), dl)
+        half = box.size / 2 + margin
+        ta, tb = (-half - lo) / dl, (half - lo) / dl
+        near = np.max(np.minimum(ta, tb), axis=1)
+        far = np.min(np.maximum(ta, tb), axis=1)
+        entry = np.maximum(near, t0)
+        hit = entry <= np.minimum(far, t1)
+        closer = hit & (entry < best)
+        best[closer], which[closer] = entry[closer], i
+    if table_z is not None:
+        zt = float(table_z) + margin
+        z0 = o[:, 2] + t0 * d[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = np.where(d[:, 2] < 0, (zt - o[:, 2]) / d[:, 2], np.inf)
+        entry = np.where(z0 < zt, t0, cross)
+        hit = (entry >= t0) & (entry <= t1)
+        closer = hit & (entry < best)
+        best[closer], which[closer] = entry[closer], TABLE
+    return best, which
+
+
+def _reason(code: int, executed: bool) -> str:
+    """Message for obstacle ``code`` (:func:`first_obstruction`), before or during execution."""
+    if code == TABLE:
+        return "touched the table" if executed else "below the table"
+    return f"touched gripper box {code}" if executed else f"obstructed by gripper box {code}"
+
+
+def _check_boxes(boxes) -> tuple[OrientedBox, ...]:
+    boxes = tuple(boxes)
+    if not all(isinstance(b, OrientedBox) for b in boxes):
+        raise TypeError("boxes must be OrientedBox instances")
+    return boxes
+
+
+def reachable_mask(points, boxes: Sequence[OrientedBox], table_z: float, approach_dirs,
+                   approach_distance: float, *, clearance: float = 0.005,
+                   tool_length: float = 0.05, tip_radius: float = 0.0) -> np.ndarray:
+    """Which surface points a probe could touch along the given approach directions.
+
+    A point ``p`` with unit approach direction ``d`` (into the object: the negative outward
+    normal) is reachable when the probe's swept line — tip from ``p - approach_distance d``
+    to ``p`` plus the ``tool_length`` body behind it — stays clear of the boxes grown by
+    ``clearance`` and above ``table_z + clearance`` (the same test as
+    :class:`ObstructedProbe`'s pre-check). Self-occlusion by the object is not considered.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    boxes : sequence of OrientedBox
+    table_z : float or None
+    approach_dirs : (n, 3) float
+    approach_distance : float
+    clearance, tool_length, tip_radius : float
+
+    Returns
+    -------
+    (n,) bool
+    """
+    pts = as_points(points, "points")
+    d = as_points(approach_dirs, "approach_dirs")
+    if d.shape != pts.shape:
+        raise ValueError(f"approach_dirs {d.shape} must match points {pts.shape}")
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
+    if np.any(norms < 1e-12):
+        raise ValueError("approach_dirs contains zero-length vectors")
+    d = d / norms
+    dist = positive(approach_distance, "approach_distance")
+    r = positive(tip_radius, "tip_radius", allow_zero=True)
+    margin = positive(clearance, "clearance", allow_zero=True) + r
+    starts = pts - (dist + r) * d
+    t, _ = first_obstruction(starts, d, -positive(tool_length, "tool_length", allow_zero=True),
+                             dist, _check_boxes(boxes), table_z, margin)
+    return ~np.isfinite(t)
+
+
+class ObstructedProbe:
+    """A probe that cannot pass through the gripper or below the table.
+
+    See the module docstring for the exact rules. Pre-check failures execute nothing and
+    report ``Observation(status="infeasible", message="obstructed by gripper box i" /
+    "below the table")``; a path that would touch the hand or table after the target reports
+    ``"infeasible"`` with ``"touched gripper box i"`` / ``"touched the table"``, no contacts
+    and the free space before the obstacle. ``"error"`` / ``"infeasible"`` observations of the
+    wrapped probe pass through unchanged. A slide with some waypoints dropped reports
+    ``"contact"`` if any contact remains, else ``"infeasible"``; the message says how many
+    waypoints were dropped and why.
+
+    Parameters
+    ----------
+    probe : Probe
+        Anything with ``execute(action) -> Observation`` and a ``name``.
+    boxes : sequence of OrientedBox
+        Gripper geometry (world frame).
+    table_z : float or None
+        Height of the table plane; None for no table.
+    clearance : float
+        Margin (m) around the boxes and above the table that the probe must keep.
+    tool_length : float
+        Length of the probe body behind the tip that must also stay clear (m).
+    approach_distance : float, optional
+        Tip start distance before the target; default ``probe.params.approach_distance``.
+    tip_radius : float, optional
+        Radius of a spherical tip; default ``probe.params.tip_radius`` for a
+        :class:`~gpatlas.sim.probe.SphereProbe`, else 0.
+    travel : float, optional
+        Total tip travel of a poke without contact; default ``probe.params.travel`` (used only
+        when a no-contact observation has no free-space points).
+
+    Attributes
+    ----------
+    name : str
+        The wrapped probe's name.
+    """
+
+    def __init__(self, probe, boxes: Sequence[OrientedBox], table_z: float | None,
+                 clearance: float = 0.005, *, tool_length: float = 0.05,
+                 approach_distance: float | None = None, tip_radius: float | None = None,
+                 travel: float | None = None):
+        if not callable(getattr(probe, "execute", None)) or not hasattr(probe, "name"):
+            raise ValueError(f"probe must have execute() and name, got {type(probe).__name__}")
+        self.probe = probe
+        self.boxes = _check_boxes(boxes)
+        self.table_z = None if table_z is None else float(table_z)
+        if self.table_z is not None and not np.isfinite(self.table_z):
+            raise ValueError(f"table_z must be finite or None, got {table_z!r}")
+        self.clearance = positive(clearance, "clearance", allow_zero=True)
+        self.tool_length = positive(tool_length, "tool_length", allow_zero=True)
+        params = getattr(probe, "params", None)
+        if approach_distance is None:
+            approach_distance = getattr(params, "approach_distance", None)
+            if approach_distance is None:
+                raise ValueError("approach_distance is needed (the probe has no "
+                                 "params.approach_distance)")
+        self.approach_distance = positive(approach_distance, "approach_distance")
+        if tip_radius is None:
+            tip_radius = params.tip_radius if isinstance(probe, SphereProbe) else 0.0
+        self.tip_radius = positive(tip_radius, "tip_radius", allow_zero=True)
+        if travel is None:
+            travel = getattr(params, "travel", np.inf)
+        self.travel = float(travel)
+        self.name = probe.name
+
+    @property
+    def margin(self) -> float:
+        """Obstacle growth applied to the tip's centre line: clearance + tip radius."""
+        return self.clearance + self.tip_radius
+
+    def execute(self, action: Poke | Slide) -> Observation:
+        """Execute ``action`` unless it is obstructed (see the class docstring)."""
+        if isinstance(action, Poke):
+            return self._poke(action)
+        if isinstance(action, Slide):
+            return self._slide(action)
+        raise ValueError(f"ObstructedProbe cannot execute {type(action).__name__}; "
+                         "expected Poke or Slide")
+
+    # centre line of the tip: centre = tip - r d; tip start at target - A d
+    def _lines(self, targets, dirs):
+        return targets - (self.approach_distance + self.tip_radius) * dirs
+
+    def _precheck(self, targets, dirs):
+        return first_obstruction(self._lines(targets, dirs), dirs, -self.tool_length,
+                                 self.approach_distance, self.boxes, self.table_z, self.margin)
+
+    def _stop(self, obs: Observation, start, d, poke: bool) -> float:
+        """Tip travel of the first line until the probe stopped.
+
+        From the free space (exact: clearance is the distance to the stop), else — for a poke
+        only, whose single contact lies on this line — from the contact; else the travel.
+        """
+        if obs.free_space.shape[0]:
+            return float(obs.free_space_clearance[0] + (obs.free_space[0] - start) @ d)
+        if obs.n_contacts:
+            return float((obs.contacts[0] - start) @ d) if poke else 0.0
+        return self.travel
+
+    def _postcheck(self, obs: Observation, target, d, poke: bool):
+        """(blocked?, code, truncated free space, clearance) for the first line of ``obs``."""
+        start = target - self.approach_distance * d
+        stop = self._stop(obs, start, d, poke)
+        t, code = first_obstruction((start - self.tip_radius * d)[None], d[None], 0.0, stop,
+                                    self.boxes, self.table_z, self.margin)
+        if not np.isfinite(t[0]):
+            return False, -1, obs.free_space, obs.free_space_clearance
+        s = (obs.free_space - start) @ d
+        keep = s < t[0]
+        return True, int(code[0]), obs.free_space[keep], t[0] - s[keep]
+
+    def _poke(self, action: Poke) -> Observation:
+        t, code = self._precheck(action.target[None], action.direction[None])
+        if np.isfinite(t[0]):
+            return Observation(status="infeasible", message=_reason(int(code[0]), executed=False))
+        obs = self.probe.execute(action)
+        if obs.status in ("error", "infeasible"):
+            return obs
+        blocked, code, free, clearance = self._postcheck(obs, action.target, action.direction,
+                                                     poke=True)
+        if not blocked:
+            return obs
+        return Observation(free_space=free, free_space_clearance=clearance, status="infeasible",
+                           message=_reason(code, executed=True))
+
+    def _outside(self, contacts) -> np.ndarray:
+        """(k,) bool: contacts clear of every box grown by clearance and above the table."""
+        t, _ = first_obstruction(contacts, np.broadcast_to([0.0, 0.0, 1.0], contacts.shape),
+                                 0.0, 0.0, self.boxes, self.table_z, self.clearance)
+        return ~np.isfinite(t)
+
+    def _slide(self, action: Slide) -> Observation:
+        wp, dirs = action.waypoints, action.directions
+        t, code = self._precheck(wp, dirs)
+        free_wp = ~np.isfinite(t)
+        notes = []
+        if not np.all(free_wp):
+            reasons = sorted({_reason(int(c), executed=False) for c in code[~free_wp]})
+            notes.append(f"dropped {int(np.sum(~free_wp))} of {len(wp)} waypoints "
+                         f"({', '.join(reasons)})")
+        if not np.any(free_wp):
+            return Observation(status="infeasible", message="; ".join(notes))
+        # runs of consecutive free waypoints
+        edges = np.diff(np.concatenate([[0], free_wp.astype(np.int8), [0]]))
+        runs = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+        contacts, free, clearance = [], [], []
+        extras = {"contact_normals": [], "contact_forces": []}  # optional per-contact data
+        obstructed = not np.all(free_wp)
+        for i, j in runs:
+            obs = self.probe.execute(Slide(wp[i:j], dirs[i:j]))
+            if obs.status in ("error", "infeasible"):
+                if len(runs) == 1:
+                    return obs
+                notes.append(f"run {i}-{j - 1}: {obs.status} ({obs.message})")
+                obstructed = True
+                continue
+            if obs.message:
+                notes.append(obs.message)
+            blocked, code, f, c = self._postcheck(obs, wp[i], dirs[i], poke=False)
+            free.append(f)
+            clearance.append(c)
+            if blocked:
+                notes.append(f"run {i}-{j - 1}: {_reason(code, executed=True)}, "
+                             "its contacts dropped")
+                obstructed = True
+                continue
+            ok = self._outside(obs.contacts)
+            if not np.all(ok):
+                notes.append(f"{int(np.sum(~ok))} contact(s) on the gripper or table removed")
+                obstructed = True
+            contacts.append(obs.contacts[ok])
+            for key in list(extras):
+                data = getattr(obs, key, None)
+                if extras[key] is not None:
+                    extras[key] = None if data is None else [*extras[key], np.asarray(data)[ok]]
+        cts = np.concatenate(contacts) if contacts else np.zeros((0, 3))
+        status = "contact" if len(cts) else ("infeasible" if obstructed else "no_contact")
+        return Observation(
+            contacts=cts,
+            free_space=np.concatenate(free) if free else np.zeros((0, 3)),
+            free_space_clearance=np.concatenate(clearance) if clearance else np.zeros(0),
+            status=status, message="; ".join(notes),
+            **{k: np.concatenate(v) for k, v in extras.items() if v})

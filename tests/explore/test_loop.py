@@ -1,0 +1,254 @@
+"""The exploration loop: step-wise API, stop criteria, naive probes, probe failures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpatlas.atlas.planner import AtlasParams
+from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
+from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
+from gpatlas.geometry import fibonacci_sphere
+
+RADIUS = 0.05
+CENTRE = np.array([0.3, -0.1, 0.2])
+
+
+class SphereProbe:
+    """An analytic ray-sphere probe (independent of gpatlas.sim)."""
+
+    name = "analytic-sphere"
+
+    def __init__(self, centre=CENTRE, radius=RADIUS, approach=0.05, travel=0.2):
+        self.centre, self.radius, self.approach, self.travel = centre, radius, approach, travel
+        self.calls = 0
+
+    def _hit(self, target, d):
+        start = target - self.approach * d
+        oc = start - self.centre
+        b = oc @ d
+        disc = b * b - (oc @ oc - self.radius**2)
+        if disc < 0:
+            return None
+        t = -b - np.sqrt(disc)
+        return start + t * d if 0 <= t <= self.travel else None
+
+    def execute(self, action):
+        self.calls += 1
+        if isinstance(action, Poke):
+            pts, dirs = action.target[None], action.direction[None]
+        else:
+            pts, dirs = action.waypoints, action.directions
+        hits = [h for p, d in zip(pts, dirs, strict=True) if (h := self._hit(p, d)) is not None]
+        if not hits:
+            return Observation(status="no_contact")
+        return Observation(contacts=np.array(hits))
+
+
+def cap_cloud(n=120, seed=0):
+    """Points on the upper half of the sphere (the camera's view)."""
+    d = fibonacci_sphere(2 * n)
+    d = d[d[:, 2] > 0.0]
+    return CENTRE + RADIUS * d
+
+
+def fast_strategy():
+    return MaxVariance(n_directions=200)
+
+
+class ScriptedStrategy:
+    """Returns pre-scripted proposals (records the variance targets it was asked for)."""
+
+    name = "scripted"
+
+    def __init__(self, script):
+        self.script = list(script)
+        self.targets = []
+
+    def propose(self, model, rng, variance_target):
+        self.targets.append(variance_target)
+        rng.random()  # a real strategy draws
+        return self.script.pop(0)(variance_target)
+
+
+def poke_at_top(_target=None):
+    return Proposal(Poke(CENTRE + np.array([0, 0, RADIUS]), [0, 0, -1.0]), False, 0.5)
+
+
+# ------------------------------------------------------------------ step-wise API
+def test_step_wise_api_propose_observe():
+    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=3), rng=1).start(
+        cap_cloud())
+    probe = SphereProbe()
+    n0 = explorer.model_.n_points_
+    action = explorer.propose()
+    assert isinstance(action, Poke | Slide)
+    assert explorer.propose() is action  # pending until observed
+    record = explorer.observe(probe.execute(action))
+    assert record.index == 0 and record.action == action.to_dict()
+    assert record.observation.n_contacts == 1
+    assert explorer.model_.n_points_ == n0 + 1 == record.n_points
+    with pytest.raises(RuntimeError, match="without a pending action"):
+        explorer.observe(Observation(status="no_contact"))
+    explorer.propose()
+    with pytest.raises(TypeError, match="needs an Observation"):
+        explorer.observe({"contacts": []})
+    while (a := explorer.propose()) is not None:
+        explorer.observe(probe.execute(a))
+    res = explorer.result()
+    assert res.touches == 3 and res.stop_reason == "max_touches" and not res.converged
+    assert res.contacts == sum(r.observation.n_contacts for r in res.records) == 3
+    assert [r.index for r in res.records] == [0, 1, 2]
+
+
+def test_run_is_the_step_wise_loop():
+    probe = SphereProbe()
+    a = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=5).start(cap_cloud())
+    seen = []
+    res = a.run(probe, callback=lambda ex, rec: seen.append(rec.index))
+    b = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=5).start(cap_cloud())
+    while (action := b.propose()) is not None:
+        b.observe(probe.execute(action))
+    assert seen == [0, 1, 2, 3]
+    assert [r.action for r in res.records] == [r.action for r in b.records_]
+    q = CENTRE + 0.07 * fibonacci_sphere(50)
+    np.testing.assert_array_equal(a.model_.value(q), b.model_.value(q))
+
+
+# ------------------------------------------------------------------ stop criteria
+def test_stop_criteria_validation():
+    with pytest.raises(ValueError, match="max_touches"):
+        StopCriteria(max_touches=-1)
+    with pytest.raises(ValueError, match="variance_target"):
+        StopCriteria(variance_target=0)
+    with pytest.raises(ValueError, match="planner_retries"):
+        ExplorerParams(planner_retries=-1)
+    with pytest.raises(ValueError, match="contradiction_depth"):
+        ExplorerParams(contradiction_depth=0)
+
+
+def test_variance_target_schedule():
+    s = StopCriteria(variance_target=0.1, schedule_start=0.5, schedule_step=0.1)
+    np.testing.assert_allclose(s.targets(), [0.5, 0.4, 0.3, 0.2, 0.1])
+    assert StopCriteria(variance_target=0.1).targets() == [0.1]
+    assert StopCriteria(variance_target=0.3, schedule_start=0.2).targets() == [0.3]
+    np.testing.assert_allclose(
+        StopCriteria(variance_target=0.1, schedule_start=0.35, schedule_step=0.1).targets(),
+        [0.35, 0.25, 0.15, 0.1])
+
+
+def test_explorer_lowers_the_target_when_the_strategy_converges():
+    def converged(t):
+        return Proposal(None, True, t / 2, status="converged")
+
+    strategy = ScriptedStrategy([converged, converged, poke_at_top, converged, converged])
+    stop = StopCriteria(variance_target=0.1, schedule_start=0.3, schedule_step=0.1)
+    explorer = Explorer(strategy, stop=stop, rng=0).start(cap_cloud())
+    action = explorer.propose()
+    assert action is not None
+    np.testing.assert_allclose(strategy.targets, [0.3, 0.2, 0.1])
+    record = explorer.observe(SphereProbe().execute(action))
+    assert record.variance_target == pytest.approx(0.1)
+    assert explorer.propose() is None and explorer.stop_reason_ == "converged"
+    assert explorer.result().converged
+
+
+def test_consecutive_failures_stop_and_reset():
+    class Misses:
+        name = "misses"
+
+        def __init__(self, pattern):
+            self.pattern, self.i = pattern, 0
+
+        def execute(self, action):
+            hit = self.pattern[self.i % len(self.pattern)]
+            self.i += 1
+            return SphereProbe().execute(action) if hit else Observation(status="no_contact")
+
+    stop = StopCriteria(max_touches=20, max_consecutive_failures=3)
+    # two misses, a hit, then misses only: stops after the 3rd miss in a row (touch 6)
+    res = Explorer(fast_strategy(), stop=stop, rng=0).start(cap_cloud()).run(
+        Misses([0, 0, 1, 0, 0, 0, 0, 0]))
+    assert res.stop_reason == "consecutive_failures"
+    assert res.touches == 6
+    assert [r.observation.status for r in res.records] == ["no_contact"] * 2 + ["contact"] + \
+        ["no_contact"] * 3
+
+
+# ------------------------------------------------------------------ naive probes
+def test_naive_probes_from_an_empty_cloud():
+    params = ExplorerParams(naive_probe_directions=10, min_initial_contacts=3)
+    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=5), params=params,
+                        rng=0).start(None, workspace_centre=CENTRE, workspace_radius=0.15)
+    assert not explorer.fitted
+    probe = SphereProbe()
+    first = explorer.propose()
+    assert isinstance(first, Poke)
+    # aimed at the workspace centre from 15 cm away
+    np.testing.assert_allclose(np.linalg.norm(first.target - CENTRE), 0.15)
+    np.testing.assert_allclose(first.direction, (CENTRE - first.target) / 0.15, atol=1e-12)
+    res = explorer.run(probe)
+    statuses = [r.plan_status for r in res.records]
+    assert statuses[:3] == ["naive"] * 3 and "naive" not in statuses[3:]
+    assert res.records[2].n_points > 0 and res.records[1].n_points == 0
+    contacts = np.vstack([r.observation.contacts for r in res.records[:3]])
+    np.testing.assert_allclose(np.linalg.norm(contacts - CENTRE, axis=1), RADIUS, atol=1e-12)
+    with pytest.raises(ValueError, match="workspace_centre"):
+        Explorer(fast_strategy()).start(np.zeros((2, 3)))
+
+
+def test_naive_probes_that_never_touch():
+    params = ExplorerParams(naive_probe_directions=4)
+    stop = StopCriteria(max_consecutive_failures=0)
+    far_away = CENTRE + np.array([1.0, 0, 0])
+    res = Explorer(fast_strategy(), stop=stop, params=params).start(
+        None, workspace_centre=far_away, workspace_radius=0.1).run(SphereProbe())
+    assert res.touches == 4 and res.stop_reason == "no_initial_contact" and res.n_points == 0
+
+
+# ------------------------------------------------------------------ probe failures
+def test_a_raising_probe_is_recorded_as_error_and_the_loop_goes_on():
+    class Flaky(SphereProbe):
+        def execute(self, action):
+            if self.calls == 1:
+                self.calls += 1
+                raise ConnectionError("robot controller went away")
+            return super().execute(action)
+
+    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=0).start(
+        cap_cloud())
+    n0 = explorer.model_.n_points_
+    res = explorer.run(Flaky())
+    assert res.touches == 4
+    bad = res.records[1].observation
+    assert bad.status == "error" and "ConnectionError: robot controller went away" in bad.message
+    assert res.records[1].n_points == res.records[0].n_points  # nothing added
+    assert res.n_points == n0 + 3
+
+
+def test_planner_failure_is_retried_then_stops():
+    def failed(t):
+        return Proposal(None, False, float("nan"), status="failed")
+
+    strategy = ScriptedStrategy([failed, poke_at_top, failed, failed, failed])
+    explorer = Explorer(strategy, params=ExplorerParams(planner_retries=2), rng=0).start(
+        cap_cloud())
+    action = explorer.propose()  # one failure, then a plan: the loop goes on
+    assert action is not None and len(strategy.targets) == 2
+    explorer.observe(SphereProbe().execute(action))
+    assert explorer.propose() is None
+    assert explorer.stop_reason_ == "planner_failed" and len(strategy.targets) == 5
+
+
+def test_non_converging_projection_gives_a_status_not_an_exception():
+    # one Newton step with an impossible tolerance: no root chart can be projected
+    params = AtlasParams(projection_max_iterations=1, projection_tol=1e-300, max_charts=20,
+                         max_iterations=20)
+    explorer = Explorer(AtlasPoke(params), params=ExplorerParams(planner_retries=1),
+                        rng=0).start(cap_cloud())
+    assert explorer.propose() is None
+    assert explorer.stop_reason_ == "planner_failed"
+    assert explorer.last_proposal_.plan.status == "failed"
+    assert "projection" in explorer.last_proposal_.plan.message
+    assert explorer.result().touches == 0

@@ -1,0 +1,112 @@
+"""Command-line contract: --help everywhere, exit code 2 with one line on bad input."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from gpatlas.cli import app
+from gpatlas.perception.io import write_cloud
+
+runner = CliRunner()
+
+
+def _sphere_cloud(path, n=300, radius=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    write_cloud(path, radius * d + [0.4, 0.0, 0.1])
+    return path
+
+
+def _bad(args):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    lines = [line for line in result.output.strip().splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    assert "Traceback" not in result.output
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["fit", "plan", "explore", "objects"])
+def test_every_command_has_help(command):
+    result = runner.invoke(app, [command, "--help"])
+    assert result.exit_code == 0
+    assert "Usage" in result.output
+
+
+def test_explore_unknown_object_lists_the_valid_ones(tmp_path):
+    line = _bad(["explore", "--object", "teapot", "--out", str(tmp_path / "r")])
+    assert "teapot" in line and "mug" in line and "bowl" in line
+
+
+def test_explore_missing_mesh_file(tmp_path):
+    line = _bad(["explore", "--mesh", str(tmp_path / "nope.stl"), "--out", str(tmp_path / "r")])
+    assert "nope.stl" in line
+
+
+def test_explore_wrong_units(tmp_path):
+    line = _bad(["explore", "--object", "mug", "--units", "cm", "--out", str(tmp_path / "r")])
+    assert "cm" in line
+
+
+@pytest.mark.parametrize("value", ["0", "-0.5"])
+def test_explore_non_positive_variance_target(tmp_path, value):
+    line = _bad(["explore", "--object", "mug", "--max-variance", value,
+                 "--out", str(tmp_path / "r")])
+    assert "max-variance" in line
+
+
+def test_explore_unknown_strategy(tmp_path):
+    line = _bad(["explore", "--object", "mug", "--strategy", "psychic",
+                 "--out", str(tmp_path / "r")])
+    assert "psychic" in line and "atlas-slide" in line
+
+
+def test_fit_writes_a_mesh_of_the_cloud(tmp_path):
+    cloud = _sphere_cloud(tmp_path / "sphere.pcd")
+    out = tmp_path / "surface.ply"
+    result = runner.invoke(app, ["fit", "--cloud", str(cloud), "--out", str(out),
+                                 "--resolution", "32"])
+    assert result.exit_code == 0, result.output
+    import trimesh
+
+    mesh = trimesh.load(out)
+    r = np.linalg.norm(mesh.vertices - [0.4, 0.0, 0.1], axis=1)
+    assert abs(np.median(r) - 0.05) < 0.002
+
+
+def test_fit_bad_cloud_file(tmp_path):
+    bad = tmp_path / "cloud.pcd"
+    bad.write_text("this is not a pcd file\n")
+    line = _bad(["fit", "--cloud", str(bad), "--out", str(tmp_path / "s.ply")])
+    assert "cloud.pcd" in line
+    assert not (tmp_path / "s.ply").exists()
+
+
+def test_plan_json_contract(tmp_path):
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    half = 0.05 * d[d[:, 0] > 0] + [0.4, 0.0, 0.1]  # only one side seen
+    cloud = tmp_path / "half.xyz"
+    write_cloud(cloud, half)
+    result = runner.invoke(app, ["plan", "--cloud", str(cloud), "--json", "--seed", "2"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert data["status"] == "solution"
+    points = np.asarray(data["path"]["points"])
+    normals = np.asarray(data["path"]["normals"])
+    assert points.shape[1] == 3 and normals.shape == points.shape
+    assert len(data["path"]["variances"]) == len(points) == len(data["path"]["radii"])
+    assert data["path"]["variances"][-1] > 0.1
+    # The path is in the cloud's frame (metres), near the sphere.
+    r = np.linalg.norm(points - [0.4, 0.0, 0.1], axis=1)
+    assert np.all(np.abs(r - 0.05) < 0.02)
+    assert {"n_charts", "time_s"} <= data.keys()
+
+
+def test_plan_rejects_non_positive_target(tmp_path):
+    cloud = _sphere_cloud(tmp_path / "s.xyz")
+    _bad(["plan", "--cloud", str(cloud), "--max-variance", "0"])
