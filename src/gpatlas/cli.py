@@ -50,6 +50,12 @@ def _show_warnings() -> None:
 def main() -> None:
     """gpatlas: model a surface as a GP, plan the next-best touch, explore."""
     _show_warnings()
+    # The per-touch linear algebra is small (N ~ 10^3): a second BLAS thread costs more in
+    # synchronisation than it gains, badly so on a loaded machine; campaigns parallelise
+    # over runs instead (measured in benchmarks/results/bench_planner.md).
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
 
 
 @app.command()
@@ -365,6 +371,9 @@ def benchmark(
     dask_scheduler: Annotated[str | None, typer.Option(
         help="Submit the runs to this Dask scheduler (e.g. tcp://host:8786); needs the "
              "'cluster' extra and an --out folder the workers share.")] = None,
+    history_resolution: Annotated[int | None, typer.Option(
+        help="Grid of the per-touch metrics (0: none, much faster; default: the "
+             "preset's).")] = None,
 ) -> None:
     """Run a campaign (objects × strategies × seeds) and write results.csv and summary.md."""
     from rich.progress import (
@@ -401,8 +410,17 @@ def benchmark(
         campaign_objects = builtin_campaign_objects(names)
     else:
         campaign_objects = discover_objects(mesh_dir, initial_dir, gt_dir, units)
+    preset_arg = preset
+    if history_resolution is not None:
+        from gpatlas.presets import get_preset
+
+        if history_resolution != 0 and not 8 <= history_resolution <= 512:
+            raise ValueError(f"--history-resolution must be 0 or in [8, 512], "
+                             f"got {history_resolution!r}")
+        preset_arg = get_preset(preset).with_(history_resolution=history_resolution)
     spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
-                        tuple(_parse_seeds(seeds)), preset, max_variance, max_touches, probe)
+                        tuple(_parse_seeds(seeds)), preset_arg, max_variance, max_touches,
+                        probe)
     command = _benchmark_command({
         "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
         "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
@@ -410,6 +428,7 @@ def benchmark(
         "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
         "preset": preset, "max-variance": max_variance, "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
+        "history-resolution": history_resolution,
         "dask-scheduler": dask_scheduler, "out": out})
     columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
                TextColumn("runs  {task.fields[errors]} failed  {task.fields[last]}"),

@@ -57,8 +57,11 @@ def _paper() -> Preset:
 def _default() -> Preset:
     return Preset(
         name="default",
-        gp=GPParams(),
-        atlas=AtlasParams(),
+        # Noise per source as on the real robot ("10 mm visual, 5 mm tactile"): touches are
+        # trusted more than the camera; docs/BENCHMARKS.md compares it with the paper preset.
+        gp=GPParams(noise_camera=0.01, noise_touch=0.005),
+        # Shrink a chart whose expansions keep failing instead of abandoning it.
+        atlas=AtlasParams(failure_radius_shrink=0.5),
         stop=StopCriteria(variance_target=0.1),
         explorer=ExplorerParams(),
         probe=ProbeParams(),

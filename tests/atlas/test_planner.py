@@ -48,7 +48,7 @@ def full_plan(full_sphere):
     return plan_next_touch(full_sphere, np.random.default_rng(0))
 
 
-def ellipsoid_view(rng, n=300, axes=(0.12, 0.08, 0.06)):
+def ellipsoid_view(rng, n=200, axes=(0.12, 0.08, 0.06)):
     """Noisy points on the half of a randomly posed ellipsoid that faces a random camera."""
     axes = np.asarray(axes)
     d = rng.normal(size=(8 * n, 3))

@@ -173,7 +173,7 @@ def test_a_single_planar_patch_gives_a_valid_model():
             return Observation(contacts=p + t * d) if abs(t) < 0.1 else Observation(
                 status="no_contact")
 
-    for strategy in (MaxVariance(n_directions=300),
+    for strategy in (MaxVariance(resolution=24),
                      AtlasPoke(AtlasParams(max_charts=40, max_iterations=200))):
         explorer = Explorer(strategy, stop=StopCriteria(max_touches=3), rng=0).start(plane)
         f, v = explorer.model_.value_and_variance(plane)
@@ -219,14 +219,14 @@ def test_a_20000_point_cloud_with_the_default_cap():
     d = rng.normal(size=(20000, 3))
     cloud = CENTRE + RADIUS * d / np.linalg.norm(d, axis=1, keepdims=True)
     with pytest.warns(NumericalWarning, match="exceeds the exact-GP cap"):
-        explorer = Explorer(MaxVariance(n_directions=100)).start(cloud)
+        explorer = Explorer(MaxVariance(resolution=20)).start(cloud)
     assert explorer.model_.n_points_ <= GPParams().max_points
     assert np.all(np.isfinite(explorer.model_.value(cloud[:100])))
 
 
 # ------------------------------------------------------------------ surprising touches
 def test_a_contact_deep_inside_the_predicted_object_is_accepted_and_flagged():
-    explorer = Explorer(MaxVariance(n_directions=200), rng=0).start(cap())
+    explorer = Explorer(MaxVariance(resolution=24), rng=0).start(cap())
     n0 = explorer.model_.n_points_
     down = np.array([0.0, 0.0, -1.0])
     explorer.propose()
@@ -258,7 +258,7 @@ def test_a_probe_that_hangs_is_timed_out_and_the_loop_goes_on():
 
     probe = TimeoutProbe(Hangs(), timeout_s=0.2)
     assert probe.name == "sphere-world"
-    explorer = Explorer(MaxVariance(n_directions=200), stop=StopCriteria(max_touches=4),
+    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(max_touches=4),
                         rng=0).start(cap())
     t0 = time.perf_counter()
     result = explorer.run(probe)
@@ -279,7 +279,7 @@ def test_timeout_probe_passes_exceptions_to_the_loop():
         def execute(self, action):
             raise OSError("serial port closed")
 
-    explorer = Explorer(MaxVariance(n_directions=200), stop=StopCriteria(max_touches=2),
+    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(max_touches=2),
                         rng=0).start(cap())
     result = explorer.run(TimeoutProbe(Raises(), timeout_s=5))
     assert [r.observation.message for r in result.records] == ["OSError: serial port closed"] * 2
@@ -292,10 +292,9 @@ def test_non_converging_projection_is_a_planner_status():
                         max_iterations=10)
     plan = AtlasRRT(stuck).solve(model, np.random.default_rng(0))
     assert plan.status == "failed" and plan.n_charts == 0 and len(plan.path_points) == 0
-    proposal = RandomPoke(n_directions=100, atlas_params=stuck).propose(
-        model, np.random.default_rng(0), 0.1)
+    proposal = AtlasPoke(atlas_params=stuck).propose(model, np.random.default_rng(0), 0.1)
     assert proposal.action is None and proposal.status == "failed" and not proposal.converged
-    explorer = Explorer(RandomPoke(n_directions=100, atlas_params=stuck),
+    explorer = Explorer(AtlasPoke(atlas_params=stuck),
                         params=ExplorerParams(planner_retries=0)).start(cap())
     assert explorer.propose() is None and explorer.stop_reason_ == "planner_failed"
 

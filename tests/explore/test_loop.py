@@ -54,7 +54,7 @@ def cap_cloud(n=120, seed=0):
 
 
 def fast_strategy():
-    return MaxVariance(n_directions=200)
+    return MaxVariance(resolution=24)
 
 
 class ScriptedStrategy:

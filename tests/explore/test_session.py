@@ -83,7 +83,7 @@ class SteppedRandomPoke(RandomPoke):
 
 
 def make_strategy():
-    return SteppedRandomPoke(n_directions=400)
+    return SteppedRandomPoke(resolution=24)
 
 
 STOP = StopCriteria(variance_target=0.05, max_touches=6, schedule_start=1.0,

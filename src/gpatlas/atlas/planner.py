@@ -174,9 +174,8 @@ class AtlasParams:
         for name in ("radius_intercept", "radius_slope", "radius_high_variance_threshold",
                      "radius_min", "radius_max", "samples_per_radius", "annulus_inner_fraction",
                      "expansion_bias", "failure_radius_shrink", "variance_target",
-                     "projection_tol",
-                     "projection_max_step", "projection_max_distance", "domain_radius",
-                     "min_gradient_norm"):
+                     "projection_tol", "projection_max_step", "projection_max_distance",
+                     "domain_radius", "min_gradient_norm"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     @classmethod
@@ -184,8 +183,13 @@ class AtlasParams:
         """The original code's behaviour (ALGORITHM.md §3–4): variance ranked on the tangent
         plane, ρ = 0.2 − 0.3 V clamped, ceil(200 ρ) samples on the √0.8ρ..ρ annulus, bias 0.4,
         300 charts, V_max = 0.1 (with a Newton projection instead of the original's stalled
-        gradient descent)."""
-        return cls(sample_variance="tangent")
+        gradient descent). The values are spelled out so that a change of the defaults
+        never changes this preset."""
+        return cls(radius_intercept=0.2, radius_slope=0.3, radius_high_variance_threshold=0.5,
+                   radius_min=0.01, radius_max=0.3, samples_per_radius=200.0, min_samples=1,
+                   annulus_inner_fraction=math.sqrt(0.8), expansion_bias=0.4, max_charts=300,
+                   variance_target=0.1, sample_variance="tangent", failure_radius_shrink=1.0,
+                   root="random_surface_point")
 
     @classmethod
     def preset(cls, name: str) -> AtlasParams:

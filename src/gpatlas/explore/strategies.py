@@ -12,10 +12,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gpatlas.atlas.chart import project_to_surface
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT, Plan
 from gpatlas.explore.actions import Poke, Slide
-from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.surface import SurfaceParams, extract_surface
 
 __all__ = [
     "STRATEGIES",
@@ -66,26 +65,19 @@ class SurfaceSamples:
     variances: np.ndarray
 
 
-def predicted_surface_samples(model, n_directions: int = 1500,
-                              params: AtlasParams | None = None) -> SurfaceSamples:
-    """Sample the predicted surface by Newton projection along rays from the frame centre.
+def predicted_surface_samples(model, resolution: int = 40) -> SurfaceSamples:
+    """Vertices of the marching-cubes surface of the GP mean, with GP normals and variance.
 
-    ``n_directions`` nearly uniform directions from the centroid of the first cloud give
-    points at normalised radius 1; each is projected onto f = 0 along its ray (the atlas's
-    projector). Points that do not converge are dropped.
+    The same surface (at the run's resolution) is what ``result.json`` reports on, so a
+    strategy that stops when every vertex is below the target agrees with ``max_variance``.
     """
-    params = params or AtlasParams()
-    dirs = fibonacci_sphere(n_directions)
-    proj = project_to_surface(model.gp_, dirs.copy(), dirs, params)
-    ok = proj.status == 0
-    u = proj.points[ok]
-    if len(u) == 0:
+    mesh = extract_surface(model, SurfaceParams(resolution=resolution))
+    if len(mesh.faces) == 0:
         return SurfaceSamples(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
-    _, var, grad, _ = model.gp_.predict_full(u)
-    norms = np.linalg.norm(grad, axis=1)
-    good = norms > params.min_gradient_norm
-    return SurfaceSamples(model.frame_.to_metres(u[good]), grad[good] / norms[good, None],
-                          var[good])
+    normals, norms = model.normal(mesh.vertices)
+    good = norms > 0
+    return SurfaceSamples(mesh.vertices[good], normals[good],
+                          np.asarray(mesh.vertex_attributes["variance"])[good])
 
 
 class _SurfaceStrategy:
@@ -93,8 +85,8 @@ class _SurfaceStrategy:
 
     name = "surface"
 
-    def __init__(self, n_directions: int = 1500, atlas_params: AtlasParams | None = None):
-        self.n_directions = n_directions
+    def __init__(self, resolution: int = 40, atlas_params: AtlasParams | None = None):
+        self.resolution = resolution
         self.atlas_params = atlas_params
 
     def _pick(self, samples: SurfaceSamples, rng, variance_target: float) -> int:
@@ -102,7 +94,7 @@ class _SurfaceStrategy:
 
     def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
         t0 = time.perf_counter()
-        samples = predicted_surface_samples(model, self.n_directions, self.atlas_params)
+        samples = predicted_surface_samples(model, self.resolution)
         if len(samples.variances) == 0:
             return Proposal(None, False, float("nan"), status="failed",
                             time_s=time.perf_counter() - t0)

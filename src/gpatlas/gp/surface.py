@@ -1,0 +1,117 @@
+"""Surface extraction from a shape model: marching cubes of the GP mean, in metres."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from skimage.measure import marching_cubes
+
+from gpatlas._validate import NumericalWarning, positive
+
+__all__ = ["SurfaceParams", "extract_surface", "grid_values", "zero_level_points"]
+
+
+@dataclass(frozen=True)
+class SurfaceParams:
+    """Grid used to extract the zero level set.
+
+    Parameters
+    ----------
+    resolution : int
+        Grid points per axis.
+    margin : float
+        The grid is the cube around the surface data (normalised frame), enlarged by this
+        fraction on every side.
+    max_half_width : float
+        Never look farther than this from the frame origin (normalised; the prior sphere is
+        at 2 in the ``paper`` preset).
+    """
+
+    resolution: int = 64
+    margin: float = 0.25
+    max_half_width: float = 1.9
+
+    def __post_init__(self):
+        if int(self.resolution) != self.resolution or not 8 <= self.resolution <= 512:
+            raise ValueError(f"SurfaceParams.resolution must be an integer in [8, 512], "
+                             f"got {self.resolution!r}")
+        positive(self.margin, "SurfaceParams.margin", allow_zero=True)
+        positive(self.max_half_width, "SurfaceParams.max_half_width")
+
+
+def _grid_axes(model, params: SurfaceParams) -> list[np.ndarray]:
+    u = model.frame_.to_normalised(model.surface_points_)
+    lo, hi = u.min(axis=0), u.max(axis=0)
+    pad = params.margin * float(np.max(hi - lo))
+    lo = np.maximum(lo - pad, -params.max_half_width)
+    hi = np.minimum(hi + pad, params.max_half_width)
+    return [np.linspace(lo[i], hi[i], params.resolution) for i in range(3)]
+
+
+def grid_values(model, params: SurfaceParams | None = None):
+    """GP mean on a regular grid in the normalised frame.
+
+    Returns
+    -------
+    values : (r, r, r) float
+    axes : list of three (r,) float arrays (normalised coordinates)
+    """
+    params = params or SurfaceParams()
+    axes = _grid_axes(model, params)
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    values = model.gp_.predict(grid, return_variance=False)
+    return values.reshape((params.resolution,) * 3), axes
+
+
+def extract_surface(model, params: SurfaceParams | None = None) -> trimesh.Trimesh:
+    """Marching-cubes mesh of f = 0, in metres, with per-vertex variance.
+
+    Parameters
+    ----------
+    model : ShapeModel (fitted)
+    params : SurfaceParams, optional
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Vertices in metres; ``mesh.vertex_attributes["variance"]`` holds the GP variance at
+        each vertex. Empty (no faces, with a warning) when f does not cross 0 on the grid.
+    """
+    values, axes = grid_values(model, params)
+    if not (values.min() < 0.0 < values.max()):
+        warnings.warn("the GP mean does not cross 0 on the extraction grid: empty surface",
+                      NumericalWarning, stacklevel=2)
+        return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+    spacing = tuple(float(a[1] - a[0]) for a in axes)
+    verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=spacing)
+    verts_u = verts + np.array([a[0] for a in axes])
+    variance = model.gp_.predict(verts_u)[1]
+    # marching_cubes orients faces towards increasing values (outside, f > 0) for
+    # scikit-image's convention of "gradient descent" order; fix winding so normals point out.
+    mesh = trimesh.Trimesh(model.frame_.to_metres(verts_u), faces, process=False)
+    if len(mesh.faces):
+        probe = mesh.triangles_center + 1e-3 * model.frame_.scale * mesh.face_normals
+        if np.mean(model.value(probe) > model.value(mesh.triangles_center)) < 0.5:
+            # Not mesh.invert(): trimesh 5.2 flips the faces there but keeps stale cached
+            # face normals (its setter validates them against the not-yet-flipped faces).
+            mesh = trimesh.Trimesh(mesh.vertices, np.ascontiguousarray(mesh.faces[:, ::-1]),
+                                   process=False)
+    mesh.vertex_attributes["variance"] = variance
+    return mesh
+
+
+def zero_level_points(model, params: SurfaceParams | None = None,
+                      tol: float = 0.01) -> np.ndarray:
+    """Grid points with |f| ≤ ``tol``, in metres (how the paper sampled its reconstruction).
+
+    Returns
+    -------
+    (n, 3) float
+    """
+    positive(tol, "tol")
+    values, axes = grid_values(model, params)
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    return model.frame_.to_metres(grid[np.abs(values) <= tol])
