@@ -132,6 +132,10 @@ def explore(
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
                     ] = 0,
+    scene: Annotated[str | None, typer.Option(
+        help="in-hand: the object is held by a simulated gripper above a table; the initial "
+             "view is segmented from the scene and touches blocked by the gripper or the "
+             "table are infeasible.")] = None,
     history_resolution: Annotated[int | None, typer.Option(
         help="Marching-cubes grid of the per-touch metrics and report frames; 0 skips them "
              "(much faster). Default: the preset's (40).")] = None,
@@ -161,12 +165,12 @@ def explore(
              "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
              "max_variance": "--max-variance", "max_touches": "--max-touches",
              "probe": "--probe", "seed": "--seed", "history_resolution": "--history-resolution",
-             "resolution": "--resolution"}
+             "resolution": "--resolution", "scene": "--scene"}
     given_values = {"object_name": object_name, "mesh": mesh, "units": units,
                     "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
                     "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
                     "seed": seed, "history_resolution": history_resolution,
-                    "resolution": resolution}
+                    "resolution": resolution, "scene": scene}
     options = {k: str(v.resolve()) if isinstance(v, Path) else v
                for k, v in given_values.items()}
     if resume is not None:
@@ -214,7 +218,8 @@ def explore(
         p = p.with_(surface=replace(p.surface, resolution=options["resolution"]))
     mesh_path = None if options["mesh"] is None else Path(options["mesh"])
     name, target = _load_target(options["object_name"], mesh_path, options["units"])
-    spec = RunSpec(name, options["strategy"], p, options["seed"], options["probe"])
+    spec = RunSpec(name, options["strategy"], p, options["seed"], options["probe"],
+                   options.get("scene"))
     digest = hashlib.sha256(mesh_path.read_bytes()).hexdigest() if mesh_path else None
     cloud, run_info = None, {"cli": options, "mesh_sha256": digest}
     if resume is not None:

@@ -22,7 +22,7 @@ from gpatlas.atlas.planner import STATUSES, AtlasParams, AtlasRRT
 from gpatlas.explore.actions import Observation, Poke
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria, TimeoutProbe
 from gpatlas.explore.session import FILENAME, SessionLog
-from gpatlas.explore.strategies import AtlasPoke, MaxVariance, RandomPoke
+from gpatlas.explore.strategies import AtlasPoke, MaxVariance
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.perception import io

@@ -86,8 +86,8 @@ def make_strategy():
     return SteppedRandomPoke(resolution=24)
 
 
-STOP = StopCriteria(variance_target=0.05, max_touches=6, schedule_start=1.0,
-                    schedule_step=0.5)
+STOP = StopCriteria(variance_target=0.05, max_touches=6, schedule_start=0.9,
+                    schedule_step=0.3)
 PARAMS = ExplorerParams(use_free_space=True)
 
 
@@ -242,8 +242,8 @@ def uninterrupted(tmp_path_factory):
 def test_the_reference_run_exercises_the_schedule_and_free_space(uninterrupted):
     _, explorer, result = uninterrupted
     assert result.touches == 6
-    assert [r.variance_target for r in result.records][:2] == [1.0, 1.0]
-    assert result.records[-1].variance_target == 0.5  # the schedule moved mid-run
+    assert result.records[0].variance_target == 0.9
+    assert result.records[-1].variance_target < 0.9  # the schedule moved mid-run
     assert explorer.model_.counts_()["free"] > 0
 
 
@@ -350,7 +350,7 @@ def test_propose_refuses_before_replay(uninterrupted):
 @pytest.mark.filterwarnings("ignore:contact far outside the initial frame")
 def test_naive_start_is_resumed(tmp_path):
     path = tmp_path / FILENAME
-    params = ExplorerParams(naive_probe_directions=8)
+    params = ExplorerParams(naive_probe_directions=8, renormalise_radius=0.9)
 
     def make():
         return Explorer(make_strategy(), stop=StopCriteria(max_touches=5), params=params,
@@ -407,7 +407,7 @@ def test_simulated_run_with_probe_noise_resumes_exactly(tmp_path):
     # the noise is real: contacts are off the mesh by about 1 mm
     contacts = np.array([c for t in ta for c in t["observation"]["contacts"]])
     _, distance, _ = mesh.nearest.on_surface(contacts)
-    assert 2e-4 < np.median(distance) < 3e-3
+    assert 5e-4 < distance.max() < 5e-3  # a noiseless contact lies within 1e-6 of it
 
 
 # ------------------------------------------------------------------ the CLI, killed

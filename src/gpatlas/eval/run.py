@@ -35,6 +35,7 @@ __all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simul
            "write_json_atomic"]
 
 PROBES = {"ray": RayProbe, "sphere": SphereProbe}
+SCENES = (None, "in-hand")
 N_GROUND_TRUTH = 20000
 N_RECONSTRUCTION = 20000
 
@@ -48,8 +49,15 @@ class RunSpec:
     preset: Preset
     seed: int = 0
     probe: str = "ray"
+    #: None (the object alone, seen by the camera) or "in-hand" (held by a simulated gripper
+    #: above a table: the initial view is segmented from the scene, touches that would hit
+    #: the gripper or come from below the table are infeasible).
+    scene: str | None = None
 
     def __post_init__(self):
+        if self.scene not in SCENES:
+            raise ValueError(f"unknown scene {self.scene!r}; choose one of "
+                             f"{', '.join(str(s) for s in SCENES)}")
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {', '.join(PROBES)}")
         make_strategy(self.strategy)  # validates the name
@@ -144,7 +152,8 @@ def _remove_log(path: Path) -> None:
 
 def _run_meta(spec: RunSpec, run_info: dict | None) -> dict:
     return {"spec": {"object": spec.object_name, "strategy": spec.strategy,
-                     "preset": spec.preset.name, "probe": spec.probe, "seed": int(spec.seed)},
+                     "preset": spec.preset.name, "probe": spec.probe, "seed": int(spec.seed),
+                     "scene": spec.scene},
             "preset": spec.preset.to_dict(), **(run_info or {})}
 
 
@@ -192,8 +201,9 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         CLI stores its options there to resume with ``--resume DIR``).
     """
     preset = spec.preset
-    camera_seed, explorer_seed, probe_seed, metric_seed = np.random.SeedSequence(
-        spec.seed).spawn(4)
+    camera_seed, explorer_seed, probe_seed, metric_seed, scene_seed = np.random.SeedSequence(
+        spec.seed).spawn(5)
+    scene = _in_hand_scene(mesh, scene_seed) if spec.scene == "in-hand" else None
     log_path = None if out_dir is None else Path(out_dir) / SESSION_FILE
     strategy = make_strategy(spec.strategy, preset.atlas)
     run_meta = _run_meta(spec, run_info)
@@ -215,7 +225,9 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
             raise ValueError(f"{log_path}: the initial cloud differs from the logged one")
         initial_cloud = logged_cloud
     else:
-        if initial_cloud is None:
+        if initial_cloud is None and scene is not None:
+            initial_cloud = _segmented_view(scene, np.random.default_rng(camera_seed))
+        elif initial_cloud is None:
             initial_cloud = DepthCamera(preset.camera).capture(
                 mesh, np.random.default_rng(camera_seed))
         if log_path is not None:
@@ -226,13 +238,49 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
             initial_cloud, log=log_path, log_meta={"run": run_meta})
     try:
         return _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth,
-                                  progress, resume, probe_seed, metric_seed)
+                                  progress, resume, probe_seed, metric_seed, scene)
     finally:
         explorer.close()
 
 
+def _in_hand_scene(mesh, seed):
+    from gpatlas.sim.scene import make_in_hand_scene
+
+    return make_in_hand_scene(mesh, None, np.random.default_rng(seed))
+
+
+def _segmented_view(scene, rng) -> np.ndarray:
+    """The initial view of a held object: the scene cloud segmented with Algorithm 1 (the
+    robot knows its gripper boxes and the workspace; the labels are not used)."""
+    from gpatlas.perception.segment import SegmentParams, segment_in_hand
+
+    cloud, _ = scene.capture(rng)
+    params = SegmentParams(remove_plane=True, workspace_center=tuple(scene.workspace_center),
+                           workspace_radius=scene.workspace_radius)
+    return segment_in_hand(cloud, list(scene.gripper_boxes), params, rng).points
+
+
+def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.ndarray]:
+    """Share of the object's surface a probe can reach past the gripper and table, and the
+    error restricted to it (mean distance from reachable ground truth to the reconstruction)."""
+    import trimesh
+
+    from gpatlas.eval.metrics import distances, reconstruction_points
+    from gpatlas.sim.scene import reachable_mask
+
+    points, faces = trimesh.sample.sample_surface(mesh, N_GROUND_TRUTH,
+                                                  seed=int(rng.integers(2**31)))
+    tip = probe.params.tip_radius if isinstance(probe, SphereProbe) else 0.0
+    ok = reachable_mask(points, scene.gripper_boxes, scene.table_z, -mesh.face_normals[faces],
+                        probe.params.approach_distance, tip_radius=tip)
+    recon = reconstruction_points(recon_mesh, N_RECONSTRUCTION, rng)
+    error = float(np.mean(distances(points[ok], recon)[0])) if ok.any() and len(recon) \
+        else float("nan")
+    return {"reachable_fraction": float(np.mean(ok)), "reachable_error_m": error}, points[~ok]
+
+
 def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth, progress,
-                       resume, probe_seed, metric_seed) -> dict:
+                       resume, probe_seed, metric_seed, scene=None) -> dict:
     """The exploration and its outputs (``run_simulated`` after the explorer is set up)."""
     from gpatlas.perception.io import write_cloud, write_mesh
 
@@ -240,9 +288,16 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
     metric_rng = np.random.default_rng(metric_seed)
     gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
                                                                       metric_rng)
-    probe = _PerTouchNoise(PROBES[spec.probe](mesh, preset.probe,
-                                              rng=np.random.default_rng(probe_seed)),
-                           probe_seed, lambda: len(explorer.records_))
+    base_probe = PROBES[spec.probe](mesh, preset.probe, rng=np.random.default_rng(probe_seed))
+    probe = _PerTouchNoise(base_probe, probe_seed, lambda: len(explorer.records_))
+    if scene is not None:
+        from gpatlas.sim.scene import ObstructedProbe
+
+        probe = ObstructedProbe(
+            probe, scene.gripper_boxes, scene.table_z,
+            approach_distance=base_probe.params.approach_distance,
+            travel=base_probe.params.travel,
+            tip_radius=base_probe.params.tip_radius if spec.probe == "sphere" else 0.0)
     history = []
     frames = {}
     history_params = SurfaceParams(resolution=preset.history_resolution) \
@@ -260,8 +315,15 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
         if progress is not None:
             progress(record, entry)
 
+    initial = {}
     if history_params is not None:
-        _add_frame(frames, 0, extract_surface(explorer.model_, history_params))
+        surface0 = extract_surface(explorer.model_, history_params)
+        _add_frame(frames, 0, surface0)
+        # A generator of its own, so that the run's other metrics do not depend on it.
+        m0 = evaluate_model(explorer.model_, gt, np.random.default_rng(metric_seed),
+                            mesh=surface0)
+        initial = {"initial_paper_rmse_m": m0["paper_rmse_m"],
+                   "initial_max_variance": m0["max_variance"]}
     t0 = time.perf_counter()
     if resume:
         explorer.replay(callback=on_touch)
@@ -269,6 +331,10 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
     wall = time.perf_counter() - t0
     mesh_out = extract_surface(explorer.model_, preset.surface)
     metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out)
+    unreachable = None
+    if scene is not None:
+        extra, unreachable = _reachable_metrics(scene, mesh, base_probe, mesh_out, metric_rng)
+        metrics.update(extra)
     data = {
         "object": spec.object_name, "strategy": spec.strategy, "preset": preset.name,
         "probe": spec.probe, "seed": spec.seed, "touches": result.touches,
@@ -282,8 +348,12 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
         "wall_time_s": wall, "n_points": result.n_points,
         "n_initial_points": len(initial_cloud),
         "params": {**preset.to_dict(), "run": explorer.params_dict()},
+        **initial,
         "history": history,
     }
+    if scene is not None:
+        data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
+                    reachable_error_m=metrics["reachable_error_m"])
     data = _clean(data)
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -293,6 +363,10 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
             write_mesh(out_dir / "surface.ply", mesh_out)
         write_json_atomic(out_dir / "touches.json", [r.to_dict() for r in result.records])
         write_mesh(out_dir / "ground_truth.ply", mesh)
+        if unreachable is not None:
+            write_cloud(out_dir / "unreachable.ply", unreachable)
+            write_json_atomic(out_dir / "scene.json", {"boxes": [
+                b.to_dict() for b in scene.gripper_boxes], "table_z": scene.table_z})
         if frames:
             np.savez_compressed(out_dir / "frames.npz", **frames)
         last = explorer.last_proposal_

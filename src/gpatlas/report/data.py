@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
@@ -64,6 +64,9 @@ class RunData:
         ``ground_truth.ply``.
     surface : Frame or None
         ``surface.ply`` with its per-vertex variance (``None`` if absent or without variance).
+    unreachable : (u, 3) float
+        ``unreachable.ply``: ground-truth points no probe can reach past the gripper and the
+        table (in-hand scenes; u = 0 otherwise).
     """
 
     folder: Path
@@ -74,6 +77,7 @@ class RunData:
     initial_cloud: np.ndarray
     ground_truth: object
     surface: Frame | None
+    unreachable: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def n_touches(self) -> int:
@@ -210,7 +214,10 @@ def load_run(folder) -> RunData:
             ground_truth = read_mesh(folder / "ground_truth.ply")
     surface = _read_surface(folder / "surface.ply") if (folder / "surface.ply").is_file() \
         else None
-    return RunData(folder, result, touches, frames, plan, cloud, ground_truth, surface)
+    unreachable = read_cloud(folder / "unreachable.ply") \
+        if (folder / "unreachable.ply").is_file() else np.zeros((0, 3))
+    return RunData(folder, result, touches, frames, plan, cloud, ground_truth, surface,
+                   unreachable)
 
 
 # ----------------------------------------------------------------------------- geometry

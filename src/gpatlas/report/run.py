@@ -36,7 +36,8 @@ ANIMATED = (SURFACE, CONTACTS, FREE_SPACE, ACTION)
 
 COLOURS = {"contacts": "#d62728", "free_space": "#17becf", "cloud": "#505050",
            "action": "#ff7f0e", "ground_truth": "#9a9a9a", "tree": "#3b3b3b",
-           "path": "#e800c4", "outline": "#222222", "target": "#d62728"}
+           "path": "#e800c4", "outline": "#222222", "target": "#d62728",
+           "unreachable": "#8c564b"}
 #: Initial camera: horizontal distance and height (plotly's normalised scene units).
 CAMERA_DISTANCE, CAMERA_HEIGHT = 1.75, 0.75
 #: Length of a poke's drawn approach segment, as a fraction of the object's size.
@@ -183,6 +184,10 @@ def view_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
                                 opacity=params.ground_truth_opacity, name="ground truth",
                                 showlegend=True, hoverinfo="name",
                                 visible=True if params.ground_truth_visible else "legendonly"))
+    if len(run.unreachable):
+        fig.add_trace(_points_trace(thin(run.unreachable, params.max_cloud_points),
+                                    "unreachable (gripper, table)", COLOURS["unreachable"],
+                                    1.6, params))
     if run.plan:
         for trace in _atlas_traces(run.plan, params):
             fig.add_trace(trace)

@@ -1,4 +1,4 @@
-"""Tests for gpatlas.eval.surface: marching-cubes extraction of the GP zero level set."""
+"""Tests for gpatlas.gp.surface: marching-cubes extraction of the GP zero level set."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from gpatlas._validate import NumericalWarning
-from gpatlas.eval.surface import SurfaceParams, extract_surface, grid_values, zero_level_points
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.kernels import SquaredExponential
 from gpatlas.gp.regression import ExactGP
 from gpatlas.gp.shape import Frame, ShapeModel
+from gpatlas.gp.surface import SurfaceParams, extract_surface, grid_values, zero_level_points
 
 SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"
 CENTRE = np.array([-0.21, 0.08, 0.33])
@@ -51,7 +51,7 @@ def test_faces_point_outwards(sphere_mesh):
 
 def test_winding_is_fixed_when_marching_cubes_faces_inwards(sphere_model, monkeypatch):
     """scikit-image already orients faces outwards here; force the other winding."""
-    import gpatlas.eval.surface as surface
+    import gpatlas.gp.surface as surface
 
     real = surface.marching_cubes
 

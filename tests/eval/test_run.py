@@ -1,0 +1,94 @@
+"""End-to-end simulated runs: the result.json contract, the loop's behaviour, in-hand scenes."""
+
+from dataclasses import replace
+from itertools import pairwise
+
+import numpy as np
+import pytest
+
+from gpatlas.eval.run import RunSpec, run_simulated
+from gpatlas.gp.surface import SurfaceParams
+from gpatlas.presets import get_preset
+from gpatlas.sim.objects import make_object
+
+DESIGN_FIELDS = {"object", "strategy", "seed", "touches", "contacts", "converged",
+                 "stop_reason", "max_variance", "paper_rmse_m", "rmse_m", "chamfer_m",
+                 "fscore_1mm", "fscore_5mm", "ci95_coverage", "time_plan_s", "time_update_s",
+                 "n_points", "params", "history"}
+
+
+def _preset(name="default", touches=4, history=24, **stop):
+    p = get_preset(name)
+    return p.with_(stop=replace(p.stop, max_touches=touches, **stop),
+                   history_resolution=history, surface=SurfaceParams(resolution=40))
+
+
+@pytest.fixture(scope="module")
+def jug_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("jug_run")
+    spec = RunSpec("jug", "max-variance", _preset(touches=4), seed=0)
+    return out, run_simulated(spec, make_object("jug"), out)
+
+
+def test_result_has_every_design_field_and_the_run_files(jug_run):
+    out, result = jug_run
+    assert DESIGN_FIELDS <= result.keys()
+    assert result["touches"] == 4 == len(result["history"])
+    assert [h["touch"] for h in result["history"]] == [1, 2, 3, 4]
+    for name in ("result.json", "surface.ply", "touches.json", "initial_cloud.ply",
+                 "frames.npz", "session.sqlite"):
+        assert (out / name).exists(), name
+    assert 0 < result["paper_rmse_m"] < 0.05  # metres, not millimetres
+
+
+def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):
+    # The max-variance strategy touches where the predicted surface is least certain, and
+    # posterior variance at a point never grows with more data (fixed kernel): on a closed
+    # object the surface's max variance drops touch after touch. (On open, thin-walled
+    # objects a touch can move the surface into unknown space first: docs/BENCHMARKS.md.)
+    _, result = jug_run
+    after = [h["max_variance"] for h in result["history"]]  # same grid as the initial value
+    assert after[-1] < 0.75 * result["initial_max_variance"], (result["initial_max_variance"],
+                                                                after)
+    assert all(b <= a + 1e-9 for a, b in pairwise(after)), after
+    assert result["paper_rmse_m"] < result["initial_paper_rmse_m"]
+    assert result["contacts"] > 0
+
+
+def test_same_seed_same_run():
+    spec = RunSpec("bowl", "atlas-poke", _preset(touches=2, history=0), seed=3)
+    a = run_simulated(spec, make_object("bowl"))
+    b = run_simulated(spec, make_object("bowl"))
+    keys = ("touches", "contacts", "paper_rmse_m", "max_variance", "n_points")
+    assert [a[k] for k in keys] == [b[k] for k in keys]
+
+
+def test_in_hand_exploration_terminates_and_improves_on_the_initial_view(tmp_path):
+    spec = RunSpec("mug", "atlas-poke", _preset(touches=12, history=24), seed=0,
+                   scene="in-hand")
+    result = run_simulated(spec, make_object("mug"), tmp_path)
+    assert result["stop_reason"] in ("max_touches", "converged", "consecutive_failures")
+    assert 0.2 < result["reachable_fraction"] < 1.0  # the gripper and table hide a part
+    assert (tmp_path / "unreachable.ply").exists()
+    # Touching what can be reached makes the reachable surface better known.
+    assert result["reachable_error_m"] < result["initial_paper_rmse_m"]
+    # The report shows the region the probe cannot reach.
+    from gpatlas.report import write_run_report
+
+    html = write_run_report(tmp_path, figures=False).read_text()
+    assert "unreachable (gripper, table)" in html
+
+
+@pytest.mark.slow
+def test_atlas_strategies_need_fewer_touches_than_random():
+    """Statistical: over several objects and seeds, both atlas strategies converge with
+    fewer touches than random pokes (paper: ~8 sliding, ~19 poking, ~90 random)."""
+    touches = {s: [] for s in ("atlas-slide", "atlas-poke", "random")}
+    for obj in ("jug", "bowl"):
+        for seed in (0, 1, 2):
+            for strategy in touches:
+                spec = RunSpec(obj, strategy, _preset("paper", touches=30, history=0), seed)
+                touches[strategy].append(run_simulated(spec, make_object(obj))["touches"])
+    mean = {s: float(np.mean(v)) for s, v in touches.items()}
+    assert mean["atlas-poke"] < mean["random"], mean
+    assert mean["atlas-slide"] < mean["random"], mean
