@@ -55,14 +55,19 @@ def _paper() -> Preset:
 
 
 def _default() -> Preset:
+    # Tuned on 8 objects × 2 seeds (docs/BENCHMARKS.md, "Tuning the default preset") and
+    # evaluated on all 18 objects × 3 seeds.
     return Preset(
         name="default",
-        # Noise per source as on the real robot ("10 mm visual, 5 mm tactile"): touches are
-        # trusted more than the camera; docs/BENCHMARKS.md compares it with the paper preset.
-        gp=GPParams(noise_camera=0.01, noise_touch=0.005),
-        # Shrink a chart whose expansions keep failing instead of abandoning it.
-        atlas=AtlasParams(failure_radius_shrink=0.5),
-        stop=StopCriteria(variance_target=0.1),
+        # Noise per source as on the real robot ("10 mm visual, 5 mm tactile"), and a frame
+        # 1.3× the first cloud's radius: a partial view under-estimates the object, and the
+        # unseen side should not crowd the prior sphere.
+        gp=GPParams(noise_camera=0.01, noise_touch=0.005, frame_scale_factor=1.3),
+        atlas=AtlasParams.paper(),
+        # The variance scale differs from the paper preset's model (less noise, larger frame):
+        # 0.05 here is the target that gives fewer touches *and* lower error than the paper
+        # preset at 0.1; no schedule.
+        stop=StopCriteria(variance_target=0.05),
         explorer=ExplorerParams(),
         probe=ProbeParams(),
         camera=CameraParams(),
