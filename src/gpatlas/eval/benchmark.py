@@ -47,6 +47,7 @@ __all__ = [
     "RunTask",
     "builtin_campaign_objects",
     "discover_objects",
+    "parse_cell",
     "plan_runs",
     "read_results_csv",
     "result_row",
@@ -600,8 +601,9 @@ def write_results_csv(path, rows: Sequence[dict]) -> None:
     _write_text_atomic(Path(path), buffer.getvalue())
 
 
-def _parse(text: str):
-    if text == "":
+def parse_cell(text: str | None):
+    """A results.csv cell back to its value: int, float, bool, or None for an empty cell."""
+    if text is None or text == "":
         return None
     if text in ("True", "False"):
         return text == "True"
@@ -616,7 +618,7 @@ def _parse(text: str):
 def read_results_csv(path) -> list[dict]:
     """Read a ``results.csv`` back (ints, floats, bools and empty → None restored)."""
     with open(path, newline="") as fh:
-        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def _values(rows, key: str, scale: float = 1.0) -> np.ndarray:

@@ -254,7 +254,8 @@ def _params_of(strategy, gp_params, stop, params) -> dict:
     return {"gp": (gp_params or GPParams()).to_dict(), "stop": asdict(stop or StopCriteria()),
             "explorer": asdict(params or ExplorerParams()),
             "strategy": getattr(strategy, "name", "custom"),
-            "atlas": strategy_params.to_dict() if strategy_params is not None else None}
+            "atlas": strategy_params.to_dict() if strategy_params is not None else None,
+            "surface_resolution": getattr(strategy, "resolution", None)}
 
 
 def _plan_summary(proposal, retries: int) -> dict | None:

@@ -85,9 +85,8 @@ class _SurfaceStrategy:
 
     name = "surface"
 
-    def __init__(self, resolution: int = 40, atlas_params: AtlasParams | None = None):
+    def __init__(self, resolution: int = 40):
         self.resolution = resolution
-        self.atlas_params = atlas_params
 
     def _pick(self, samples: SurfaceSamples, rng, variance_target: float) -> int:
         raise NotImplementedError
@@ -177,4 +176,6 @@ def make_strategy(name: str, atlas_params: AtlasParams | None = None):
     except KeyError:
         raise ValueError(f"unknown strategy {name!r}; choose one of "
                          f"{', '.join(STRATEGIES)}") from None
-    return cls(atlas_params=atlas_params)
+    if issubclass(cls, _AtlasStrategy):
+        return cls(atlas_params=atlas_params)
+    return cls()

@@ -15,6 +15,7 @@ import plotly.graph_objects as go
 from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
+from gpatlas.eval.benchmark import parse_cell
 from gpatlas.report._html import details, page, plot_div, table, write_text_atomic
 from gpatlas.report.params import ReportParams
 
@@ -23,19 +24,6 @@ __all__ = ["campaign_figure", "group_stats", "read_rows", "run_folder_name",
 
 CAMPAIGN_DIV = "gpatlas-campaign"
 REQUIRED_COLUMNS = ("object", "strategy", "seed", "touches", "paper_rmse_m")
-
-
-def _parse(text: str):
-    if text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
 
 
 def read_rows(path) -> list[dict]:
@@ -50,7 +38,7 @@ def read_rows(path) -> list[dict]:
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
-            rows = [{k: _parse(v or "") for k, v in row.items() if k is not None}
+            rows = [{k: parse_cell(v) for k, v in row.items() if k is not None}
                     for row in reader]
             columns = reader.fieldnames or []
     except (OSError, UnicodeDecodeError, csv.Error) as err:
