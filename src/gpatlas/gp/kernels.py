@@ -26,13 +26,21 @@ def pairwise_distances(X: np.ndarray, Y: np.ndarray, out: np.ndarray | None = No
                        ) -> np.ndarray:
     """Euclidean distances between the rows of ``X`` (n, 3) and ``Y`` (m, 3), as (n, m).
 
-    Uses the GEMM expansion ‖x‖² + ‖y‖² − 2 x·y (the fast path for large sets), clipped at 0,
-    computed in place in one (n, m) array (``out`` if given, any memory order).
+    Uses the expansion ‖x‖² + ‖y‖² − 2 x·y (the fast path for large sets), clipped at 0, as
+    one GEMM of augmented coordinates [x, ‖x‖², 1]·[−2y, 1, ‖y‖²] written straight into a
+    single (n, m) array (``out`` if given, any memory order): no (n, m) temporaries.
     """
-    sq = np.matmul(X, Y.T, out=out)
-    sq *= -2.0
-    sq += np.einsum("ij,ij->i", X, X)[:, None]
-    sq += np.einsum("ij,ij->i", Y, Y)[None, :]
+    X = np.asarray(X, dtype=float)
+    Y = np.asarray(Y, dtype=float)
+    A = np.empty((X.shape[0], 5))
+    A[:, :3] = X
+    A[:, 3] = np.einsum("ij,ij->i", X, X)
+    A[:, 4] = 1.0
+    B = np.empty((5, Y.shape[0]))
+    np.multiply(Y.T, -2.0, out=B[:3])
+    B[3] = 1.0
+    B[4] = np.einsum("ij,ij->i", Y, Y)
+    sq = np.matmul(A, B, out=out)
     np.maximum(sq, 0.0, out=sq)
     return np.sqrt(sq, out=sq)
 
