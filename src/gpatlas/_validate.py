@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_points", "positive"]
+__all__ = ["NumericalWarning", "as_points", "integer_at_least", "positive"]
 
 
 def as_points(values, name: str, *, allow_empty: bool = True, min_points: int = 0) -> np.ndarray:
@@ -33,6 +33,14 @@ def positive(value, name: str, *, allow_zero: bool = False) -> float:
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
     return v
+
+
+def integer_at_least(value, name: str, low: int) -> int:
+    """Return ``value`` as an int, raising ``ValueError`` unless it is a whole number >= ``low``
+    (bools are refused)."""
+    if isinstance(value, bool) or int(value) != value or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
 
 
 class NumericalWarning(UserWarning):

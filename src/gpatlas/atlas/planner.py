@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from gpatlas._validate import as_points, positive
+from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.atlas.chart import (
     Chart,
     chart_from_values,
@@ -35,12 +35,6 @@ __all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch", "sa
 STATUSES = ("solution", "converged", "budget", "failed")
 _SAMPLE_VARIANCE = ("tangent", "projected")
 _ROOTS = ("random_surface_point",)
-
-
-def _int_at_least(value, name: str, low: int) -> int:
-    if isinstance(value, bool) or int(value) != value or value < low:
-        raise ValueError(f"AtlasParams.{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -162,7 +156,8 @@ class AtlasParams:
                 "projection_max_iterations": 1, "projection_stall_iterations": 1,
                 "root_attempts": 1}
         for name, low in ints.items():
-            object.__setattr__(self, name, _int_at_least(getattr(self, name), name, low))
+            object.__setattr__(self, name, integer_at_least(getattr(self, name),
+                                                            f"AtlasParams.{name}", low))
         if self.max_iterations < self.max_charts:
             raise ValueError(f"AtlasParams.max_iterations ({self.max_iterations}) must be >= "
                              f"max_charts ({self.max_charts})")

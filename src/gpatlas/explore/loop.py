@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 import gpatlas
-from gpatlas._validate import NumericalWarning, as_points, positive
+from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
 from gpatlas.explore.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.explore.session import LogEntry, SessionLog, differences
 from gpatlas.geometry import fibonacci_sphere
@@ -70,9 +70,7 @@ class StopCriteria:
         if self.schedule_start is not None:
             positive(self.schedule_start, "StopCriteria.schedule_start")
         for name in ("max_touches", "max_consecutive_failures"):
-            v = getattr(self, name)
-            if int(v) != v or v < 0:
-                raise ValueError(f"StopCriteria.{name} must be an integer >= 0, got {v!r}")
+            integer_at_least(getattr(self, name), f"StopCriteria.{name}", 0)
 
     def targets(self) -> list[float]:
         """The sequence of variance targets, ending with ``variance_target``."""
@@ -127,9 +125,7 @@ class ExplorerParams:
     def __post_init__(self):
         for name in ("free_space_per_touch", "naive_probe_directions", "min_initial_contacts",
                      "planner_retries"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 0:
-                raise ValueError(f"ExplorerParams.{name} must be an integer >= 0, got {v!r}")
+            integer_at_least(getattr(self, name), f"ExplorerParams.{name}", 0)
         if self.min_initial_contacts < 3:
             raise ValueError("ExplorerParams.min_initial_contacts must be >= 3, got "
                              f"{self.min_initial_contacts!r}")

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from gpatlas._validate import integer_at_least
+
 __all__ = ["ReportParams"]
-
-
-def _int_at_least(value, low: int, name: str) -> None:
-    if isinstance(value, bool) or int(value) != value or value < low:
-        raise ValueError(f"ReportParams.{name} must be an integer >= {low}, got {value!r}")
 
 
 def _fraction(value, name: str) -> None:
@@ -80,15 +77,15 @@ class ReportParams:
     png_max_faces: int = 30000
 
     def __post_init__(self):
-        _int_at_least(self.coordinate_decimals, 1, "coordinate_decimals")
-        _int_at_least(self.max_frames, 2, "max_frames")
-        _int_at_least(self.max_cloud_points, 1, "max_cloud_points")
-        _int_at_least(self.max_ground_truth_faces, 100, "max_ground_truth_faces")
-        _int_at_least(self.disc_segments, 3, "disc_segments")
+        integer_at_least(self.coordinate_decimals, "ReportParams.coordinate_decimals", 1)
+        integer_at_least(self.max_frames, "ReportParams.max_frames", 2)
+        integer_at_least(self.max_cloud_points, "ReportParams.max_cloud_points", 1)
+        integer_at_least(self.max_ground_truth_faces, "ReportParams.max_ground_truth_faces", 100)
+        integer_at_least(self.disc_segments, "ReportParams.disc_segments", 3)
         for name in ("view_height_px", "convergence_height_px", "campaign_height_px"):
-            _int_at_least(getattr(self, name), 100, name)
-        _int_at_least(self.png_dpi, 20, "png_dpi")
-        _int_at_least(self.png_max_faces, 1, "png_max_faces")
+            integer_at_least(getattr(self, name), f"ReportParams.{name}", 100)
+        integer_at_least(self.png_dpi, "ReportParams.png_dpi", 20)
+        integer_at_least(self.png_max_faces, "ReportParams.png_max_faces", 1)
         _fraction(self.ground_truth_opacity, "ground_truth_opacity")
         _fraction(self.disc_opacity, "disc_opacity")
         _colorscale(self.colorscale)
