@@ -46,6 +46,16 @@ def test_explore_missing_mesh_file(tmp_path):
     assert "nope.stl" in line
 
 
+def test_explore_millimetre_mesh_given_as_metres(tmp_path):
+    import trimesh
+
+    mesh_file = tmp_path / "cup_mm.stl"
+    trimesh.creation.cylinder(radius=40.0, height=90.0).export(mesh_file)  # millimetres
+    line = _bad(["explore", "--mesh", str(mesh_file), "--out", str(tmp_path / "r")])
+    assert "cup_mm.stl" in line and "--units mm" in line
+    assert not (tmp_path / "r").exists()
+
+
 def test_explore_wrong_units(tmp_path):
     line = _bad(["explore", "--object", "mug", "--units", "cm", "--out", str(tmp_path / "r")])
     assert "cm" in line

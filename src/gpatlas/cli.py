@@ -105,7 +105,16 @@ def _load_target(object_name: str | None, mesh_file: Path | None, units: str):
     if (object_name is None) == (mesh_file is None):
         raise ValueError("give exactly one of --object NAME or --mesh FILE")
     if mesh_file is not None:
-        return mesh_file.stem, load_object(str(mesh_file), units=units)
+        from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M
+
+        with warnings.catch_warnings():  # an implausible size is an error here, said once
+            warnings.simplefilter("ignore", UserWarning)
+            mesh = load_object(str(mesh_file), units=units)
+        extent = float(max(mesh.extents))
+        if extent > MAX_PLAUSIBLE_EXTENT_M:
+            raise ValueError(f"{mesh_file}: the object is {extent:.0f} m across with "
+                             f"--units {units}; a scan in millimetres needs --units mm")
+        return mesh_file.stem, mesh
     return object_name, load_object(object_name)
 
 
