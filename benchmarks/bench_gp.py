@@ -206,7 +206,8 @@ def main() -> None:
         f"{err:.1e} (max relative).",
     ]
     lines += ["", "Load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
-              + " (other processes on this 2-core machine inflate the times)."]
+              + " (this script's own BLAS threads count towards it; a start value well above 0"
+              " means other processes competed for the 2 cores and inflated the times)."]
     text = "\n".join(lines) + "\n"
     print("\n".join(lines[first_update_line:]))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -79,7 +79,7 @@ class ExactGP:
 
     def __init__(self, kernel: Kernel | None = None, jitter_start: float = 1e-10,
                  jitter_max: float = 1e-4, chunk_bytes: int = 64 * 2**20,
-                 block_bytes: int = 2 * 2**20):
+                 block_bytes: int = 2**18):
         self.kernel = kernel
         self.jitter_start = jitter_start
         self.jitter_max = jitter_max
