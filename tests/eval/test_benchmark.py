@@ -62,6 +62,19 @@ def comparable(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
+def assert_same_rows(rows, expected, rtol=1e-9):
+    """Equal rows, floats to ``rtol``: another process may round differently in the last bits
+    (BLAS kernels depend on memory alignment), so bitwise equality is not promised."""
+    rows, expected = comparable(rows), comparable(expected)
+    assert [r.keys() for r in rows] == [r.keys() for r in expected]
+    for row, want in zip(rows, expected, strict=True):
+        exact = {k for k, v in want.items() if not isinstance(v, float)}
+        assert {k: row[k] for k in exact} == {k: want[k] for k in exact}, want["run_id"]
+        for key in want.keys() - exact:
+            assert row[key] == pytest.approx(want[key], rel=rtol, nan_ok=True), \
+                (want["run_id"], key)
+
+
 @pytest.fixture(scope="module")
 def pool_campaign(tmp_path_factory, tiny_objects):
     """The tiny campaign (2 objects × 2 strategies × 1 seed) run with two local workers."""
@@ -138,14 +151,9 @@ def test_dask_local_cluster_gives_identical_rows(pool_campaign, tiny_objects, tm
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
                                   dashboard_address=None) as cluster:
         rows = run_campaign(tiny_spec(tiny_objects), tmp_path, dask_scheduler=cluster)
-    assert comparable(rows) == comparable(pool_rows)
-    drop = [RESULT_COLUMNS.index(c) for c in TIMING_COLUMNS]
-
-    def lines(path):
-        return [[c for i, c in enumerate(line.split(",")) if i not in drop]
-                for line in path.read_text().splitlines()]
-
-    assert lines(tmp_path / "results.csv") == lines(pool_campaign[0] / "results.csv")
+    assert_same_rows(rows, pool_rows)
+    assert_same_rows(read_results_csv(tmp_path / "results.csv"),
+                     read_results_csv(pool_campaign[0] / "results.csv"))
 
 
 def test_restart_skips_finished_runs_and_redoes_unfinished(pool_campaign, tiny_objects,
@@ -169,12 +177,12 @@ def test_restart_skips_finished_runs_and_redoes_unfinished(pool_campaign, tiny_o
     victim = pool_rows[0]["run_id"]
     (out / "runs" / victim / "result.json").unlink()
     (out / "runs" / victim / "stale.txt").write_text("left over")
-    # in-process, BLAS limited to one thread (default) like the pool's workers: the same bits
+    # in-process, BLAS limited to one thread (default) like the pool's workers
     rows = run_campaign(tiny_spec(tiny_objects), out, workers=1)
     assert calls == [victim]
     assert not (out / "runs" / victim / "stale.txt").exists()
     assert [p.stat().st_mtime_ns for p in results[1:]] == mtimes[1:]
-    assert comparable(rows) == comparable(pool_rows)
+    assert_same_rows(rows, pool_rows)
 
 
 def test_restart_with_other_parameters_is_refused(pool_campaign, tiny_objects):

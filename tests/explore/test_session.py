@@ -442,14 +442,26 @@ def _kill_after(folder: Path, args, k: int, delay: float) -> int:
         return len(log)
 
 
+def assert_same_tree(a, b, where="", rtol=1e-9):
+    """Equal JSON trees, floats to ``rtol``: two processes may round differently in the last
+    bits (BLAS kernels depend on memory alignment)."""
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and a.keys() == b.keys(), where
+        for key in b.keys() - TIME_KEYS:
+            assert_same_tree(a[key], b[key], f"{where}.{key}", rtol)
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same_tree(x, y, f"{where}[{i}]", rtol)
+    elif isinstance(b, float):
+        assert a == pytest.approx(b, rel=rtol, nan_ok=True), where
+    else:
+        assert a == b, where
+
+
 def assert_same_run(a: Path, b: Path):
-    ra, rb = (json.loads((d / "result.json").read_text()) for d in (a, b))
-    assert ra.keys() == rb.keys()
-    for key in ra.keys() - TIME_KEYS:
-        assert ra[key] == rb[key], key
-    ta, tb = (json.loads((d / "touches.json").read_text()) for d in (a, b))
-    assert [{k: v for k, v in t.items() if k not in TIME_KEYS} for t in ta] == \
-        [{k: v for k, v in t.items() if k not in TIME_KEYS} for t in tb]
+    for name in ("result.json", "touches.json"):
+        assert_same_tree(*(json.loads((d / name).read_text()) for d in (a, b)), where=name)
     ma, mb = (Explorer.resume(d / FILENAME) for d in (a, b))
     np.testing.assert_allclose(ma.model_.value_and_variance(queries()),
                                mb.model_.value_and_variance(queries()), rtol=0, atol=1e-10)
