@@ -63,11 +63,13 @@ def _default() -> Preset:
         # 1.3× the first cloud's radius: a partial view under-estimates the object, and the
         # unseen side should not crowd the prior sphere.
         gp=GPParams(noise_camera=0.01, noise_touch=0.005, frame_scale_factor=1.3),
-        atlas=AtlasParams.paper(),
-        # The variance scale differs from the paper preset's model (less noise, larger frame):
-        # 0.05 here is the target that gives fewer touches *and* lower error than the paper
-        # preset at 0.1; no schedule.
-        stop=StopCriteria(variance_target=0.05),
+        # New trees where the predicted surface is uncovered: "converged" then holds for the
+        # whole predicted surface, not only for the first tree's reach.
+        atlas=AtlasParams.paper().with_(max_trees=8),
+        # V_max = 0.1 as in the paper. (0.05 was chosen while a single exhausted tree still
+        # counted as convergence; with new trees, 0.1 gives fewer touches and lower error than
+        # the paper preset: docs/BENCHMARKS.md.) No schedule.
+        stop=StopCriteria(variance_target=0.1),
         explorer=ExplorerParams(),
         probe=ProbeParams(),
         camera=CameraParams(),

@@ -24,7 +24,7 @@ from gpatlas.atlas.planner import (
 )
 from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.geometry import fibonacci_sphere
-from gpatlas.gp.shape import ShapeModel
+from gpatlas.gp.shape import GPParams, ShapeModel
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
@@ -68,7 +68,7 @@ def test_params_presets_and_validation():
     paper, default = AtlasParams.paper(), AtlasParams()
     assert paper.sample_variance == "tangent" and default.sample_variance == "projected"
     changed = {k for k, v in paper.to_dict().items() if default.to_dict()[k] != v}
-    assert changed == {"sample_variance"}
+    assert changed == {"sample_variance", "max_trees"} and paper.max_trees == 1
     assert paper.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
     assert (paper.samples_per_radius, paper.expansion_bias, paper.max_charts,
             paper.variance_target) == (200, 0.4, 300, 0.1)
@@ -84,7 +84,9 @@ def test_params_presets_and_validation():
                        ({"annulus_inner_fraction": 1.0}, "annulus_inner_fraction"),
                        ({"radius_min": 0.5}, "radius_max"),
                        ({"projection_tol": 0}, "projection_tol"),
-                       ({"max_iterations": 10}, "max_iterations")]:
+                       ({"max_iterations": 10}, "max_iterations"),
+                       ({"max_trees": 0}, "max_trees"),
+                       ({"coverage_resolution": 4}, "coverage_resolution")]:
         with pytest.raises(ValueError, match=match):
             AtlasParams(**bad)
 
@@ -247,6 +249,52 @@ def test_start_point_is_projected_onto_the_surface(half_sphere):
     assert sanity_check(half_sphere, plan) == []
     with pytest.raises(ValueError, match="single point"):
         plan_next_touch(half_sphere, np.random.default_rng(0), start=np.ones((2, 3)))
+
+
+@pytest.fixture(scope="module")
+def two_blobs():
+    """A sphere seen all round (x < 0) and the upper half of another (x > 0): no tree grown on
+    the first can reach the second, whose lower half is unknown."""
+    seen = 0.05 * fibonacci_sphere(500) + [-0.1, 0.0, 0.0]
+    half = 0.05 * fibonacci_sphere(400)
+    half = half[half[:, 2] > 0.01] + [0.1, 0.0, 0.0]
+    return ShapeModel(GPParams(noise_camera=0.01)).fit(np.vstack([seen, half]))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_new_trees_find_what_one_exhausted_tree_cannot_reach(two_blobs, seed):
+    start = [-0.15, 0.0, 0.0]  # on the well-seen sphere
+    params = AtlasParams(variance_target=0.05)
+    single = AtlasRRT(params.with_(max_trees=1)).solve(two_blobs, np.random.default_rng(seed),
+                                                       start=start)
+    assert single.status == "converged"  # the original's blind spot
+    assert all(single.frame.to_metres(c.centre)[0] < 0 for c in single.charts)
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(seed), start=start)
+    assert plan.status == "solution" and plan.stats["trees"] == 2
+    assert np.sum(plan.parents == -1) == 2
+    leaf = plan.path_points[-1]
+    assert leaf[0] > 0.05 and leaf[2] < 0.0  # the unseen half of the second sphere
+    assert sanity_check(two_blobs, plan) == []
+
+
+def test_converged_means_no_uncovered_surface_point_above_the_target(two_blobs):
+    params = AtlasParams(variance_target=0.2)  # above every variance of this model
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), start=[-0.15, 0, 0])
+    assert plan.status == "converged" and "uncovered" in plan.message
+    surface = extract_surface(two_blobs, SurfaceParams(resolution=params.coverage_resolution))
+    assert surface.vertex_attributes["variance"].max() <= 0.2
+
+
+def test_the_number_of_trees_is_bounded(two_blobs, monkeypatch):
+    # every new root lands on the well-seen sphere, so every tree is exhausted at once
+    monkeypatch.setattr(AtlasRRT, "_uncovered_above_target",
+                        lambda self, model, atlas: two_blobs.frame_.to_normalised(
+                            np.array([[-0.1, 0.0, 0.05]])))
+    params = AtlasParams(variance_target=0.05, max_trees=3)
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), start=[-0.15, 0, 0])
+    assert plan.status == "budget" and plan.stats["trees"] == 3
+    assert "max_trees = 3" in plan.message and np.sum(plan.parents == -1) <= 3
+    assert sanity_check(two_blobs, plan) == []
 
 
 def test_failed_when_no_root_chart_can_be_made(half_sphere):

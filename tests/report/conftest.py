@@ -28,7 +28,9 @@ FAILED_RUN_ID = "bowl__random__default__s2"
 def run_folder(tmp_path_factory):
     """A real 3-touch atlas-slide run on the mug (coarse surfaces, few metric points: ~4 s)."""
     preset = get_preset("default")
-    preset = preset.with_(stop=replace(preset.stop, max_touches=3), history_resolution=16,
+    # a low target: all 3 touches are made, the last plan has a chosen path
+    preset = preset.with_(stop=replace(preset.stop, max_touches=3, variance_target=0.02),
+                          history_resolution=16,
                           surface=SurfaceParams(resolution=24))
     mesh = load_object("mug")
     ground_truth = sample_surface(mesh, 1000, np.random.default_rng(0))

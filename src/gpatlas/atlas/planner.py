@@ -7,7 +7,9 @@ older one), samples its tangent annulus, keeps the highest-variance sample that 
 every other chart's ball, projects it onto f = 0 along the chart normal and makes it a child
 chart. The first chart whose variance exceeds ``variance_target`` is the solution: the path of
 charts from the root to it is the next tactile action (a slide along the path, or a poke at
-its leaf).
+its leaf). When every chart is exhausted first, the original stops ("converged"); with
+``max_trees`` > 1 a new tree is rooted where the predicted surface is uncovered and above the
+target, so that "converged" holds for the whole predicted surface.
 
 The planner works in the shape model's normalised frame (the radius rule is in normalised
 units) and reports the path in metres.
@@ -17,11 +19,12 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from gpatlas._validate import as_points, integer_at_least, positive
+from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
 from gpatlas.atlas.chart import (
     Chart,
     chart_from_values,
@@ -29,6 +32,7 @@ from gpatlas.atlas.chart import (
     project_to_surface,
 )
 from gpatlas.geometry import unit_rows
+from gpatlas.gp.surface import SurfaceParams, extract_surface
 
 __all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch", "sanity_check"]
 
@@ -101,6 +105,16 @@ class AtlasParams:
         of the model (camera or touch data, never ground truth), projected onto f = 0.
     root_attempts : int
         Random surface points tried for the root (all projected in one batch).
+    max_trees : int
+        When every chart is exhausted without a solution, a new tree is rooted at a random
+        vertex of the predicted surface (marching cubes of the GP mean at
+        ``coverage_resolution``) that no chart covers and whose variance exceeds the target,
+        up to this many trees in all. ``"converged"`` then means that no chart *and no
+        uncovered point of the predicted surface* exceeds the target. 1 is the original: a
+        single tree, whose exhaustion (often after a few failed projections at a rim or a
+        thin part) is reported as convergence although most of the surface was never seen.
+    coverage_resolution : int
+        Marching-cubes grid of that coverage check (points per axis).
     """
 
     radius_intercept: float = 0.2
@@ -128,6 +142,8 @@ class AtlasParams:
     min_gradient_norm: float = 1e-3
     root: str = "random_surface_point"
     root_attempts: int = 10
+    max_trees: int = 8
+    coverage_resolution: int = 32
 
     def __post_init__(self):
         for name in ("radius_intercept", "radius_min", "radius_max", "samples_per_radius",
@@ -154,7 +170,7 @@ class AtlasParams:
         ints = {"min_samples": 1, "max_charts": 1, "max_iterations": 1,
                 "projection_candidates": 1, "max_expansion_failures": 1,
                 "projection_max_iterations": 1, "projection_stall_iterations": 1,
-                "root_attempts": 1}
+                "root_attempts": 1, "max_trees": 1, "coverage_resolution": 8}
         for name, low in ints.items():
             object.__setattr__(self, name, integer_at_least(getattr(self, name),
                                                             f"AtlasParams.{name}", low))
@@ -184,7 +200,7 @@ class AtlasParams:
                    radius_min=0.01, radius_max=0.3, samples_per_radius=200.0, min_samples=1,
                    annulus_inner_fraction=math.sqrt(0.8), expansion_bias=0.4, max_charts=300,
                    variance_target=0.1, sample_variance="tangent", failure_radius_shrink=1.0,
-                   root="random_surface_point")
+                   root="random_surface_point", max_trees=1)
 
     @classmethod
     def preset(cls, name: str) -> AtlasParams:
@@ -220,7 +236,8 @@ class Plan:
     charts : tuple of Chart
         The whole atlas, normalised frame, in creation order.
     parents : (n,) int
-        Parent index of every chart (-1 for the root).
+        Parent index of every chart (-1 for a root: chart 0, and the roots of later trees
+        when ``params.max_trees`` > 1).
     path_indices : (k,) int
         Chart indices from the root to the leaf.
     path_points : (k, 3) float
@@ -329,15 +346,17 @@ class _Atlas:
         self.expandable[i] = True
         self.charts.append(chart)
 
-    def inside_others(self, points: np.ndarray, exclude: int) -> np.ndarray:
-        """(k,) bool: point lies strictly inside the ball of a chart other than ``exclude``."""
+    def inside_others(self, points: np.ndarray, exclude: int | None) -> np.ndarray:
+        """(k,) bool: point lies strictly inside the ball of a chart other than ``exclude``
+        (of any chart if None)."""
         n = self.n
         # ‖p − c‖² by the GEMM expansion (one small matrix product instead of a (k, n, 3)
         # difference array); the rounding error (~1e-16 at normalised scale) is irrelevant.
         d2 = (np.einsum("ij,ij->i", points, points)[:, None] + self.centres_sq[None, :n]
               - 2.0 * (points @ self.centres[:n].T))
         inside = d2 < self.radii_sq[None, :n]
-        inside[:, exclude] = False
+        if exclude is not None:
+            inside[:, exclude] = False
         return inside.any(axis=1)
 
 
@@ -412,7 +431,13 @@ class AtlasRRT:
                  "charts_exhausted_by_failures": 0}
         atlas = _Atlas(p.max_charts)
 
-        root, why = self._root(gp, atlas, frame, rng, start, stats)
+        if start is not None:
+            pool = frame.to_normalised(as_points(start, "start", allow_empty=False))
+            if pool.shape[0] != 1:
+                raise ValueError(f"start must be a single point, got {pool.shape[0]}")
+        else:
+            pool = self.surface_u_
+        root, why = self._root(gp, atlas, pool, rng, stats)
         if root is None:
             return self._plan("failed", f"no root chart: {why}", atlas, None, frame, t0, stats)
         atlas.add(root)
@@ -420,7 +445,7 @@ class AtlasRRT:
             return self._plan("solution", "the root chart already exceeds the variance target",
                               atlas, 0, frame, t0, stats)
 
-        status, solution = None, None
+        status, solution, trees = None, None, 1
         while status is None:
             if atlas.n >= p.max_charts:
                 status = "budget"
@@ -431,8 +456,22 @@ class AtlasRRT:
                 break
             expandable = np.flatnonzero(atlas.expandable[: atlas.n])
             if expandable.size == 0:
-                status = "converged"
-                break
+                uncovered = self._uncovered_above_target(model, atlas) if p.max_trees > 1 \
+                    else np.zeros((0, 3))
+                if uncovered.shape[0] == 0:
+                    status = "converged"
+                elif trees >= p.max_trees:
+                    status = "budget"
+                    stats["tree_limit"] = uncovered.shape[0]
+                else:
+                    trees += 1
+                    stats["trees"] = trees
+                    root, _why = self._root(gp, atlas, uncovered, rng, stats)
+                    if root is not None:
+                        atlas.add(root)
+                        if root.variance > p.variance_target:
+                            status, solution = "solution", root.index
+                continue
             stats["iterations"] += 1
             j = _choose_chart(expandable, rng, p.expansion_bias)
             child = self._expand(gp, atlas, j, rng, stats)
@@ -448,10 +487,17 @@ class AtlasRRT:
         if status == "converged":
             msg = (f"no expandable chart left and none above the variance target "
                    f"{p.variance_target:g}")
+            if p.max_trees > 1:
+                msg += ", nor any uncovered point of the predicted surface"
             return self._plan(status, msg, atlas, None, frame, t0, stats)
         best = int(np.argmax([c.variance for c in atlas.charts]))
-        limit = (f"max_iterations = {p.max_iterations}" if stats.get("iteration_limit")
-                 else f"max_charts = {p.max_charts}")
+        if "tree_limit" in stats:
+            limit = (f"max_trees = {p.max_trees} reached with {stats['tree_limit']} uncovered "
+                     f"points of the predicted surface above the target")
+        elif stats.get("iteration_limit"):
+            limit = f"max_iterations = {p.max_iterations}"
+        else:
+            limit = f"max_charts = {p.max_charts}"
         msg = (f"{limit} reached without a chart above the variance target "
                f"{p.variance_target:g}; the path leads to the highest-variance chart {best}")
         return self._plan(status, msg, atlas, best, frame, t0, stats)
@@ -464,14 +510,13 @@ class AtlasRRT:
         atlas.time_variance += time.perf_counter() - t
         return f, v
 
-    def _root(self, gp, atlas: _Atlas, frame, rng, start, stats) -> tuple[Chart | None, str]:
+    def _root(self, gp, atlas: _Atlas, pool, rng, stats) -> tuple[Chart | None, str]:
+        """A new root chart (index ``atlas.n``, no parent) from up to ``root_attempts``
+        random points of ``pool`` (normalised), projected onto f = 0 along ∇f."""
         p = self.params_
-        if start is not None:
-            cand = frame.to_normalised(as_points(start, "start", allow_empty=False))
-            if cand.shape[0] != 1:
-                raise ValueError(f"start must be a single point, got {cand.shape[0]}")
+        if pool.shape[0] == 1:
+            cand = pool
         else:
-            pool = self.surface_u_
             pick = rng.choice(pool.shape[0], size=min(p.root_attempts, pool.shape[0]),
                               replace=False)
             cand = pool[pick]
@@ -484,13 +529,29 @@ class AtlasRRT:
         for i in np.flatnonzero(proj.converged):
             centre = proj.points[i]
             _, var = self._variance(gp, atlas, centre[None, :])
-            chart, _status = chart_from_values(0, -1, centre, proj.values[i], proj.gradients[i],
-                                              var[0], p)
+            chart, _status = chart_from_values(atlas.n, -1, centre, proj.values[i],
+                                              proj.gradients[i], var[0], p)
             if chart is not None:
                 return chart, "ok"
             stats["degenerate_normals"] += 1
         stats["projection_failures"] += int(np.sum(~proj.converged))
         return None, "the projection of every root candidate onto f = 0 failed"
+
+    def _uncovered_above_target(self, model, atlas: _Atlas) -> np.ndarray:
+        """(k, 3) normalised vertices of the predicted surface outside every chart's ball
+        whose variance exceeds the target: where a new tree must grow (``max_trees``)."""
+        p = self.params_
+        t = time.perf_counter()
+        with warnings.catch_warnings():  # an empty surface is simply nothing to cover
+            warnings.simplefilter("ignore", NumericalWarning)
+            mesh = extract_surface(model, SurfaceParams(resolution=p.coverage_resolution))
+        atlas.time_variance += time.perf_counter() - t
+        if len(mesh.faces) == 0:
+            return np.zeros((0, 3))
+        vertices = model.frame_.to_normalised(mesh.vertices)
+        high = np.asarray(mesh.vertex_attributes["variance"]) > p.variance_target
+        vertices = vertices[high]
+        return vertices[~atlas.inside_others(vertices, exclude=None)]
 
     def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
         p = self.params_
@@ -630,9 +691,13 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
         problems.append(f"chart index out of order at {_first(idx != np.arange(n))}")
     if np.any(par != plan.parents):
         problems.append(f"chart.parent differs from plan.parents at {_first(par != plan.parents)}")
-    if par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, n)):
-        problems.append("parents do not form a tree rooted at chart 0 in creation order")
+    if par[0] != -1 or np.any(par < -1) or np.any(par >= np.arange(n)):
+        problems.append("parents do not form trees in creation order rooted at chart 0 "
+                        "(and at later roots with parent -1)")
         return problems
+    if np.sum(par == -1) > plan.params.max_trees:
+        problems.append(f"{int(np.sum(par == -1))} trees, more than max_trees = "
+                        f"{plan.params.max_trees}")
     C = np.array([c.centre for c in charts])
     N = np.array([c.normal for c in charts])
     T1 = np.array([c.t1 for c in charts])
@@ -661,9 +726,9 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     bad = ~np.isclose(rho, chart_radius(var, plan.params), rtol=1e-12, atol=1e-12)
     if np.any(bad):
         problems.append(f"radius does not follow the radius rule at charts {_first(bad)}")
-    if n > 1:
-        child = np.arange(1, n)
-        pa = par[1:]
+    child = np.flatnonzero(par >= 0)
+    if child.size:
+        pa = par[child]
         delta = C[child] - C[pa]
         normal_part = np.einsum("ij,ij->i", delta, N[pa])
         tangential = np.linalg.norm(delta - normal_part[:, None] * N[pa], axis=1)
