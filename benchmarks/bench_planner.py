@@ -28,9 +28,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT
+from gpatlas.geometry import ellipsoid_view
 from gpatlas.gp.shape import ShapeModel
 
 SIZES = (250, 700, 2000)
@@ -40,18 +40,6 @@ SEED = 20240612
 TARGET_S = 0.5  # full 300-chart atlas at N = 700
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_planner.md"
 
-
-def ellipsoid_view(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` noisy points on the camera-facing half of a randomly posed ellipsoid (metres)."""
-    d = rng.normal(size=(8 * n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    normals = d / AXES_M
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    view = rng.normal(size=3)
-    visible = np.flatnonzero(normals @ (view / np.linalg.norm(view)) > 0.1)
-    pick = rng.choice(visible, n, replace=False)
-    rot = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
-    return (d[pick] * AXES_M + rng.normal(scale=5e-4, size=(n, 3))) @ rot.T
 
 
 def run_case(models, params: AtlasParams, repeats: int) -> dict:
@@ -85,7 +73,7 @@ def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
     rows, headline = [], {}
     for n in SIZES:
         rng = np.random.default_rng(SEED + n)
-        models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS)) for _ in range(views)]
+        models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M)) for _ in range(views)]
         assert all(m.gp_.n_ == n for m in models)
         for preset in ("paper", "default"):
             base = AtlasParams.preset(preset)

@@ -1,14 +1,22 @@
-"""The paper-style comparison table across campaigns (reads their results.csv files).
+"""The paper-style comparison tables across campaigns.
 
 Usage: python benchmarks/paper_table.py CAMPAIGN_DIR [CAMPAIGN_DIR ...] > table.md
 
-Each campaign folder is the --out of a `gpatlas benchmark` run. Prints, per object set and
-preset, the mean ± sd over runs of touches and paper_rmse (mm) per strategy, next to the
-numbers the paper reported (ALGORITHM.md §6), and the share of runs that converged.
+Each campaign folder is the --out of a `gpatlas benchmark` run. Prints
+
+1. per object set and preset, the mean ± sd over runs of touches and paper_rmse (mm) per
+   strategy, next to the numbers the paper reported (ALGORITHM.md §6); how many runs stopped
+   as converged, and how many end with the whole reconstructed surface at or below the
+   variance target (max_variance ≤ V_max: a "converged" that a single exhausted atlas tree
+   reports can be false);
+2. for campaigns run with per-touch metrics (``--history-resolution`` > 0), the error at a
+   fixed touch budget k: each run's paper_rmse after min(k, its touches) touches (a run that
+   stopped earlier keeps its final model), from ``runs/*/result.json``.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -19,6 +27,7 @@ from gpatlas.eval.benchmark import read_results_csv
 
 PAPER = {"random": (90, 3.6), "atlas-poke": (19, 3.4), "atlas-slide": (8, 2.5)}
 ORDER = ("random", "atlas-poke", "atlas-slide", "max-variance")
+BUDGETS = (5, 10, 20, 30)
 
 
 def _fmt(values, scale=1.0, digits=1) -> str:
@@ -26,28 +35,68 @@ def _fmt(values, scale=1.0, digits=1) -> str:
     return f"{v.mean():.{digits}f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.{digits}f}"
 
 
+def _groups(folder: Path) -> dict:
+    rows = [r for r in read_results_csv(folder / "results.csv") if r.get("status") == "ok"]
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["preset"], r["strategy"])].append(r)
+    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], ORDER.index(kv[0][1]))))
+
+
+def _target(folder: Path) -> float:
+    campaign = json.loads((folder / "campaign.json").read_text())
+    return float(campaign["preset_params"]["stop"]["variance_target"])
+
+
 def table(folders: list[Path]) -> str:
-    lines = ["| objects | preset | strategy | runs | converged | touches | paper_rmse mm | "
-             "paper (touches / mm) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| objects | preset | strategy | runs | converged | surface ≤ V_max | touches | "
+             "paper_rmse mm | paper (touches / mm) |", "|---|---|---|---|---|---|---|---|---|"]
     for folder in folders:
-        rows = [r for r in read_results_csv(folder / "results.csv") if r.get("status") == "ok"]
-        groups = defaultdict(list)
-        for r in rows:
-            groups[(r["preset"], r["strategy"])].append(r)
-        n_objects = len({r["object"] for r in rows})
-        for (preset, strategy), runs in sorted(
-                groups.items(), key=lambda kv: (kv[0][0], ORDER.index(kv[0][1]))):
+        target = _target(folder)
+        groups = _groups(folder)
+        n_objects = len({r["object"] for runs in groups.values() for r in runs})
+        for (preset, strategy), runs in groups.items():
             paper = PAPER.get(strategy)
+            below = sum(r["max_variance"] <= target for r in runs)
             lines.append(
-                f"| {folder.name} ({n_objects}) | {preset} | {strategy} | {len(runs)} | "
-                f"{sum(bool(r['converged']) for r in runs)}/{len(runs)} | "
-                f"{_fmt([r['touches'] for r in runs])} | "
+                f"| {folder.name} ({n_objects}) | {preset} (V_max {target:g}) | {strategy} | "
+                f"{len(runs)} | {sum(bool(r['converged']) for r in runs)}/{len(runs)} | "
+                f"{below}/{len(runs)} | {_fmt([r['touches'] for r in runs])} | "
                 f"{_fmt([r['paper_rmse_m'] for r in runs], 1000, 2)} | "
                 f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
+    return "\n".join(lines)
+
+
+def error_after(result: dict, k: int) -> float:
+    """paper_rmse_m of the run's model after min(k, touches) touches (its history)."""
+    n = min(k, int(result["touches"]))
+    if n == 0:
+        return float(result["initial_paper_rmse_m"])
+    entry = next(h for h in result["history"] if h["touch"] == n)
+    return float(entry["paper_rmse_m"])
+
+
+def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
+    lines = ["| objects | preset | strategy | runs | initial mm | "
+             + " | ".join(f"after {k} mm" for k in budgets) + " |",
+             "|---|---|---|---|---|" + "---|" * len(budgets)]
+    for folder in folders:
+        for (preset, strategy), runs in _groups(folder).items():
+            results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
+                       for r in runs]
+            if not all("initial_paper_rmse_m" in res for res in results):
+                break  # a campaign without per-touch metrics
+            cells = [_fmt([error_after(res, k) for res in results], 1000, 2) for k in budgets]
+            initial = _fmt([res["initial_paper_rmse_m"] for res in results], 1000, 2)
+            lines.append(f"| {folder.name} | {preset} | {strategy} | {len(runs)} | {initial} | "
+                         + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    print(table([Path(a) for a in sys.argv[1:]]))
+    paths = [Path(a) for a in sys.argv[1:]]
+    print(table(paths))
+    print()
+    print(budget_table(paths))

@@ -38,7 +38,11 @@ def positive(value, name: str, *, allow_zero: bool = False) -> float:
 def integer_at_least(value, name: str, low: int) -> int:
     """Return ``value`` as an int, raising ``ValueError`` unless it is a whole number >= ``low``
     (bools are refused)."""
-    if isinstance(value, bool) or int(value) != value or value < low:
+    try:
+        ok = not isinstance(value, bool) and int(value) == value and value >= low
+    except (TypeError, ValueError, OverflowError):  # None, "3", nan, inf
+        ok = False
+    if not ok:
         raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     return int(value)
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from gpatlas._validate import as_points, positive
 
-__all__ = ["fibonacci_sphere", "unit_rows", "voxel_downsample"]
+__all__ = ["ellipsoid_view", "fibonacci_sphere", "unit_rows", "voxel_downsample"]
 
 
 def voxel_downsample(points, voxel_size: float) -> np.ndarray:
@@ -52,3 +52,39 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     phi = np.pi * (1.0 + 5.0**0.5) * i
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def ellipsoid_view(rng: np.random.Generator, n: int, axes=(0.12, 0.08, 0.06),
+                   noise: float = 5e-4, max_offset: float = 0.0) -> np.ndarray:
+    """A synthetic partial view: noisy points on the half of a randomly posed ellipsoid that
+    faces a random viewpoint (for tests and benchmarks of the model and the planner).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    n : int
+        Number of points.
+    axes : (3,) float
+        Semi-axes (metres).
+    noise : float
+        Standard deviation of the isotropic Gaussian noise (metres).
+    max_offset : float
+        If > 0, the view is shifted by a uniform random vector in [-max_offset, max_offset]³.
+
+    Returns
+    -------
+    (n, 3) float
+    """
+    from scipy.spatial.transform import Rotation
+
+    axes = np.asarray(axes, dtype=float)
+    d = unit_rows(rng.normal(size=(8 * n, 3)))[0]
+    normals = unit_rows(d / axes)[0]
+    view = unit_rows(rng.normal(size=(1, 3)))[0][0]
+    visible = np.flatnonzero(normals @ view > 0.1)
+    pick = rng.choice(visible, n, replace=False)
+    rot = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    points = (d[pick] * axes + rng.normal(scale=noise, size=(n, 3))) @ rot.T
+    if max_offset > 0:
+        points += rng.uniform(-max_offset, max_offset, 3)
+    return points

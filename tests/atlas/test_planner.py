@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from gpatlas.atlas.chart import Chart
 from gpatlas.atlas.planner import (
@@ -23,7 +22,7 @@ from gpatlas.atlas.planner import (
     sanity_check,
 )
 from gpatlas.eval.surface import SurfaceParams, extract_surface
-from gpatlas.geometry import fibonacci_sphere
+from gpatlas.geometry import ellipsoid_view, fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])
@@ -47,20 +46,6 @@ def half_sphere():
 def full_plan(full_sphere):
     return plan_next_touch(full_sphere, np.random.default_rng(0))
 
-
-def ellipsoid_view(rng, n=200, axes=(0.12, 0.08, 0.06)):
-    """Noisy points on the half of a randomly posed ellipsoid that faces a random camera."""
-    axes = np.asarray(axes)
-    d = rng.normal(size=(8 * n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    pts = d * axes
-    normals = d / axes
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    view = rng.normal(size=3)
-    visible = np.flatnonzero(normals @ (view / np.linalg.norm(view)) > 0.1)
-    pick = rng.choice(visible, n, replace=False)
-    rot = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
-    return (pts[pick] + rng.normal(scale=5e-4, size=(n, 3))) @ rot.T + rng.uniform(-0.5, 0.5, 3)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -183,7 +168,7 @@ def test_partial_view_statistics_over_20_seeds():
     solutions, leaf_d, median_d = 0, [], []
     for seed in range(20):
         rng = np.random.default_rng(seed)
-        pts = ellipsoid_view(rng)
+        pts = ellipsoid_view(rng, 200, max_offset=0.5)
         model = ShapeModel().fit(pts)
         plan = plan_next_touch(model, rng, params)
         assert sanity_check(model, plan) == []

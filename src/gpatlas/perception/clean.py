@@ -38,7 +38,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from gpatlas._validate import positive
+from gpatlas._validate import integer_at_least, positive
 from gpatlas.geometry import voxel_downsample
 
 __all__ = ["CleanParams", "CleanReport", "clean_cloud"]
@@ -101,9 +101,8 @@ class CleanParams:
             raise ValueError(f"CleanParams.max_outlier_fraction must be in [0, 1], "
                              f"got {self.max_outlier_fraction!r}")
         for name, low in (("outlier_k", 0), ("min_points_for_outliers", 2), ("max_points", 3)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-                raise ValueError(f"CleanParams.{name} must be an integer >= {low}, got {v!r}")
+            object.__setattr__(self, name, integer_at_least(getattr(self, name),
+                                                            f"CleanParams.{name}", low))
 
 
 @dataclass(frozen=True)

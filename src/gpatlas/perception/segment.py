@@ -23,7 +23,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from gpatlas._validate import as_points, positive
+from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.geometry import unit_rows, voxel_downsample
 
 __all__ = [
@@ -59,12 +59,6 @@ def _array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
-
-
-def _count(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -212,8 +206,8 @@ class SegmentParams:
         positive(self.plane_distance, "plane_distance")
         if not isinstance(self.remove_plane, bool | np.bool_):
             raise ValueError(f"remove_plane must be a bool, got {self.remove_plane!r}")
-        _count(self.plane_iterations, "plane_iterations", 1)
-        _count(self.min_points, "min_points", 1)
+        for name in ("plane_iterations", "min_points"):
+            object.__setattr__(self, name, integer_at_least(getattr(self, name), name, 1))
         if (self.workspace_center is None) != (self.workspace_radius is None):
             raise ValueError(
                 "workspace_center and workspace_radius must be given together, got "
@@ -268,7 +262,7 @@ def ransac_plane(points, distance: float, iterations: int, rng: np.random.Genera
     """
     pts = as_points(points, "points")
     distance = positive(distance, "distance")
-    _count(iterations, "iterations", 1)
+    integer_at_least(iterations, "iterations", 1)
     if pts.shape[0] < 3:
         return None
     normals, offsets = _plane_hypotheses(pts, iterations, rng)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpatlas._validate import as_points, positive
+from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.geometry import voxel_downsample
 from gpatlas.sim.raycast import RayCaster, as_caster
 
@@ -65,10 +65,10 @@ class CameraParams:
     voxel_size_max: float = 0.05
 
     def __post_init__(self):
-        for name in ("width", "height", "min_points", "max_points"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"CameraParams.{name} must be an integer >= 1, got {value!r}")
+        for name, low in (("width", 1), ("height", 1), ("min_points", 1), ("max_points", 1),
+                          ("max_voxel_iterations", 0)):
+            object.__setattr__(self, name, integer_at_least(getattr(self, name),
+                                                            f"CameraParams.{name}", low))
         if self.min_points > self.max_points:
             raise ValueError(f"CameraParams.min_points ({self.min_points}) must be <= "
                              f"max_points ({self.max_points})")
@@ -85,10 +85,6 @@ class CameraParams:
             raise ValueError(
                 "CameraParams needs -90 <= elevation_min_deg <= elevation_max_deg <= 90, got "
                 f"{self.elevation_min_deg!r}, {self.elevation_max_deg!r}")
-        if not isinstance(self.max_voxel_iterations, (int, np.integer)) or \
-                self.max_voxel_iterations < 0:
-            raise ValueError("CameraParams.max_voxel_iterations must be an integer >= 0, got "
-                             f"{self.max_voxel_iterations!r}")
 
 
 def look_at(eye, target) -> np.ndarray:

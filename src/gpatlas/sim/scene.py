@@ -51,7 +51,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import trimesh
 
-from gpatlas._validate import as_points, positive
+from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.explore.actions import Observation, Poke, Slide
 from gpatlas.perception.segment import OrientedBox
 from gpatlas.sim.camera import CameraParams, DepthCamera
@@ -84,10 +84,6 @@ _RAY_OFFSET = 1.0
 _TINY = 1e-15
 #: Icosphere subdivisions of spherical clutter.
 _SPHERE_SUBDIVISIONS = 2
-
-
-def _is_int(value, minimum: int) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
 
 
 @dataclass(frozen=True)
@@ -202,11 +198,10 @@ class SceneParams:
         if not -90.0 < float(self.camera_elevation_deg) < 90.0:
             raise ValueError("SceneParams.camera_elevation_deg must be in (-90, 90), got "
                              f"{self.camera_elevation_deg!r}")
-        for name, minimum in (("grasp_rays", 2), ("n_clutter", 0), ("image_width", 1),
-                              ("image_height", 1)):
-            if not _is_int(getattr(self, name), minimum):
-                raise ValueError(f"SceneParams.{name} must be an integer >= {minimum}, got "
-                                 f"{getattr(self, name)!r}")
+        for name, low in (("grasp_rays", 2), ("n_clutter", 0), ("image_width", 1),
+                          ("image_height", 1)):
+            object.__setattr__(self, name, integer_at_least(getattr(self, name),
+                                                            f"SceneParams.{name}", low))
         if not 0.0 < float(self.fov_deg) < 180.0:
             raise ValueError(f"SceneParams.fov_deg must be in (0, 180), got {self.fov_deg!r}")
 
