@@ -307,7 +307,8 @@ def _row(obj, strategy, seed, touches, err_m, status="ok"):
     return {"run_id": f"{obj}__{strategy}__default__s{seed}", "status": status, "error": None,
             "object": obj, "strategy": strategy, "seed": seed, "touches": touches,
             "paper_rmse_m": err_m, "rmse_m": 2 * err_m, "fscore_5mm": 0.5, "converged": True,
-            "time_plan_s": 0.25, "time_update_s": 0.5, "ci95_coverage": 0.9}
+            "time_plan_s": 0.25, "time_update_s": 0.5, "ci95_coverage": 0.9,
+            "z_rms": 0.1 * seed}
 
 
 def test_summary_table_values_against_hand_computation():
@@ -320,7 +321,7 @@ def test_summary_table_values_against_hand_computation():
     # mean of object means 7.0; per-seed averages (6, 8) -> sd 1.414; error (1.5, 4.0) mm
     assert "| **mean** | 7.0 ± 1.4 | 2.75 ± 1.77 |" in text
     assert "| x | s | 2/2 | 2/2 | 9.0 ± 1.4 | 2.50 ± 0.71 | 5.00 ± 1.41 | 0.500 ± 0.000 | " \
-           "0.900 ± 0.000 | 0.750 ± 0.000 |" in text
+           "0.900 ± 0.000 | 0.050 ± 0.071 | 0.750 ± 0.000 |" in text
     assert "```\ngpatlas benchmark --objects x,y\n```" in text
     failed = summary_markdown([*rows, {**_row("y", "s", 2, 0, 0.0, "error"),
                                        "error": "ValueError: boom"}])

@@ -20,6 +20,7 @@ from gpatlas.eval.metrics import (
     reconstruction_points,
     sample_surface,
     surface_metrics,
+    z_rms,
 )
 from gpatlas.geometry import fibonacci_sphere
 
@@ -176,6 +177,26 @@ def test_ci95_coverage_on_calibrated_gaussian():
     assert ci_coverage(mean, std, 1.0) == pytest.approx(0.6827, abs=0.01)
     # overconfident model (sigma reported 4x too small) covers far less
     assert ci95_coverage(mean, std / 4) < 0.5
+
+
+def brute_z_rms(mean, std):
+    return (sum((m / s) ** 2 for m, s in zip(mean, std, strict=True)) / len(mean)) ** 0.5
+
+
+def test_z_rms_is_one_when_calibrated_and_tracks_the_scale_of_sigma():
+    rng = np.random.default_rng(11)
+    std = rng.uniform(0.01, 0.5, 20000)
+    mean = rng.normal(0.0, std)
+    assert z_rms(mean, std) == pytest.approx(1.0, abs=0.02)
+    assert z_rms(mean, std) == pytest.approx(brute_z_rms(mean, std), rel=1e-12)
+    # sigma 4x too wide: coverage saturates at 1, z_rms reads 1/4
+    assert ci95_coverage(mean, 4 * std) == 1.0
+    assert z_rms(mean, 4 * std) == pytest.approx(0.25, abs=0.01)
+    assert z_rms(mean, std / 4) == pytest.approx(4.0, abs=0.1)
+    with pytest.raises(ValueError, match="> 0"):
+        z_rms(np.zeros(2), np.array([1.0, 0.0]))
+    with pytest.raises(ValueError, match="equal length"):
+        z_rms(np.zeros(3), np.ones(2))
 
 
 def test_ci_coverage_bad_inputs():

@@ -40,6 +40,7 @@ def test_result_has_every_design_field_and_the_run_files(jug_run):
                  "frames.npz", "session.sqlite"):
         assert (out / name).exists(), name
     assert 0 < result["paper_rmse_m"] < 0.05  # metres, not millimetres
+    assert 0 < result["z_rms"] < 10  # calibration of the GP's sigma at the true surface
 
 
 def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):

@@ -68,7 +68,7 @@ RESULT_COLUMNS = (
     "run_id", "status", "error", "object", "strategy", "preset", "probe", "seed", "touches",
     "contacts", "converged", "stop_reason", "max_variance", "paper_rmse_m", "rmse_m",
     "chamfer_m", "chamfer_l2_m2", "hausdorff_m", "fscore_1mm", "fscore_5mm", "ci95_coverage",
-    "time_plan_s", "time_update_s", "wall_time_s", "n_points", "n_initial_points",
+    "z_rms", "time_plan_s", "time_update_s", "wall_time_s", "n_points", "n_initial_points",
 )
 #: Columns that depend on the machine's speed (leave them out when comparing campaigns).
 TIMING_COLUMNS = ("time_plan_s", "time_update_s", "wall_time_s")
@@ -718,7 +718,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
     lines += ["", "## Details", "",
               "Mean ± sd over seeds; time per touch = planning + model update.", ""]
     header = ["object", "strategy", "runs", "converged", "touches", "paper_rmse mm",
-              "rmse mm", "F-score 5 mm", "CI95 coverage", "time/touch s"]
+              "rmse mm", "F-score 5 mm", "CI95 coverage", "z rms", "time/touch s"]
     body = []
     for o in [*objects, "**all**"]:
         for s in strategies:
@@ -734,6 +734,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
                          _mean_sd(_values(sel, "rmse_m", 1e3), 2),
                          _mean_sd(_values(sel, "fscore_5mm"), 3),
                          _mean_sd(_values(sel, "ci95_coverage"), 3),
+                         _mean_sd(_values(sel, "z_rms"), 3),
                          _mean_sd(per_touch, 3)])
     lines += _table(header, body)
     if failed:

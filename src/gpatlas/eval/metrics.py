@@ -27,6 +27,7 @@ __all__ = [
     "reconstruction_points",
     "sample_surface",
     "surface_metrics",
+    "z_rms",
 ]
 
 #: Thresholds (metres) of the F-scores that have named fields in :class:`SurfaceMetrics`.
@@ -292,6 +293,33 @@ def ci_coverage(mean, std, z: float) -> float:
     z = float(z)
     if not np.isfinite(z) or z <= 0:
         raise ValueError(f"z must be positive and finite, got {z!r}")
+    mean, std = _mean_std(mean, std)
+    return float(np.mean(np.abs(mean) <= z * std))
+
+
+def z_rms(mean, std) -> float:
+    """Root mean square of the standardised error ``mean / std`` at ground-truth points.
+
+    The true value of f there is 0, so for a calibrated GP ``mean / std`` is standard normal
+    and ``z_rms`` ≈ 1; below 1 the model is under-confident (σ too wide), above 1 over-confident.
+    Unlike a coverage share it does not saturate at 1 when σ is wide.
+
+    Parameters
+    ----------
+    mean : (m,) float
+    std : (m,) float, > 0
+
+    Returns
+    -------
+    float
+    """
+    mean, std = _mean_std(mean, std)
+    if np.any(std <= 0):
+        raise ValueError(f"std must be > 0 for z_rms, got minimum {std.min()!r}")
+    return float(np.sqrt(np.mean((mean / std) ** 2)))
+
+
+def _mean_std(mean, std) -> tuple[np.ndarray, np.ndarray]:
     mean = np.asarray(mean, dtype=float)
     std = np.asarray(std, dtype=float)
     if mean.ndim != 1 or mean.shape != std.shape or mean.size == 0:
@@ -303,7 +331,7 @@ def ci_coverage(mean, std, z: float) -> float:
         raise ValueError("mean and std must be finite (found NaN or inf)")
     if np.any(std < 0):
         raise ValueError(f"std must be >= 0, got minimum {std.min()!r}")
-    return float(np.mean(np.abs(mean) <= z * std))
+    return mean, std
 
 
 def ci95_coverage(mean, std) -> float:

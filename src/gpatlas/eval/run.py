@@ -21,6 +21,7 @@ from gpatlas.eval.metrics import (
     reconstruction_points,
     sample_surface,
     surface_metrics,
+    z_rms,
 )
 from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.explore.loop import Explorer
@@ -99,7 +100,7 @@ def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
     """Metrics of a shape model against ground-truth surface points (metres).
 
     Returns a dict with ``max_variance`` (on the reconstructed surface), the surface metrics
-    and ``ci95_coverage``; ``mesh`` may pass an already extracted surface.
+    ``ci95_coverage`` and ``z_rms``; ``mesh`` may pass an already extracted surface.
     """
     if mesh is None:
         mesh = extract_surface(model, surface_params)
@@ -107,6 +108,7 @@ def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
     metrics = surface_metrics(recon, ground_truth).to_dict()
     mean, var = model.value_and_variance(ground_truth)
     metrics["ci95_coverage"] = ci95_coverage(mean, np.sqrt(var))
+    metrics["z_rms"] = z_rms(mean, np.sqrt(var))
     variance = mesh.vertex_attributes.get("variance") if len(mesh.faces) else None
     metrics["max_variance"] = float(np.max(variance)) if variance is not None else float("nan")
     return metrics
@@ -344,6 +346,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
         "chamfer_m": metrics["chamfer_m"], "chamfer_l2_m2": metrics["chamfer_l2_m2"],
         "hausdorff_m": metrics["hausdorff_m"], "fscore_1mm": metrics["fscore_1mm"],
         "fscore_5mm": metrics["fscore_5mm"], "ci95_coverage": metrics["ci95_coverage"],
+        "z_rms": metrics["z_rms"],
         "time_plan_s": result.time_plan_s, "time_update_s": result.time_update_s,
         "wall_time_s": wall, "n_points": result.n_points,
         "n_initial_points": len(initial_cloud),
