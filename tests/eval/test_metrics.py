@@ -193,8 +193,11 @@ def test_z_rms_is_one_when_calibrated_and_tracks_the_scale_of_sigma():
     assert ci95_coverage(mean, 4 * std) == 1.0
     assert z_rms(mean, 4 * std) == pytest.approx(0.25, abs=0.01)
     assert z_rms(mean, std / 4) == pytest.approx(4.0, abs=0.1)
-    with pytest.raises(ValueError, match="> 0"):
-        z_rms(np.zeros(2), np.array([1.0, 0.0]))
+    # sigma = 0 (a variance rounded to 0) is left out; nothing left -> nan
+    assert z_rms(np.array([0.5, 3.0]), np.array([1.0, 0.0])) == pytest.approx(0.5)
+    assert np.isnan(z_rms(np.zeros(2), np.zeros(2)))
+    with pytest.raises(ValueError, match=">= 0"):
+        z_rms(np.zeros(2), np.array([1.0, -1.0]))
     with pytest.raises(ValueError, match="equal length"):
         z_rms(np.zeros(3), np.ones(2))
 

@@ -302,21 +302,24 @@ def z_rms(mean, std) -> float:
 
     The true value of f there is 0, so for a calibrated GP ``mean / std`` is standard normal
     and ``z_rms`` ≈ 1; below 1 the model is under-confident (σ too wide), above 1 over-confident.
-    Unlike a coverage share it does not saturate at 1 when σ is wide.
+    Unlike a coverage share it does not saturate at 1 when σ is wide. Points where σ is 0
+    (a variance rounded to 0 at a training point) are left out.
 
     Parameters
     ----------
     mean : (m,) float
-    std : (m,) float, > 0
+    std : (m,) float, >= 0
 
     Returns
     -------
     float
+        NaN when σ is 0 everywhere.
     """
     mean, std = _mean_std(mean, std)
-    if np.any(std <= 0):
-        raise ValueError(f"std must be > 0 for z_rms, got minimum {std.min()!r}")
-    return float(np.sqrt(np.mean((mean / std) ** 2)))
+    positive = std > 0
+    if not np.any(positive):
+        return float("nan")
+    return float(np.sqrt(np.mean((mean[positive] / std[positive]) ** 2)))
 
 
 def _mean_std(mean, std) -> tuple[np.ndarray, np.ndarray]:
