@@ -24,6 +24,7 @@ from gpatlas.atlas.planner import (
 from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.geometry import ellipsoid_view, fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
+from gpatlas.presets import get_preset
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
@@ -54,6 +55,9 @@ def test_params_presets_and_validation():
     assert paper.sample_variance == "tangent" and default.sample_variance == "projected"
     changed = {k for k, v in paper.to_dict().items() if default.to_dict()[k] != v}
     assert changed == {"sample_variance", "max_trees"} and paper.max_trees == 1
+    # the run presets: the original's single tree, and the default's forest
+    assert get_preset("paper").atlas == paper
+    assert get_preset("default").atlas == paper.with_(max_trees=8)
     assert paper.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
     assert (paper.samples_per_radius, paper.expansion_bias, paper.max_charts,
             paper.variance_target) == (200, 0.4, 300, 0.1)
