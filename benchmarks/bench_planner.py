@@ -11,12 +11,18 @@ first time is slow here):
 
 - "solve": a normal next-touch plan (variance target 0.1, stops at the first solution);
 - "full atlas": variance target 1e9, so no chart is a solution and the atlas grows to
-  ``max_charts`` = 300 (status "budget") unless it covers the surface first ("converged").
+  ``max_charts`` = 300 (status "budget") unless it covers the surface first ("converged");
+- "coverage check": what the forest pays each time the atlas is exhausted (marching cubes of
+  the mean at ``coverage_resolution`` = 32, the variance at the vertices no chart covers),
+  timed with no chart at all (the worst case: every vertex needs its variance).
 
-Both presets are measured (``paper``: variance ranked on the tangent plane; ``default``: at the
-projected point). When threadpoolctl is importable the whole run is repeated with BLAS limited
-to one thread: the GP's many small triangular solves suffer from thread hand-off on this
-2-core machine, especially when other processes compete for the cores.
+Three atlas parameter sets are measured: ``paper`` (``AtlasParams.paper()``: variance ranked
+on the tangent plane, one tree), ``forest`` (the default exploration preset's: ``paper`` with
+``max_trees`` = 8, i.e. an exhausted atlas is checked against the predicted surface and new
+trees are rooted where it is uncovered) and ``projected`` (``AtlasParams()``: ranked at the
+projected point, with the forest). When threadpoolctl is importable the whole run is repeated
+with BLAS limited to one thread: the GP's many small triangular solves suffer from thread
+hand-off on this 2-core machine, especially when other processes compete for the cores.
 """
 
 from __future__ import annotations
@@ -29,11 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.atlas.planner import AtlasParams, AtlasRRT
+from gpatlas.atlas.planner import AtlasParams, AtlasRRT, _Atlas
 from gpatlas.geometry import ellipsoid_view
 from gpatlas.gp.shape import ShapeModel
+from gpatlas.presets import get_preset
 
 SIZES = (250, 700, 2000)
+ATLAS_PARAMS = {"paper": AtlasParams.paper(), "forest": get_preset("default").atlas,
+                "projected": AtlasParams()}
 AXES_M = np.array([0.10, 0.09, 0.08])
 N_PRIORS = 15
 SEED = 20240612
@@ -75,8 +84,7 @@ def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
         rng = np.random.default_rng(SEED + n)
         models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M)) for _ in range(views)]
         assert all(m.gp_.n_ == n for m in models)
-        for preset in ("paper", "default"):
-            base = AtlasParams.preset(preset)
+        for preset, base in ATLAS_PARAMS.items():
             for mode, params in (("solve", base), ("full atlas", base.with_(variance_target=1e9))):
                 res = run_case(models, params, repeats)
                 st = ", ".join(f"{k} {v}" for k, v in sorted(res["statuses"].items()))
@@ -86,7 +94,24 @@ def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
                             f"{100 * res['var_share']:.0f} % | {st} |")
                 print(rows[-1], flush=True)
                 headline[(n, preset, mode)] = res
+        rows.append(coverage_row(models, label, n))
+        print(rows[-1], flush=True)
     return rows, headline
+
+
+def coverage_row(models, label: str, n: int) -> str:
+    """Time of the forest's coverage check, paid once each time the atlas is exhausted,
+    with an empty atlas (every vertex is uncovered: the worst case)."""
+    planner = AtlasRRT(ATLAS_PARAMS["forest"])
+    times = []
+    for model in models:
+        planner._uncovered_above_target(model, _Atlas(1))  # warm-up
+        t = time.perf_counter()
+        planner._uncovered_above_target(model, _Atlas(1))
+        times.append(time.perf_counter() - t)
+    q = np.percentile(times, [25, 50, 75])
+    return (f"| {label} | {n} | forest | coverage check (32³, no chart yet) | {fmt_iqr(q)} "
+            "| – | – | – | – | – |")
 
 
 def main() -> None:
@@ -102,7 +127,7 @@ def main() -> None:
              for i in threadpool_info() if i["user_api"] == "blas"] if threadpool_info else [])
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    header = ("| BLAS threads | N | preset | mode | wall s, median [IQR] | CPU s, median "
+    header = ("| BLAS threads | N | atlas params | mode | wall s, median [IQR] | CPU s, median "
               "| charts, median [IQR] | wall ms / chart | variance share | statuses |\n"
               "|---|---|---|---|---|---|---|---|---|---|")
     print(header)
@@ -139,13 +164,13 @@ def main() -> None:
     for label, head in (("default BLAS threads", head_default), ("1 BLAS thread", head_one)):
         if head is None:
             continue
-        for preset in ("paper", "default"):
+        for preset in ATLAS_PARAMS:
             res = head[(700, preset, "full atlas")]
             med, cpu = res["time"][1], res["cpu"]
             verdict = "meets" if med < TARGET_S else "misses"
             lines.append(f"- Target (full 300-chart atlas < {TARGET_S} s at N = 700), "
-                         f"{label}, {preset} preset: median wall {med:.3f} s ({verdict} it), "
-                         f"CPU {cpu:.3f} s.")
+                         f"{label}, {preset} atlas parameters: median wall {med:.3f} s "
+                         f"({verdict} it), CPU {cpu:.3f} s.")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text("\n".join(lines) + "\n")
     print("\n".join(lines[-4:]))

@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
+from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.atlas.chart import (
     Chart,
     chart_from_values,
@@ -32,7 +31,7 @@ from gpatlas.atlas.chart import (
     project_to_surface,
 )
 from gpatlas.geometry import unit_rows
-from gpatlas.gp.surface import SurfaceParams, extract_surface
+from gpatlas.gp.surface import SurfaceParams, mean_level_set
 
 __all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch", "sanity_check"]
 
@@ -541,17 +540,11 @@ class AtlasRRT:
         """(k, 3) normalised vertices of the predicted surface outside every chart's ball
         whose variance exceeds the target: where a new tree must grow (``max_trees``)."""
         p = self.params_
-        t = time.perf_counter()
-        with warnings.catch_warnings():  # an empty surface is simply nothing to cover
-            warnings.simplefilter("ignore", NumericalWarning)
-            mesh = extract_surface(model, SurfaceParams(resolution=p.coverage_resolution))
-        atlas.time_variance += time.perf_counter() - t
-        if len(mesh.faces) == 0:
-            return np.zeros((0, 3))
-        vertices = model.frame_.to_normalised(mesh.vertices)
-        high = np.asarray(mesh.vertex_attributes["variance"]) > p.variance_target
-        vertices = vertices[high]
-        return vertices[~atlas.inside_others(vertices, exclude=None)]
+        vertices, _ = mean_level_set(model, SurfaceParams(resolution=p.coverage_resolution))
+        vertices = vertices[~atlas.inside_others(vertices, exclude=None)]
+        # the variance only where no chart covers (the costly part: O(N²) per vertex)
+        _, v = self._variance(model.gp_, atlas, vertices)
+        return vertices[v > p.variance_target]
 
     def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
         p = self.params_

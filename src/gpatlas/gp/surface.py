@@ -66,6 +66,24 @@ def grid_values(model, params: SurfaceParams | None = None):
     return values.reshape((params.resolution,) * 3), axes
 
 
+def mean_level_set(model, params: SurfaceParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes of the GP mean at 0, in the normalised frame, without variances.
+
+    Returns
+    -------
+    vertices : (v, 3) float
+        Normalised coordinates.
+    faces : (f, 3) int
+        As scikit-image returns them (not yet oriented; empty when f does not cross 0).
+    """
+    values, axes = grid_values(model, params)
+    if not (values.min() < 0.0 < values.max()):
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    spacing = tuple(float(a[1] - a[0]) for a in axes)
+    verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=spacing)
+    return verts + np.array([a[0] for a in axes]), faces
+
+
 def extract_surface(model, params: SurfaceParams | None = None) -> trimesh.Trimesh:
     """Marching-cubes mesh of f = 0, in metres, with per-vertex variance.
 
@@ -80,14 +98,11 @@ def extract_surface(model, params: SurfaceParams | None = None) -> trimesh.Trime
         Vertices in metres; ``mesh.vertex_attributes["variance"]`` holds the GP variance at
         each vertex. Empty (no faces, with a warning) when f does not cross 0 on the grid.
     """
-    values, axes = grid_values(model, params)
-    if not (values.min() < 0.0 < values.max()):
+    verts_u, faces = mean_level_set(model, params)
+    if len(faces) == 0:
         warnings.warn("the GP mean does not cross 0 on the extraction grid: empty surface",
                       NumericalWarning, stacklevel=2)
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
-    spacing = tuple(float(a[1] - a[0]) for a in axes)
-    verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=spacing)
-    verts_u = verts + np.array([a[0] for a in axes])
     variance = model.gp_.predict(verts_u)[1]
     # marching_cubes orients faces towards increasing values (outside, f > 0) for
     # scikit-image's convention of "gradient descent" order; fix winding so normals point out.
