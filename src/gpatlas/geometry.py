@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from gpatlas._validate import as_points, positive
 
@@ -75,8 +76,6 @@ def ellipsoid_view(rng: np.random.Generator, n: int, axes=(0.12, 0.08, 0.06),
     -------
     (n, 3) float
     """
-    from scipy.spatial.transform import Rotation
-
     axes = np.asarray(axes, dtype=float)
     d = unit_rows(rng.normal(size=(8 * n, 3)))[0]
     normals = unit_rows(d / axes)[0]
