@@ -33,7 +33,7 @@ from gpatlas.eval.benchmark import (
     builtin_campaign_objects,
     run_campaign,
 )
-from gpatlas.eval.surface import SurfaceParams
+from gpatlas.gp.surface import SurfaceParams
 from gpatlas.presets import get_preset
 
 OBJECTS = ("funnel", "jug", "kettle", "ladle")

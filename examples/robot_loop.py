@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.explore.actions import Observation, Poke, Probe, Slide
+from gpatlas.actions import Observation, Poke, Probe, Slide
 from gpatlas.explore.loop import Explorer, StopCriteria
 from gpatlas.explore.session import FILENAME
 from gpatlas.explore.strategies import make_strategy

@@ -67,8 +67,8 @@ def fit(
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface."""
-    from gpatlas.eval.surface import SurfaceParams, extract_surface
     from gpatlas.gp.shape import GPParams, ShapeModel
+    from gpatlas.gp.surface import SurfaceParams, extract_surface
     from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
 
     params = GPParams.preset(preset)
@@ -165,7 +165,7 @@ def explore(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from gpatlas.eval.run import RunSpec, logged_run, run_simulated
-    from gpatlas.eval.surface import SurfaceParams
+    from gpatlas.gp.surface import SurfaceParams
     from gpatlas.perception.clean import clean_cloud
     from gpatlas.perception.io import read_cloud
     from gpatlas.presets import get_preset

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gpatlas._validate import as_points, positive
 
-__all__ = ["ellipsoid_view", "fibonacci_sphere", "unit_rows", "voxel_downsample"]
+__all__ = ["OrientedBox", "as_array", "ellipsoid_view", "fibonacci_sphere", "unit_rows",
+           "voxel_downsample"]
+
+#: Largest accepted max |RᵀR − I| for a box rotation (JSON rotations are printed with few digits).
+ORTHONORMAL_TOL = 1e-5
+_BOX_KEYS = ("center", "size", "rotation")
 
 
 def voxel_downsample(points, voxel_size: float) -> np.ndarray:
@@ -87,3 +94,96 @@ def ellipsoid_view(rng: np.random.Generator, n: int, axes=(0.12, 0.08, 0.06),
     if max_offset > 0:
         points += rng.uniform(-max_offset, max_offset, 3)
     return points
+
+
+def as_array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a finite float array of ``shape`` (a copy), or ``ValueError``."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """A box of robot geometry in the world frame.
+
+    Parameters
+    ----------
+    center : (3,) float
+        Box centre (m).
+    size : (3,) float
+        Full edge lengths along the box axes (m), all > 0.
+    rotation : (3, 3) float
+        Columns are the box axes in the world frame (orthonormal, det +1). Default identity.
+    """
+
+    center: np.ndarray
+    size: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self):
+        center = as_array(self.center, "center", (3,))
+        size = as_array(self.size, "size", (3,))
+        if np.any(size <= 0):
+            raise ValueError(f"size must be > 0 on every axis, got {size.tolist()}")
+        rot = as_array(self.rotation, "rotation", (3, 3))
+        err = float(np.abs(rot.T @ rot - np.eye(3)).max())
+        if err > ORTHONORMAL_TOL:
+            raise ValueError(
+                f"rotation must be orthonormal (max |RᵀR − I| = {err:.3g} > {ORTHONORMAL_TOL}), "
+                f"got {rot.tolist()}"
+            )
+        if np.linalg.det(rot) < 0:
+            raise ValueError(f"rotation must have det +1 (not a reflection), got {rot.tolist()}")
+        for name, arr in (("center", center), ("size", size), ("rotation", rot)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def __eq__(self, other):
+        if not isinstance(other, OrientedBox):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in _BOX_KEYS)
+
+    def __hash__(self):
+        return hash(tuple(getattr(self, k).tobytes() for k in _BOX_KEYS))
+
+    def contains(self, points, inflate: float = 1.0) -> np.ndarray:
+        """Which points lie inside the box scaled by ``inflate`` about its centre.
+
+        Parameters
+        ----------
+        points : (n, 3) float
+        inflate : float
+            Scale factor (> 0) applied to ``size``; boundary points count as inside.
+
+        Returns
+        -------
+        (n,) bool
+        """
+        pts = as_points(points, "points")
+        half = 0.5 * positive(inflate, "inflate") * self.size
+        local = (pts - self.center) @ self.rotation
+        return np.all(np.abs(local) <= half, axis=1)
+
+    def to_dict(self) -> dict:
+        """JSON-ready ``{"center": [..], "size": [..], "rotation": [[..], [..], [..]]}``."""
+        return {k: getattr(self, k).tolist() for k in _BOX_KEYS}
+
+    @classmethod
+    def from_dict(cls, d) -> OrientedBox:
+        """Inverse of :meth:`to_dict`; ``rotation`` (row-major 3×3) defaults to identity."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a box must be a JSON object, got {d!r}")
+        unknown = sorted(set(d) - set(_BOX_KEYS))
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown}; expected {list(_BOX_KEYS)}")
+        missing = [k for k in ("center", "size") if k not in d]
+        if missing:
+            raise ValueError(f"missing key {missing[0]!r}")
+        return cls(d["center"], d["size"], d.get("rotation", np.eye(3)))

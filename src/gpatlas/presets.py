@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 
 from gpatlas.atlas.planner import AtlasParams
-from gpatlas.eval.surface import SurfaceParams
 from gpatlas.explore.loop import ExplorerParams, StopCriteria
 from gpatlas.gp.shape import GPParams
+from gpatlas.gp.surface import SurfaceParams
 from gpatlas.sim.camera import CameraParams
 from gpatlas.sim.probe import ProbeParams
 

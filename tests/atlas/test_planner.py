@@ -21,9 +21,9 @@ from gpatlas.atlas.planner import (
     plan_next_touch,
     sanity_check,
 )
-from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.geometry import ellipsoid_view, fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
+from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import get_preset
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])

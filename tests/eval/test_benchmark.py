@@ -25,7 +25,7 @@ from gpatlas.eval.benchmark import (
     summary_markdown,
     write_results_csv,
 )
-from gpatlas.eval.surface import SurfaceParams
+from gpatlas.gp.surface import SurfaceParams
 from gpatlas.perception.io import write_cloud
 from gpatlas.presets import get_preset
 from gpatlas.sim.objects import make_object

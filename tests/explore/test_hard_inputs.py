@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -16,10 +17,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from gpatlas._validate import NumericalWarning
+from gpatlas.actions import Observation, Poke
 from gpatlas.atlas.planner import STATUSES, AtlasParams, AtlasRRT
-from gpatlas.explore.actions import Observation, Poke
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria, TimeoutProbe
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance
@@ -339,6 +343,18 @@ def test_corrupted_cloud_files_raise_only_value_error(fmt, data):
 _coords = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
 
 
+def _assert_refusal_is_justified(err: ValueError, pts: np.ndarray, params: GPParams) -> None:
+    """A fuzzed cloud may be refused only for having fewer than 3 distinct locations: check
+    that independently (points closer than the merge distance joined into groups; every group
+    keeps at least one point, so a refusal needs at most 2 groups)."""
+    assert re.search(r"all identical|fewer than 3 distinct", str(err)), str(err)
+    scale = np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)) * params.frame_scale_factor
+    pairs = cKDTree(pts).query_pairs(params.merge_distance * scale, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                       shape=(len(pts), len(pts))) if len(pairs) else coo_matrix((len(pts),) * 2)
+    assert connected_components(graph, directed=False)[0] <= 2
+
+
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(pts=arrays(np.float64, st.tuples(st.integers(3, 40), st.just(3)), elements=_coords),
        scale=st.sampled_from([1e-3, 0.1, 1.0, 100.0]), flat=st.booleans(),
@@ -352,7 +368,8 @@ def test_shape_model_fuzz_only_value_error_and_finite_outputs(pts, scale, flat, 
         warnings.simplefilter("ignore")
         try:
             model = ShapeModel().fit(pts)
-        except ValueError:
+        except ValueError as err:
+            _assert_refusal_is_justified(err, pts, GPParams())
             return
         q = np.vstack([pts, pts.mean(axis=0) + scale * np.random.default_rng(0).normal(
             size=(20, 3))])
@@ -372,7 +389,8 @@ def test_planner_fuzz_returns_a_status_and_finite_paths(pts, seed, target):
         warnings.simplefilter("ignore")
         try:
             model = ShapeModel().fit(pts * 0.1)
-        except ValueError:
+        except ValueError as err:
+            _assert_refusal_is_justified(err, pts * 0.1, GPParams())
             return
         params = AtlasParams(max_charts=25, max_iterations=100, variance_target=target)
         plan = AtlasRRT(params).solve(model, np.random.default_rng(seed))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gpatlas.actions import Observation, Poke, Slide
 from gpatlas.atlas.planner import AtlasParams
-from gpatlas.explore.actions import Observation, Poke, Slide
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
 from gpatlas.geometry import fibonacci_sphere

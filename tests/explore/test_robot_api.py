@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gpatlas.explore.actions import Observation, Poke, Probe, Slide, action_from_dict
+from gpatlas.actions import Observation, Poke, Probe, Slide, action_from_dict
 from gpatlas.explore.loop import Explorer, TimeoutProbe
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.sim import probe as sim_probe

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpatlas.actions import Observation, Poke, Slide
 from gpatlas.atlas.planner import AtlasParams
-from gpatlas.explore.actions import Observation, Poke, Slide
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.session import (
     FILENAME,
@@ -374,7 +374,7 @@ def test_simulated_run_with_probe_noise_resumes_exactly(tmp_path):
     from dataclasses import replace
 
     from gpatlas.eval.run import RunSpec, run_simulated
-    from gpatlas.eval.surface import SurfaceParams
+    from gpatlas.gp.surface import SurfaceParams
     from gpatlas.presets import get_preset
     from gpatlas.sim.objects import make_object
 

@@ -54,10 +54,16 @@ def test_trsm_one_dimensional_rhs(rng):
 
 def test_trsm_empty_is_noop(rng):
     buf, _ = factor_buffer(rng, 10, 5)
+    before = buf.copy()
     B = np.asfortranarray(np.zeros((5, 0)))
     trsm_left_lower(buf, 5, B)
     empty = np.asfortranarray(np.zeros((0, 3)))
     trsm_left_lower(buf, 0, empty)
+    assert B.shape == (5, 0) and empty.shape == (0, 3)
+    np.testing.assert_array_equal(buf, before)  # the factor is untouched
+    # the early return for empty work comes after the checks: a mis-shaped empty is refused
+    with pytest.raises(TypeError, match="right-hand side"):
+        trsm_left_lower(buf, 4, B)
 
 
 def test_trsm_rejects_bad_arrays(rng):

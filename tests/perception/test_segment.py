@@ -9,9 +9,9 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from gpatlas.geometry import OrientedBox
 from gpatlas.perception.segment import (
     REASONS,
-    OrientedBox,
     SegmentParams,
     ransac_plane,
     read_boxes,
@@ -94,38 +94,7 @@ def _in_any(points, boxes, inflate):
     return np.any([b.contains(points, inflate) for b in boxes], axis=0)
 
 
-# --------------------------------------------------------------------------- OrientedBox
-
-
-def test_contains_matches_trimesh_box_mesh():
-    rng = np.random.default_rng(0)
-    rot = Rotation.random(random_state=1).as_matrix()
-    box = OrientedBox([0.1, -0.2, 0.3], [0.04, 0.1, 0.02], rot)
-    pts = box.center + rng.uniform(-0.05, 0.05, (3000, 3))
-    transform = np.eye(4)
-    transform[:3, :3], transform[:3, 3] = rot, box.center
-    for inflate in (1.0, 1.3):
-        mesh = trimesh.creation.box(extents=box.size * inflate, transform=transform)
-        got = box.contains(pts, inflate)
-        assert 100 < got.sum() < len(pts)
-        np.testing.assert_array_equal(got, mesh.contains(pts))
-
-
-def test_inflate_scales_about_center_along_each_axis():
-    rot = Rotation.from_euler("zyx", [30, 10, -40], degrees=True).as_matrix()
-    box = OrientedBox([1.0, 2.0, 3.0], [0.2, 0.4, 0.6], rot)
-    # 1.05 × half-size along each box axis: outside the box, inside it inflated by 1.1
-    pts = box.center + (1.05 * 0.5 * box.size)[:, None] * rot.T
-    assert not box.contains(pts).any()
-    assert box.contains(pts, inflate=1.1).all()
-
-
-def test_box_dict_round_trip_and_default_rotation():
-    box = OrientedBox([0, 1, 2], [1, 2, 3], Rotation.random(random_state=3).as_matrix())
-    assert OrientedBox.from_dict(json.loads(json.dumps(box.to_dict()))) == box
-    plain = OrientedBox.from_dict({"center": [0, 0, 0], "size": [1, 1, 1]})
-    np.testing.assert_array_equal(plain.rotation, np.eye(3))
-    assert hash(plain) == hash(OrientedBox([0, 0, 0], [1, 1, 1]))
+# --------------------------------------------------------------------------- boxes files
 
 
 def test_read_boxes_reads_file(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 
 from gpatlas.eval.metrics import sample_surface
 from gpatlas.eval.run import RunSpec, run_simulated
-from gpatlas.eval.surface import SurfaceParams
+from gpatlas.gp.surface import SurfaceParams
 from gpatlas.presets import get_preset
 from gpatlas.sim.objects import load_object
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.actions import Observation, Poke, Slide
 from gpatlas.sim.objects import make_object
 from gpatlas.sim.probe import Probe, ProbeParams, RayProbe, SphereProbe
 from gpatlas.sim.raycast import RayCaster

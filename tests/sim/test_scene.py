@@ -19,10 +19,11 @@ import trimesh
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
+from gpatlas.actions import Observation, Poke, Slide
 from gpatlas.cli import app
-from gpatlas.explore.actions import Observation, Poke, Slide
+from gpatlas.geometry import OrientedBox
 from gpatlas.perception.io import read_cloud, read_mesh
-from gpatlas.perception.segment import OrientedBox, SegmentParams, read_boxes, segment_in_hand
+from gpatlas.perception.segment import SegmentParams, read_boxes, segment_in_hand
 from gpatlas.sim.objects import make_object
 from gpatlas.sim.probe import ProbeParams, RayProbe, SphereProbe
 from gpatlas.sim.raycast import RayCaster

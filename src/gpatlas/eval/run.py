@@ -23,11 +23,11 @@ from gpatlas.eval.metrics import (
     surface_metrics,
     z_rms,
 )
-from gpatlas.eval.surface import SurfaceParams, extract_surface
 from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME as SESSION_FILE
 from gpatlas.explore.session import SessionLog, differences
 from gpatlas.explore.strategies import make_strategy
+from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
 from gpatlas.sim.probe import RayProbe, SphereProbe

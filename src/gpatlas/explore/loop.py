@@ -25,7 +25,7 @@ import numpy as np
 
 import gpatlas
 from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
-from gpatlas.explore.actions import Observation, Poke, Slide, action_from_dict
+from gpatlas.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.explore.session import LogEntry, SessionLog, differences
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel

@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from gpatlas.actions import Poke, Slide
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT, Plan
-from gpatlas.explore.actions import Poke, Slide
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 
 __all__ = [

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +24,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from gpatlas._validate import as_points, integer_at_least, positive
-from gpatlas.geometry import unit_rows, voxel_downsample
+from gpatlas.geometry import OrientedBox, as_array, unit_rows, voxel_downsample
 
 __all__ = [
     "REASONS",
-    "OrientedBox",
     "SegmentParams",
     "Segmentation",
     "ransac_plane",
@@ -39,106 +38,10 @@ __all__ = [
 
 #: Keys of ``Segmentation.removed``, in the order the stages run.
 REASONS = ("nonfinite", "robot", "plane", "workspace", "cluster", "downsample")
-#: Largest accepted max |RᵀR − I| for a box rotation (JSON rotations are printed with few digits).
-ORTHONORMAL_TOL = 1e-5
 #: A RANSAC sample is degenerate when |cross product| < this × (cloud extent)².
 _DEGENERATE = 1e-12
 #: Memory bound: at most this many point-to-hypothesis distances are evaluated at once.
 _RANSAC_BLOCK = 2_000_000
-_BOX_KEYS = ("center", "size", "rotation")
-
-
-def _array(value, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """``value`` as a finite float array of ``shape`` (a copy), or ``ValueError``."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be numbers of shape {shape}, got {value!r}") from None
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}: {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
-@dataclass(frozen=True)
-class OrientedBox:
-    """A box of robot geometry in the world frame.
-
-    Parameters
-    ----------
-    center : (3,) float
-        Box centre (m).
-    size : (3,) float
-        Full edge lengths along the box axes (m), all > 0.
-    rotation : (3, 3) float
-        Columns are the box axes in the world frame (orthonormal, det +1). Default identity.
-    """
-
-    center: np.ndarray
-    size: np.ndarray
-    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
-
-    def __post_init__(self):
-        center = _array(self.center, "center", (3,))
-        size = _array(self.size, "size", (3,))
-        if np.any(size <= 0):
-            raise ValueError(f"size must be > 0 on every axis, got {size.tolist()}")
-        rot = _array(self.rotation, "rotation", (3, 3))
-        err = float(np.abs(rot.T @ rot - np.eye(3)).max())
-        if err > ORTHONORMAL_TOL:
-            raise ValueError(
-                f"rotation must be orthonormal (max |RᵀR − I| = {err:.3g} > {ORTHONORMAL_TOL}), "
-                f"got {rot.tolist()}"
-            )
-        if np.linalg.det(rot) < 0:
-            raise ValueError(f"rotation must have det +1 (not a reflection), got {rot.tolist()}")
-        for name, arr in (("center", center), ("size", size), ("rotation", rot)):
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-
-    def __eq__(self, other):
-        if not isinstance(other, OrientedBox):
-            return NotImplemented
-        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in _BOX_KEYS)
-
-    def __hash__(self):
-        return hash(tuple(getattr(self, k).tobytes() for k in _BOX_KEYS))
-
-    def contains(self, points, inflate: float = 1.0) -> np.ndarray:
-        """Which points lie inside the box scaled by ``inflate`` about its centre.
-
-        Parameters
-        ----------
-        points : (n, 3) float
-        inflate : float
-            Scale factor (> 0) applied to ``size``; boundary points count as inside.
-
-        Returns
-        -------
-        (n,) bool
-        """
-        pts = as_points(points, "points")
-        half = 0.5 * positive(inflate, "inflate") * self.size
-        local = (pts - self.center) @ self.rotation
-        return np.all(np.abs(local) <= half, axis=1)
-
-    def to_dict(self) -> dict:
-        """JSON-ready ``{"center": [..], "size": [..], "rotation": [[..], [..], [..]]}``."""
-        return {k: getattr(self, k).tolist() for k in _BOX_KEYS}
-
-    @classmethod
-    def from_dict(cls, d) -> OrientedBox:
-        """Inverse of :meth:`to_dict`; ``rotation`` (row-major 3×3) defaults to identity."""
-        if not isinstance(d, dict):
-            raise ValueError(f"a box must be a JSON object, got {d!r}")
-        unknown = sorted(set(d) - set(_BOX_KEYS))
-        if unknown:
-            raise ValueError(f"unknown key(s) {unknown}; expected {list(_BOX_KEYS)}")
-        missing = [k for k in ("center", "size") if k not in d]
-        if missing:
-            raise ValueError(f"missing key {missing[0]!r}")
-        return cls(d["center"], d["size"], d.get("rotation", np.eye(3)))
 
 
 def read_boxes(path) -> list[OrientedBox]:
@@ -214,7 +117,7 @@ class SegmentParams:
                 f"center={self.workspace_center!r}, radius={self.workspace_radius!r}"
             )
         if self.workspace_center is not None:
-            center = _array(self.workspace_center, "workspace_center", (3,))
+            center = as_array(self.workspace_center, "workspace_center", (3,))
             object.__setattr__(self, "workspace_center", tuple(center.tolist()))
             positive(self.workspace_radius, "workspace_radius")
 
@@ -446,7 +349,7 @@ def segment_tabletop(
     """
     _check_args(params, rng)
     link = positive(cluster_distance, "cluster_distance")
-    seed = None if seed_point is None else _array(seed_point, "seed_point", (3,))
+    seed = None if seed_point is None else as_array(seed_point, "seed_point", (3,))
     pts, keep, removed = _start(scene)
     plane = _remove_plane(pts, keep, removed, params, rng, below=True)
     _crop_workspace(pts, keep, removed, params)

@@ -1,8 +1,8 @@
 """Simulated tactile probes: the only part of gpatlas that sees the true mesh.
 
-Two probes execute :class:`~gpatlas.explore.actions.Poke` and
-:class:`~gpatlas.explore.actions.Slide` actions against a mesh and answer with an
-:class:`~gpatlas.explore.actions.Observation`:
+Two probes execute :class:`~gpatlas.actions.Poke` and
+:class:`~gpatlas.actions.Slide` actions against a mesh and answer with an
+:class:`~gpatlas.actions.Observation`:
 
 :class:`RayProbe`
     An infinitely thin probe: a ray (the paper's ray-mesh intersection).
@@ -46,7 +46,7 @@ import numpy as np
 import trimesh
 
 from gpatlas._validate import positive
-from gpatlas.explore.actions import Observation, Poke, Probe, Slide  # Probe: re-export
+from gpatlas.actions import Observation, Poke, Probe, Slide  # Probe: re-export
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.sim.raycast import RayCaster, as_caster
 

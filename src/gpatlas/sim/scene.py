@@ -1,7 +1,7 @@
 """A simulated in-hand scene: the object held by a gripper above a table, seen by a camera.
 
 :func:`make_in_hand_scene` places a simple parallel gripper (a palm and two fingers, as
-:class:`~gpatlas.perception.segment.OrientedBox` es) around the object, a table below it and a
+:class:`~gpatlas.geometry.OrientedBox` es) around the object, a table below it and a
 little clutter on the table, and joins everything into one triangle mesh whose faces carry a
 part label (:data:`PART_NAMES`). :meth:`InHandScene.capture` renders it with the simulated
 depth camera: the scene cloud and the ground-truth part of every point, the input of the
@@ -52,8 +52,8 @@ import numpy as np
 import trimesh
 
 from gpatlas._validate import as_points, integer_at_least, positive
-from gpatlas.explore.actions import Observation, Poke, Slide
-from gpatlas.perception.segment import OrientedBox
+from gpatlas.actions import Observation, Poke, Slide
+from gpatlas.geometry import OrientedBox
 from gpatlas.sim.camera import CameraParams, DepthCamera
 from gpatlas.sim.probe import SphereProbe
 from gpatlas.sim.raycast import RayCaster

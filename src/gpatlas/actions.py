@@ -18,7 +18,7 @@ import numpy as np
 
 from gpatlas._validate import as_points
 
-__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict", "as_points"]
+__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict"]
 
 
 #: Directions whose norm is this close to 1 are kept as given, so that normalising is
