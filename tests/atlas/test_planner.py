@@ -19,8 +19,8 @@ from gpatlas.atlas.planner import (
     _Atlas,
     _choose_chart,
     plan_next_touch,
-    sanity_check,
 )
+from gpatlas.atlas.sanity import sanity_check
 from gpatlas.geometry import ellipsoid_view, fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface

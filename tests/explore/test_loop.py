@@ -180,7 +180,7 @@ def test_consecutive_failures_stop_and_reset():
 def test_naive_probes_from_an_empty_cloud():
     params = ExplorerParams(naive_probe_directions=10, min_initial_contacts=3)
     explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=5), params=params,
-                        rng=0).start(None, workspace_centre=CENTRE, workspace_radius=0.15)
+                        rng=0).start(None, workspace_center=CENTRE, workspace_radius=0.15)
     assert not explorer.fitted
     probe = SphereProbe()
     first = explorer.propose()
@@ -194,7 +194,7 @@ def test_naive_probes_from_an_empty_cloud():
     assert res.records[2].n_points > 0 and res.records[1].n_points == 0
     contacts = np.vstack([r.observation.contacts for r in res.records[:3]])
     np.testing.assert_allclose(np.linalg.norm(contacts - CENTRE, axis=1), RADIUS, atol=1e-12)
-    with pytest.raises(ValueError, match="workspace_centre"):
+    with pytest.raises(ValueError, match="workspace_center"):
         Explorer(fast_strategy()).start(np.zeros((2, 3)))
 
 
@@ -203,7 +203,7 @@ def test_naive_probes_that_never_touch():
     stop = StopCriteria(max_consecutive_failures=0)
     far_away = CENTRE + np.array([1.0, 0, 0])
     res = Explorer(fast_strategy(), stop=stop, params=params).start(
-        None, workspace_centre=far_away, workspace_radius=0.1).run(SphereProbe())
+        None, workspace_center=far_away, workspace_radius=0.1).run(SphereProbe())
     assert res.touches == 4 and res.stop_reason == "no_initial_contact" and res.n_points == 0
 
 

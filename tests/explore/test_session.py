@@ -356,9 +356,9 @@ def test_naive_start_is_resumed(tmp_path):
         return Explorer(make_strategy(), stop=StopCriteria(max_touches=5), params=params,
                         rng=4)
 
-    full = make().start(None, workspace_centre=CENTRE, workspace_radius=0.12).run(
+    full = make().start(None, workspace_center=CENTRE, workspace_radius=0.12).run(
         FreeSpaceSphere())
-    first = make().start(None, workspace_centre=CENTRE, workspace_radius=0.12, log=path)
+    first = make().start(None, workspace_center=CENTRE, workspace_radius=0.12, log=path)
     for _ in range(2):
         first.observe(FreeSpaceSphere().execute(first.propose()))
     first.close()

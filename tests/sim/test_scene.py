@@ -25,6 +25,8 @@ from gpatlas.geometry import OrientedBox
 from gpatlas.perception.io import read_cloud, read_mesh
 from gpatlas.perception.segment import SegmentParams, read_boxes, segment_in_hand
 from gpatlas.sim.objects import make_object
+from gpatlas.sim.obstructed import ObstructedProbe
+from gpatlas.sim.obstruction import TABLE, first_obstruction, reachable_mask
 from gpatlas.sim.probe import ProbeParams, RayProbe, SphereProbe
 from gpatlas.sim.raycast import RayCaster
 from gpatlas.sim.scene import (
@@ -32,13 +34,9 @@ from gpatlas.sim.scene import (
     PART_GRIPPER,
     PART_OBJECT,
     PART_TABLE,
-    TABLE,
     InHandScene,
-    ObstructedProbe,
     SceneParams,
-    first_obstruction,
     make_in_hand_scene,
-    reachable_mask,
 )
 
 SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"

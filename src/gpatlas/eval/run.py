@@ -268,7 +268,7 @@ def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.nd
     import trimesh
 
     from gpatlas.eval.metrics import distances, reconstruction_points
-    from gpatlas.sim.scene import reachable_mask
+    from gpatlas.sim.obstruction import reachable_mask
 
     points, faces = trimesh.sample.sample_surface(mesh, N_GROUND_TRUTH,
                                                   seed=int(rng.integers(2**31)))
@@ -293,7 +293,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
     base_probe = PROBES[spec.probe](mesh, preset.probe, rng=np.random.default_rng(probe_seed))
     probe = _PerTouchNoise(base_probe, probe_seed, lambda: len(explorer.records_))
     if scene is not None:
-        from gpatlas.sim.scene import ObstructedProbe
+        from gpatlas.sim.obstructed import ObstructedProbe
 
         probe = ObstructedProbe(
             probe, scene.gripper_boxes, scene.table_z,

@@ -297,10 +297,10 @@ class Explorer:
         self.rng = rng
 
     # ------------------------------------------------------------ set-up
-    def start(self, cloud=None, workspace_centre=None, workspace_radius: float = 0.15,
+    def start(self, cloud=None, workspace_center=None, workspace_radius: float = 0.15,
               source: str = "camera", log=None, log_meta: dict | None = None) -> Explorer:
         """Begin from an initial surface cloud, or, if it is empty or None, with naive probes
-        towards ``workspace_centre`` from ``workspace_radius`` away.
+        towards ``workspace_center`` from ``workspace_radius`` away.
 
         Parameters
         ----------
@@ -309,7 +309,7 @@ class Explorer:
             merged and clouds above ``GPParams.max_points`` voxel-downsampled by the shape
             model (with a warning). Clean raw sensor clouds first with
             ``gpatlas.perception.clean.clean_cloud`` (outliers, units, size).
-        workspace_centre : (3,) float, metres, optional
+        workspace_center : (3,) float, metres, optional
             Needed when ``cloud`` has fewer than 3 points.
         workspace_radius : float
             Distance of the naive probes' targets from the centre, metres.
@@ -344,20 +344,20 @@ class Explorer:
         self.model_ = ShapeModel(self.gp_params)
         rng_initial = self.rng_.bit_generator.state
         pts = as_points(cloud if cloud is not None else [], "initial cloud")
-        start_args = {"workspace_centre": None, "workspace_radius": float(workspace_radius),
+        start_args = {"workspace_center": None, "workspace_radius": float(workspace_radius),
                       "source": source}
         if len(pts) >= 3:
             self.model_.fit(pts, source=source)
         else:
-            if workspace_centre is None:
-                raise ValueError("an initial cloud of at least 3 points or a workspace_centre "
+            if workspace_center is None:
+                raise ValueError("an initial cloud of at least 3 points or a workspace_center "
                                  "for naive probing is needed")
-            centre = as_points(workspace_centre, "workspace_centre")[0]
+            centre = as_points(workspace_center, "workspace_center")[0]
             radius = positive(workspace_radius, "workspace_radius")
             dirs = fibonacci_sphere(self.params_.naive_probe_directions)
             self._naive = [Poke(centre + radius * d, -d) for d in dirs]
             self._initial_contacts = pts
-            start_args["workspace_centre"] = centre.tolist()
+            start_args["workspace_center"] = centre.tolist()
         if log is not None:
             seed = self.rng if isinstance(self.rng, int | np.integer) else None
             meta = {**(log_meta or {}), "package_version": gpatlas.__version__,
