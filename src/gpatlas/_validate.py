@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpatlas._params import Integer, Real
+
 __all__ = ["NumericalWarning", "as_points", "integer_at_least", "positive"]
 
 
@@ -28,23 +30,15 @@ def as_points(values, name: str, *, allow_empty: bool = True, min_points: int = 
 
 
 def positive(value, name: str, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float, raising ``ValueError`` unless it is finite and > 0."""
-    v = float(value)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-    return v
+    """Return ``value`` as a float, raising ``ValueError`` unless it is finite and > 0
+    (>= 0 with ``allow_zero``)."""
+    return Real(low=0, closed="both" if allow_zero else "neither").check(value, name)
 
 
 def integer_at_least(value, name: str, low: int) -> int:
     """Return ``value`` as an int, raising ``ValueError`` unless it is a whole number >= ``low``
-    (bools are refused)."""
-    try:
-        ok = not isinstance(value, bool) and int(value) == value and value >= low
-    except (TypeError, ValueError, OverflowError):  # None, "3", nan, inf
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
+    (bools, strings, NaN and inf are refused)."""
+    return Integer(low=low).check(value, name)
 
 
 class NumericalWarning(UserWarning):

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpatlas._validate import as_points, integer_at_least, positive
+from gpatlas._params import Integer, Ordered, Params, Real, param
+from gpatlas._validate import as_points
 from gpatlas.geometry import voxel_downsample
 from gpatlas.sim.raycast import RayCaster, as_caster
 
@@ -25,7 +26,7 @@ _UP_PARALLEL_COS = 0.999
 
 
 @dataclass(frozen=True)
-class CameraParams:
+class CameraParams(Params):
     """Parameters of the simulated depth camera.
 
     Parameters
@@ -50,41 +51,23 @@ class CameraParams:
         Bounds on the adapted voxel size, metres.
     """
 
-    width: int = 96
-    height: int = 72
-    fov_deg: float = 30.0
-    depth_noise_std: float = 0.001
-    voxel_size: float = 0.005
-    distance: float = 0.6
-    min_points: int = 150
-    max_points: int = 700
-    elevation_min_deg: float = 20.0
-    elevation_max_deg: float = 50.0
-    max_voxel_iterations: int = 12
-    voxel_size_min: float = 0.0005
-    voxel_size_max: float = 0.05
+    width: int = param(96, Integer(low=1))
+    height: int = param(72, Integer(low=1))
+    fov_deg: float = param(30.0, Real(0, 180, closed="neither"))
+    depth_noise_std: float = param(0.001, Real(low=0))
+    voxel_size: float = param(0.005, Real(low=0, closed="neither"))
+    distance: float = param(0.6, Real(low=0, closed="neither"))
+    min_points: int = param(150, Integer(low=1))
+    max_points: int = param(700, Integer(low=1))
+    elevation_min_deg: float = param(20.0, Real(-90, 90))
+    elevation_max_deg: float = param(50.0, Real(-90, 90))
+    max_voxel_iterations: int = param(12, Integer(low=0))
+    voxel_size_min: float = param(0.0005, Real(low=0, closed="neither"))
+    voxel_size_max: float = param(0.05, Real(low=0, closed="neither"))
 
-    def __post_init__(self):
-        for name, low in (("width", 1), ("height", 1), ("min_points", 1), ("max_points", 1),
-                          ("max_voxel_iterations", 0)):
-            object.__setattr__(self, name, integer_at_least(getattr(self, name),
-                                                            f"CameraParams.{name}", low))
-        if self.min_points > self.max_points:
-            raise ValueError(f"CameraParams.min_points ({self.min_points}) must be <= "
-                             f"max_points ({self.max_points})")
-        if not 0 < float(self.fov_deg) < 180:
-            raise ValueError(f"CameraParams.fov_deg must be in (0, 180), got {self.fov_deg!r}")
-        positive(self.depth_noise_std, "CameraParams.depth_noise_std", allow_zero=True)
-        for name in ("voxel_size", "distance", "voxel_size_min", "voxel_size_max"):
-            positive(getattr(self, name), f"CameraParams.{name}")
-        if not self.voxel_size_min <= self.voxel_size <= self.voxel_size_max:
-            raise ValueError(
-                f"CameraParams.voxel_size ({self.voxel_size}) must lie in [voxel_size_min, "
-                f"voxel_size_max] = [{self.voxel_size_min}, {self.voxel_size_max}]")
-        if not -90 <= self.elevation_min_deg <= self.elevation_max_deg <= 90:
-            raise ValueError(
-                "CameraParams needs -90 <= elevation_min_deg <= elevation_max_deg <= 90, got "
-                f"{self.elevation_min_deg!r}, {self.elevation_max_deg!r}")
+    _relations = (Ordered("min_points", "max_points"),
+                  Ordered("voxel_size_min", "voxel_size", "voxel_size_max"),
+                  Ordered("elevation_min_deg", "elevation_max_deg"))
 
 
 def look_at(eye, target) -> np.ndarray:
