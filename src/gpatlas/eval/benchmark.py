@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.eval.run import PROBES, RunSpec, _clean, run_simulated, write_json_atomic
+from gpatlas._files import jsonable, write_json_atomic, write_text_atomic
+from gpatlas.eval.run import PROBES, RunSpec, run_simulated
 from gpatlas.explore.strategies import STRATEGIES, make_strategy
 from gpatlas.presets import Preset, get_preset
 
@@ -278,7 +279,7 @@ class CampaignSpec:
 
     def to_dict(self) -> dict:
         """JSON-able description (``campaign.json``), with every preset parameter."""
-        return _clean({
+        return jsonable({
             "objects": [asdict(o) for o in self.objects],
             "strategies": list(self.strategies), "seeds": list(self.seeds),
             "preset": self._resolved.name, "max_variance": self.max_variance,
@@ -382,7 +383,7 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
 
 
 def _normalised(value):
-    return json.loads(json.dumps(_clean(value)))
+    return json.loads(json.dumps(jsonable(value)))
 
 
 def _finished_row(task: RunTask, out_root: Path, expected_params: dict) -> dict | None:
@@ -563,17 +564,11 @@ def run_campaign(spec: CampaignSpec, out_dir, workers: int = 1, dask_scheduler=N
             client.close()
     rows.sort(key=lambda r: r["run_id"])
     write_results_csv(out_root / "results.csv", rows)
-    _write_text_atomic(out_root / "summary.md", summary_markdown(rows, spec, command))
+    write_text_atomic(out_root / "summary.md", summary_markdown(rows, spec, command))
     return rows
 
 
 # ----------------------------------------------------------------------------- outputs
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _columns(rows: Sequence[dict]) -> list[str]:
@@ -598,7 +593,7 @@ def write_results_csv(path, rows: Sequence[dict]) -> None:
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_cell(row.get(c)) for c in columns])
-    _write_text_atomic(Path(path), buffer.getvalue())
+    write_text_atomic(Path(path), buffer.getvalue())
 
 
 def parse_cell(text: str | None):

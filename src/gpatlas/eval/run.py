@@ -7,15 +7,13 @@ explorer sees only clouds and observations.
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from gpatlas._files import jsonable, write_json_atomic
 from gpatlas.eval.metrics import (
     ci95_coverage,
     reconstruction_points,
@@ -32,8 +30,7 @@ from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
-__all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated",
-           "write_json_atomic"]
+__all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated"]
 
 PROBES = {"ray": RayProbe, "sphere": SphereProbe}
 SCENES = (None, "in-hand")
@@ -64,35 +61,6 @@ class RunSpec:
         make_strategy(self.strategy)  # validates the name
         if int(self.seed) != self.seed or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-
-
-def _finite(x):
-    """JSON has no inf/nan: report them as null."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-def write_json_atomic(path: Path, data) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(_clean(data), indent=2, allow_nan=False))
-    os.replace(tmp, path)
-
-
-def _clean(value):
-    """Make ``value`` JSON-able: numpy scalars to Python, inf/nan to None, tuples to lists."""
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
-    if isinstance(value, float | np.floating):
-        return _finite(float(value))
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    return value
 
 
 def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
@@ -313,7 +281,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
             m = evaluate_model(explorer_.model_, gt, metric_rng, mesh=surface)
             entry.update(max_variance=m["max_variance"], paper_rmse_m=m["paper_rmse_m"])
             _add_frame(frames, record.index + 1, surface)
-        history.append(_clean(entry))
+        history.append(jsonable(entry))
         if progress is not None:
             progress(record, entry)
 
@@ -357,7 +325,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
     if scene is not None:
         data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
                     reachable_error_m=metrics["reachable_error_m"])
-    data = _clean(data)
+    data = jsonable(data)
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

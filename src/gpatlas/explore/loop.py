@@ -26,7 +26,7 @@ import numpy as np
 import gpatlas
 from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
-from gpatlas.explore.session import LogEntry, SessionLog, differences
+from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 
@@ -404,10 +404,8 @@ class Explorer:
             except TypeError as err:
                 raise ValueError(f"{log.path}: logged parameters do not fit this gpatlas "
                                  f"({err})") from None
-            diffs = differences(logged, _params_of(strategy, gp_params, stop, params))
-            if diffs:
-                raise ValueError(f"{log.path}: refusing to resume with different parameters: "
-                                 + "; ".join(diffs))
+            refuse_resume(log.path, differences(logged, _params_of(strategy, gp_params, stop,
+                                                                   params)))
             if meta.get("package_version") != gpatlas.__version__:
                 warnings.warn(f"{log.path} was written by gpatlas "
                               f"{meta.get('package_version')}, this is {gpatlas.__version__}: "

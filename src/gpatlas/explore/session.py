@@ -45,9 +45,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gpatlas._files import json_dumps
 from gpatlas._validate import as_points
 
-__all__ = ["FILENAME", "SCHEMA_VERSION", "LogEntry", "SessionLog", "differences", "json_dumps"]
+__all__ = ["FILENAME", "SCHEMA_VERSION", "LogEntry", "SessionLog", "differences", "json_dumps",
+           "refuse_resume"]
 
 #: Name of the log in a run folder.
 FILENAME = "session.sqlite"
@@ -86,27 +88,6 @@ _COLUMNS = ("touch", "action", "observation", "plan_status", "plan", "rng_state"
             "t_updated", "extra")
 
 
-def _jsonable(value):
-    """numpy scalars/arrays to Python, non-finite floats to None (JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, float | np.floating):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    return value
-
-
-def json_dumps(value) -> str:
-    """Compact, strict JSON (floats printed with ``repr``: float64 round-trips exactly)."""
-    return json.dumps(_jsonable(value), separators=(",", ":"), allow_nan=False)
-
-
 def differences(logged, given, prefix: str = "") -> list[str]:
     """Where two JSON-like parameter trees differ, as ``"dotted.key: log X, now Y"`` lines.
 
@@ -136,6 +117,31 @@ def differences(logged, given, prefix: str = "") -> list[str]:
     elif logged == given:
         return []
     return [f"{prefix}: log {logged!r}, now {given!r}"]
+
+
+def refuse_resume(where, conflicts: list[str], what: str = "parameters") -> None:
+    """Refuse to resume a logged run if anything differs from the log.
+
+    Every resume (``Explorer.from_log``, ``gpatlas.eval.run``, ``gpatlas explore --resume``)
+    is decided here, with the same message.
+
+    Parameters
+    ----------
+    where : str or Path
+        The log or run folder, first in the message.
+    conflicts : list of str
+        What differs, one line each (e.g. from :func:`differences`); none: resume.
+    what : str
+        What is compared ("parameters", "options").
+
+    Raises
+    ------
+    ValueError
+        ``"<where>: refusing to resume with different <what>: <conflicts>"``.
+    """
+    if conflicts:
+        raise ValueError(f"{where}: refusing to resume with different {what}: "
+                         + "; ".join(conflicts))
 
 
 def _nan(value) -> float:

@@ -3,8 +3,8 @@
 Point clouds: PCD (ascii, binary, binary_compressed; via ``pypcd4``), PLY (vertex x, y, z; via
 ``plyfile``), XYZ / TXT / CSV text (whitespace or comma separated, optional header line, columns
 beyond the third ignored) and NPY ((n, 3) array). Meshes: STL, PLY, OBJ via ``trimesh``, returned
-in metres. Files are chosen by their extension (case-insensitive). Writes are atomic: the data go
-to a temporary file in the target folder, which then replaces the target with ``os.replace``.
+in metres. Files are chosen by their extension (case-insensitive). Writes are atomic
+(``gpatlas._files.atomic_file``): a failed write leaves the old file as it was.
 
 Precision: PCD files are written as float32 (the PCL/ROS convention), so a PCD round trip is exact
 only for float32-representable input; ascii PCD is additionally printed with 10 decimals (absolute
@@ -14,10 +14,7 @@ error <= 5e-11). PLY (float64), text (17 significant digits) and NPY round trips
 from __future__ import annotations
 
 import os
-import secrets
 import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +22,7 @@ import trimesh
 from plyfile import PlyData, PlyElement
 from pypcd4 import Encoding, PointCloud
 
+from gpatlas._files import atomic_file
 from gpatlas._validate import as_points
 
 __all__ = [
@@ -115,7 +113,7 @@ def write_cloud(path, points, encoding: str = "binary") -> None:
         raise ValueError(f"{p}: {err}") from None
     if ext == ".pcd" and np.abs(pts).max() > _FLOAT32_MAX:
         raise ValueError(f"{p}: coordinates exceed the float32 range of PCD ({_FLOAT32_MAX:.3g})")
-    with _atomic(p) as fh:
+    with atomic_file(p) as fh:
         _CLOUD_WRITERS[ext](fh, pts, encoding)
 
 
@@ -321,7 +319,7 @@ def write_mesh(path, mesh: trimesh.Trimesh) -> None:
         raise ValueError(f"{p}: mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
         raise ValueError(f"{p}: mesh to write has no faces")
-    with _atomic(p) as fh:
+    with atomic_file(p) as fh:
         mesh.export(file_obj=fh, file_type=ext[1:])
 
 
@@ -368,21 +366,6 @@ def _check_target(path, extensions: tuple[str, ...], kind: str) -> tuple[Path, s
     if p.is_dir():
         raise ValueError(f"{p}: is a folder")
     return p, ext
-
-
-@contextmanager
-def _atomic(p: Path) -> Iterator:
-    """Yield a binary file in ``p``'s folder that replaces ``p`` only if the block succeeds."""
-    tmp = p.with_name(f".{p.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "xb") as fh:  # "x" honours the umask, unlike tempfile's 0600
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _describe(err: BaseException) -> str:

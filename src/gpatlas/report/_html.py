@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import html
 import math
-import os
-from pathlib import Path
 
-__all__ = ["details", "fmt", "page", "plot_div", "table", "write_text_atomic"]
+__all__ = ["details", "fmt", "page", "plot_div", "table"]
 
 PLOT_CONFIG = {"displaylogo": False, "responsive": True,
                "showSendToCloud": False,
@@ -84,8 +82,3 @@ def page(title: str, subtitle: str, body: list[str]) -> str:
             f"<h1>{html.escape(title)}</h1><p class=\"sub\">{html.escape(subtitle)}</p>"
             + "\n".join(body) + "\n</body></html>\n")
 
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

@@ -15,8 +15,9 @@ import plotly.graph_objects as go
 from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
+from gpatlas._files import write_text_atomic
 from gpatlas.eval.benchmark import parse_cell
-from gpatlas.report._html import details, page, plot_div, table, write_text_atomic
+from gpatlas.report._html import details, page, plot_div, table
 from gpatlas.report.params import ReportParams
 
 __all__ = ["campaign_figure", "group_stats", "read_rows", "run_folder_name",

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from gpatlas._files import atomic_file
 from gpatlas.report.data import RunData, thin
 from gpatlas.report.params import ReportParams
 
@@ -22,9 +22,8 @@ SURFACE_SIZE = (6.5, 5.5)
 def _save(fig: Figure, path: Path, dpi: int) -> None:
     FigureCanvasAgg(fig)
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
+    with atomic_file(path) as fh:
+        fig.savefig(fh, format=path.suffix.lstrip(".").lower(), dpi=dpi)
 
 
 def write_convergence_png(run: RunData, path, params: ReportParams | None = None) -> Path:

@@ -11,7 +11,8 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from gpatlas.report._html import details, fmt, page, plot_div, table, write_text_atomic
+from gpatlas._files import write_text_atomic
+from gpatlas.report._html import details, fmt, page, plot_div, table
 from gpatlas.report.data import (
     Frame,
     RunData,
