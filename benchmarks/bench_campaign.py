@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from gpatlas.eval.benchmark import (
-    TIMING_COLUMNS,
     CampaignSpec,
     builtin_campaign_objects,
     run_campaign,
 )
+from gpatlas.folders.campaign import TIMING_COLUMNS
 from gpatlas.gp.surface import SurfaceParams
 from gpatlas.presets import get_preset
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.eval.benchmark import read_results_csv
+from gpatlas.folders.campaign import read_results_csv
 
 PAPER = {"random": (90, 3.6), "atlas-poke": (19, 3.4), "atlas-slide": (8, 2.5)}
 ORDER = ("random", "atlas-poke", "atlas-slide", "max-variance")

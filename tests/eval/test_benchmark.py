@@ -13,18 +13,15 @@ from typer.testing import CliRunner
 from gpatlas.cli import app
 from gpatlas.eval import benchmark as bm
 from gpatlas.eval.benchmark import (
-    RESULT_COLUMNS,
-    TIMING_COLUMNS,
     CampaignObject,
     CampaignSpec,
     builtin_campaign_objects,
     discover_objects,
     plan_runs,
-    read_results_csv,
     run_campaign,
     summary_markdown,
-    write_results_csv,
 )
+from gpatlas.folders.campaign import RESULT_COLUMNS, TIMING_COLUMNS, read_results_csv
 from gpatlas.gp.surface import SurfaceParams
 from gpatlas.perception.io import write_cloud
 from gpatlas.presets import get_preset
@@ -327,18 +324,6 @@ def test_summary_table_values_against_hand_computation():
                                        "error": "ValueError: boom"}])
     assert "`y__s__default__s2`: ValueError: boom" in failed
     assert "| y | 5.0 ± 1.4 | 3.00 ± 2.83 |" in failed  # failed runs are not averaged
-
-
-def test_results_csv_round_trips_floats_exactly(tmp_path):
-    rng = np.random.default_rng(3)
-    rows = [{**_row("x", "s", i, i, float(v)), "extra_b": 1, "extra_a": None}
-            for i, v in enumerate(rng.random(5) / 3)]
-    write_results_csv(tmp_path / "r.csv", rows)
-    back = read_results_csv(tmp_path / "r.csv")
-    assert [r["paper_rmse_m"] for r in back] == [r["paper_rmse_m"] for r in rows]
-    assert back[0]["converged"] is True and back[0]["extra_a"] is None
-    header = (tmp_path / "r.csv").read_text().splitlines()[0].split(",")
-    assert header[-2:] == ["extra_a", "extra_b"]
 
 
 # ----------------------------------------------------------------------------- the command

@@ -21,6 +21,7 @@ from gpatlas.report.campaign import group_stats, read_rows
 from gpatlas.report.data import (
     chart_discs,
     coarsen_mesh,
+    convergence_series,
     disc_outlines,
     load_run,
     thin,
@@ -31,7 +32,6 @@ from gpatlas.report.run import (
     CONTACTS,
     FREE_SPACE,
     SURFACE,
-    convergence_series,
     frame_touches,
     view_figure,
 )

@@ -20,8 +20,6 @@ A run that raises is a row with ``status = "error"`` and the message (and
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
 import json
 import math
 import os
@@ -34,45 +32,32 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas._files import jsonable, write_json_atomic, write_text_atomic
+from gpatlas._files import jsonable
 from gpatlas.eval.run import PROBES, RunSpec, run_simulated
+from gpatlas.explore.session import differences, refuse_resume
 from gpatlas.explore.strategies import STRATEGIES, make_strategy
+from gpatlas.folders import campaign as campaign_folder
+from gpatlas.folders import run as run_folder
+from gpatlas.folders.campaign import result_row, run_id, write_results_csv
 from gpatlas.presets import Preset, get_preset
 
 __all__ = [
     "PAIR_EXTENSIONS",
-    "RESULT_COLUMNS",
-    "TIMING_COLUMNS",
     "CampaignObject",
     "CampaignSpec",
     "RunTask",
     "builtin_campaign_objects",
     "discover_objects",
-    "parse_cell",
     "plan_runs",
-    "read_results_csv",
-    "result_row",
     "run_campaign",
     "run_task",
     "summary_markdown",
-    "write_results_csv",
 ]
 
 #: Extensions of the initial / ground-truth clouds paired with a mesh by name (``--mesh-dir``).
 PAIR_EXTENSIONS = (".pcd", ".ply", ".xyz")
 _MESH_DIR_EXTENSIONS = (".stl", ".ply", ".obj")
 _UNITS = {"m": 1.0, "mm": 1e-3}
-
-#: Columns of ``results.csv`` in this order; further scalar fields of result.json follow,
-#: sorted by name.
-RESULT_COLUMNS = (
-    "run_id", "status", "error", "object", "strategy", "preset", "probe", "seed", "touches",
-    "contacts", "converged", "stop_reason", "max_variance", "paper_rmse_m", "rmse_m",
-    "chamfer_m", "chamfer_l2_m2", "hausdorff_m", "fscore_1mm", "fscore_5mm", "ci95_coverage",
-    "z_rms", "time_plan_s", "time_update_s", "wall_time_s", "n_points", "n_initial_points",
-)
-#: Columns that depend on the machine's speed (leave them out when comparing campaigns).
-TIMING_COLUMNS = ("time_plan_s", "time_update_s", "wall_time_s")
 
 # ----------------------------------------------------------------------------- the campaign
 
@@ -303,23 +288,12 @@ class RunTask:
 def plan_runs(spec: CampaignSpec) -> list[RunTask]:
     """Every run of ``spec``, sorted by run id ``<object>__<strategy>__<preset>__s<seed>``."""
     preset = spec.resolved_preset
-    tasks = [RunTask(f"{o.name}__{s}__{preset.name}__s{seed}", o, s, seed, preset, spec.probe)
+    tasks = [RunTask(run_id(o.name, s, preset.name, seed), o, s, seed, preset, spec.probe)
              for o in spec.objects for s in spec.strategies for seed in spec.seeds]
     return sorted(tasks, key=lambda t: t.run_id)
 
 
 # ----------------------------------------------------------------------------- one run
-
-
-def _is_scalar(value) -> bool:
-    return value is None or isinstance(value, bool | int | float | str)
-
-
-def result_row(run_id: str, result: dict) -> dict:
-    """The ``results.csv`` row of a ``result.json`` dict: its scalar fields plus the run id."""
-    row = {"run_id": run_id, "status": "ok", "error": None}
-    row.update({k: v for k, v in result.items() if _is_scalar(v) and k not in row})
-    return row
 
 
 def _error_row(task: RunTask, err: BaseException) -> dict:
@@ -356,7 +330,7 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
     """
     from gpatlas.sim.objects import load_object
 
-    run_dir = Path(out_root) / "runs" / task.run_id
+    run_dir = campaign_folder.run_folder(out_root, task.run_id)
     if blas_threads is None:
         limit = contextlib.nullcontext()
     else:
@@ -378,7 +352,7 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
     except Exception as err:  # a failed run is a row, not the end of the campaign
         with contextlib.suppress(OSError):
             run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / "error.txt").write_text(traceback.format_exc())
+            run_folder.write_error(run_dir, traceback.format_exc())
         return _error_row(task, err)
 
 
@@ -387,30 +361,22 @@ def _normalised(value):
 
 
 def _finished_row(task: RunTask, out_root: Path, expected_params: dict) -> dict | None:
-    """The row of a finished run (its result.json), None if the run has to be done."""
-    path = out_root / "runs" / task.run_id / "result.json"
-    if not path.is_file():
+    """The row of a finished run (its result.json), None if the run has to be done; a run
+    made with other parameters is refused."""
+    folder = campaign_folder.run_folder(out_root, task.run_id)
+    if not run_folder.has_result(folder):
         return None
     try:
-        result = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        warnings.warn(f"{path}: unreadable, the run is redone", UserWarning, stacklevel=3)
+        result = run_folder.read_result(folder)
+    except ValueError as err:
+        warnings.warn(f"{err}: the run is redone", UserWarning, stacklevel=3)
         return None
     params = {k: v for k, v in result.get("params", {}).items() if k != "run"}
-    if params != expected_params or result.get("probe") != task.probe:
-        diff = _first_difference(params, expected_params) if params != expected_params \
-            else f"probe: {result.get('probe')!r} != {task.probe!r}"
-        raise ValueError(f"{path} was made with other parameters ({diff}); use another --out "
-                         "folder or delete that run")
+    refuse_resume(folder / run_folder.RESULT,
+                  differences({"params": params, "probe": result.get("probe")},
+                              {"params": expected_params, "probe": task.probe}),
+                  advice="Use another --out folder or delete that run")
     return result_row(task.run_id, result)
-
-
-def _first_difference(old, new, prefix="") -> str:
-    if isinstance(old, dict) and isinstance(new, dict):
-        for key in sorted(set(old) | set(new)):
-            if old.get(key) != new.get(key):
-                return _first_difference(old.get(key), new.get(key), f"{prefix}{key}.")
-    return f"{prefix.rstrip('.')}: {old!r} there, {new!r} now"
 
 
 # ----------------------------------------------------------------------------- executors
@@ -471,7 +437,7 @@ def _run_dask(tasks, out_root: Path, client, threads, on_row) -> None:
             except Exception as err:  # a lost worker, a pickling problem...
                 row = _error_row(task, err)
             if row["status"] == "ok" and \
-                    not (out_root / "runs" / task.run_id / "result.json").is_file():
+                    not run_folder.has_result(campaign_folder.run_folder(out_root, task.run_id)):
                 missing.append(task.run_id)
             on_row(row)
     except BaseException:
@@ -539,8 +505,8 @@ def run_campaign(spec: CampaignSpec, out_dir, workers: int = 1, dask_scheduler=N
             rows.append(row)
     client, close = (None, False) if dask_scheduler is None or not pending \
         else _dask_client(dask_scheduler)  # fails before any work is done
-    (out_root / "runs").mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out_root / "campaign.json", {**spec.to_dict(), "command": command})
+    (out_root / campaign_folder.RUNS).mkdir(parents=True, exist_ok=True)
+    campaign_folder.write_campaign(out_root, {**spec.to_dict(), "command": command})
     total = len(tasks)
     if progress is not None:
         for i, row in enumerate(rows, 1):
@@ -563,57 +529,12 @@ def run_campaign(spec: CampaignSpec, out_dir, workers: int = 1, dask_scheduler=N
         if close:
             client.close()
     rows.sort(key=lambda r: r["run_id"])
-    write_results_csv(out_root / "results.csv", rows)
-    write_text_atomic(out_root / "summary.md", summary_markdown(rows, spec, command))
+    write_results_csv(out_root / campaign_folder.RESULTS, rows)
+    campaign_folder.write_summary(out_root, summary_markdown(rows, spec, command))
     return rows
 
 
 # ----------------------------------------------------------------------------- outputs
-
-
-def _columns(rows: Sequence[dict]) -> list[str]:
-    keys = {k for r in rows for k in r}
-    return list(RESULT_COLUMNS) + sorted(keys - set(RESULT_COLUMNS))
-
-
-def _cell(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
-
-
-def write_results_csv(path, rows: Sequence[dict]) -> None:
-    """Write ``rows`` as CSV: :data:`RESULT_COLUMNS` first, then other keys sorted; floats
-    with ``repr`` (round-trip exact); missing values empty."""
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    columns = _columns(rows)
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([_cell(row.get(c)) for c in columns])
-    write_text_atomic(Path(path), buffer.getvalue())
-
-
-def parse_cell(text: str | None):
-    """A results.csv cell back to its value: int, float, bool, or None for an empty cell."""
-    if text is None or text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
-def read_results_csv(path) -> list[dict]:
-    """Read a ``results.csv`` back (ints, floats, bools and empty → None restored)."""
-    with open(path, newline="") as fh:
-        return [{k: parse_cell(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def _values(rows, key: str, scale: float = 1.0) -> np.ndarray:
@@ -668,7 +589,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
     ----------
     rows : sequence of dict
         ``results.csv`` rows (as returned by :func:`run_campaign` or
-        :func:`read_results_csv`).
+        :func:`gpatlas.folders.campaign.read_results_csv`).
     spec : CampaignSpec, optional
         Orders objects and strategies and states the preset; else taken from the rows.
     command : str, optional

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas._files import jsonable, write_json_atomic
+from gpatlas._files import jsonable
 from gpatlas.eval.metrics import (
     ci95_coverage,
     reconstruction_points,
@@ -25,6 +25,8 @@ from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME as SESSION_FILE
 from gpatlas.explore.session import SessionLog, differences
 from gpatlas.explore.strategies import make_strategy
+from gpatlas.folders import run as run_folder
+from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
@@ -80,14 +82,6 @@ def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
     variance = mesh.vertex_attributes.get("variance") if len(mesh.faces) else None
     metrics["max_variance"] = float(np.max(variance)) if variance is not None else float("nan")
     return metrics
-
-
-def _add_frame(frames: dict, touch: int, surface) -> None:
-    """Keep the reconstructed surface after ``touch`` (for the report's slider)."""
-    frames[f"vertices_{touch}"] = surface.vertices.astype(np.float32)
-    frames[f"faces_{touch}"] = surface.faces.astype(np.int32)
-    variance = surface.vertex_attributes.get("variance", np.zeros(len(surface.vertices)))
-    frames[f"variance_{touch}"] = np.asarray(variance, dtype=np.float32)
 
 
 class _PerTouchNoise:
@@ -252,8 +246,6 @@ def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.nd
 def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth, progress,
                        resume, probe_seed, metric_seed, scene=None) -> dict:
     """The exploration and its outputs (``run_simulated`` after the explorer is set up)."""
-    from gpatlas.perception.io import write_cloud, write_mesh
-
     preset = spec.preset
     metric_rng = np.random.default_rng(metric_seed)
     gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
@@ -269,7 +261,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
             travel=base_probe.params.travel,
             tip_radius=base_probe.params.tip_radius if spec.probe == "sphere" else 0.0)
     history = []
-    frames = {}
+    frames = []
     history_params = SurfaceParams(resolution=preset.history_resolution) \
         if preset.history_resolution else None
 
@@ -280,7 +272,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
             surface = extract_surface(explorer_.model_, history_params)
             m = evaluate_model(explorer_.model_, gt, metric_rng, mesh=surface)
             entry.update(max_variance=m["max_variance"], paper_rmse_m=m["paper_rmse_m"])
-            _add_frame(frames, record.index + 1, surface)
+            frames.append(SurfaceSnapshot.from_mesh(record.index + 1, surface))
         history.append(jsonable(entry))
         if progress is not None:
             progress(record, entry)
@@ -288,7 +280,7 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
     initial = {}
     if history_params is not None:
         surface0 = extract_surface(explorer.model_, history_params)
-        _add_frame(frames, 0, surface0)
+        frames.append(SurfaceSnapshot.from_mesh(0, surface0))
         # A generator of its own, so that the run's other metrics do not depend on it.
         m0 = evaluate_model(explorer.model_, gt, np.random.default_rng(metric_seed),
                             mesh=surface0)
@@ -327,25 +319,18 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
                     reachable_error_m=metrics["reachable_error_m"])
     data = jsonable(data)
     if out_dir is not None:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_cloud(out_dir / "initial_cloud.ply", initial_cloud)
-        if len(mesh_out.faces):
-            write_mesh(out_dir / "surface.ply", mesh_out)
-        write_json_atomic(out_dir / "touches.json", [r.to_dict() for r in result.records])
-        write_mesh(out_dir / "ground_truth.ply", mesh)
-        if unreachable is not None:
-            write_cloud(out_dir / "unreachable.ply", unreachable)
-            write_json_atomic(out_dir / "scene.json", {"boxes": [
-                b.to_dict() for b in scene.gripper_boxes], "table_z": scene.table_z})
-        if frames:
-            np.savez_compressed(out_dir / "frames.npz", **frames)
         last = explorer.last_proposal_
         if last is not None and last.plan is not None:
-            write_json_atomic(out_dir / "plan.json", last.plan.to_dict())
+            plan = last.plan.to_dict()
         elif last is None and explorer.session_ is not None:  # resumed after the last plan
             plan = explorer.session_.last_plan()
-            if plan is not None:
-                write_json_atomic(out_dir / "plan.json", plan)
-        write_json_atomic(out_dir / "result.json", data)
+        else:
+            plan = None
+        scene_json = None if scene is None else {
+            "boxes": [b.to_dict() for b in scene.gripper_boxes], "table_z": scene.table_z}
+        run_folder.write_run(out_dir, result=data,
+                             touches=[r.to_dict() for r in result.records],
+                             initial_cloud=initial_cloud, ground_truth=mesh, surface=mesh_out,
+                             frames=frames, plan=plan, unreachable=unreachable,
+                             scene=scene_json)
     return data

@@ -119,7 +119,8 @@ def differences(logged, given, prefix: str = "") -> list[str]:
     return [f"{prefix}: log {logged!r}, now {given!r}"]
 
 
-def refuse_resume(where, conflicts: list[str], what: str = "parameters") -> None:
+def refuse_resume(where, conflicts: list[str], what: str = "parameters",
+                  advice: str | None = None) -> None:
     """Refuse to resume a logged run if anything differs from the log.
 
     Every resume (``Explorer.from_log``, ``gpatlas.eval.run``, ``gpatlas explore --resume``)
@@ -133,15 +134,17 @@ def refuse_resume(where, conflicts: list[str], what: str = "parameters") -> None
         What differs, one line each (e.g. from :func:`differences`); none: resume.
     what : str
         What is compared ("parameters", "options").
+    advice : str, optional
+        What to do instead, appended as a sentence.
 
     Raises
     ------
     ValueError
-        ``"<where>: refusing to resume with different <what>: <conflicts>"``.
+        ``"<where>: refusing to resume with different <what>: <conflicts>[. <advice>]"``.
     """
     if conflicts:
         raise ValueError(f"{where}: refusing to resume with different {what}: "
-                         + "; ".join(conflicts))
+                         + "; ".join(conflicts) + (f". {advice}" if advice else ""))
 
 
 def _nan(value) -> float:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from gpatlas.folders import campaign as campaign_folder
+from gpatlas.folders import run as run_folder
 from gpatlas.report.campaign import write_campaign_report
 from gpatlas.report.params import ReportParams
 from gpatlas.report.run import write_run_report
@@ -32,9 +34,9 @@ def write_report(folder, params: ReportParams | None = None) -> Path:
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such folder")
-    if (folder / "result.json").is_file():
+    if run_folder.has_result(folder):
         return write_run_report(folder, params)
-    if (folder / "results.csv").is_file():
+    if (folder / campaign_folder.RESULTS).is_file():
         return write_campaign_report(folder, params)
     raise ValueError(f"{folder} is neither a run folder (no result.json) nor a campaign folder "
                      f"(no results.csv)")

@@ -3,9 +3,7 @@ plots of touches and error per object and strategy, and links to every run's rep
 
 from __future__ import annotations
 
-import csv
 import html
-import json
 import math
 import warnings
 from pathlib import Path
@@ -16,12 +14,13 @@ from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
 from gpatlas._files import write_text_atomic
-from gpatlas.eval.benchmark import parse_cell
+from gpatlas.folders import campaign as campaign_folder
+from gpatlas.folders import run as run_folder
+from gpatlas.folders.campaign import read_results_csv, run_folder_name
 from gpatlas.report._html import details, page, plot_div, table
 from gpatlas.report.params import ReportParams
 
-__all__ = ["campaign_figure", "group_stats", "read_rows", "run_folder_name",
-           "write_campaign_report"]
+__all__ = ["campaign_figure", "group_stats", "read_rows", "write_campaign_report"]
 
 CAMPAIGN_DIV = "gpatlas-campaign"
 REQUIRED_COLUMNS = ("object", "strategy", "seed", "touches", "paper_rmse_m")
@@ -35,28 +34,7 @@ def read_rows(path) -> list[dict]:
     ValueError
         Unreadable, or without one of :data:`REQUIRED_COLUMNS` (named in the message).
     """
-    path = Path(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
-            rows = [{k: parse_cell(v) for k, v in row.items() if k is not None}
-                    for row in reader]
-            columns = reader.fieldnames or []
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
-        raise ValueError(f"{path}: cannot read CSV ({err})") from None
-    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {', '.join(missing)} "
-                         f"(has: {', '.join(columns) or 'none'})")
-    return rows
-
-
-def run_folder_name(row: dict) -> str:
-    """The run's folder under ``runs/``: its ``run_id``, else
-    ``<object>__<strategy>__<preset>__s<seed>``."""
-    if row.get("run_id"):
-        return str(row["run_id"])
-    return f"{row.get('object')}__{row.get('strategy')}__{row.get('preset')}__s{row.get('seed')}"
+    return read_results_csv(path, required=REQUIRED_COLUMNS)
 
 
 def _ok(row: dict) -> bool:
@@ -194,8 +172,8 @@ def _ensure_run_report(folder: Path, params: ReportParams) -> Path | None:
     run folder has no result.json or its report cannot be written (warned)."""
     from gpatlas.report.run import write_run_report
 
-    report, result = folder / "report.html", folder / "result.json"
-    if not result.is_file():
+    report, result = folder / run_folder.REPORT, folder / run_folder.RESULT
+    if not run_folder.has_result(folder):
         return None
     if report.is_file() and report.stat().st_mtime >= result.stat().st_mtime:
         return report
@@ -229,11 +207,14 @@ def _subtitle(folder: Path, rows: list[dict]) -> str:
             f"{len(_ordered(rows, 'object'))} objects × {len(_ordered(rows, 'strategy'))} "
             f"strategies × {len(seeds)} seeds; presets "
             f"{', '.join(map(str, _ordered(rows, 'preset')))}")
-    spec = folder / "campaign.json"
-    if spec.is_file():
+    try:
+        campaign = campaign_folder.read_campaign(folder)
+    except ValueError:
+        campaign = None
+    if campaign is not None:
         try:
-            stop = (json.loads(spec.read_text()).get("preset") or {}).get("stop") or {}
-        except (OSError, ValueError, AttributeError):
+            stop = (campaign.get("preset") or {}).get("stop") or {}
+        except AttributeError:
             stop = {}
         if stop:
             text += (f"; variance target {stop.get('variance_target')}, touch budget "
@@ -265,13 +246,14 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such campaign folder")
-    if not (folder / "results.csv").is_file():
-        raise ValueError(f"{folder} is not a campaign folder: it has no results.csv")
-    rows = read_rows(folder / "results.csv")
+    results = folder / campaign_folder.RESULTS
+    if not results.is_file():
+        raise ValueError(f"{folder} is not a campaign folder: it has no {campaign_folder.RESULTS}")
+    rows = read_rows(results)
     links = {}
     for r in rows:
         name = run_folder_name(r)
-        report = _ensure_run_report(folder / "runs" / name, params)
+        report = _ensure_run_report(campaign_folder.run_folder(folder, name), params)
         if report is not None:
             links[name] = Path(report).relative_to(folder).as_posix()
     body = ["<h2>Touches and error</h2>",
@@ -283,10 +265,11 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
             plot_div(campaign_figure(rows, params), CAMPAIGN_DIV, first=True),
             f"<h2>Runs ({len(rows)})</h2>",
             _runs_table(rows, links)]
-    summary = folder / "summary.md"
+    summary = folder / campaign_folder.SUMMARY
     if summary.is_file():
-        body.append(details("summary.md", f"<pre>{html.escape(summary.read_text())}</pre>"))
-    out = folder / "report.html"
+        body.append(details(campaign_folder.SUMMARY,
+                            f"<pre>{html.escape(summary.read_text())}</pre>"))
+    out = folder / campaign_folder.REPORT
     write_text_atomic(out, page(f"Campaign {folder.resolve().name}", _subtitle(folder, rows),
                                 body))
     return out

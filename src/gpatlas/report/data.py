@@ -1,46 +1,21 @@
-"""Reading a run folder (written by :func:`gpatlas.eval.run.run_simulated`) for the reports,
-and the small geometric constructions the figures draw (chart discs, tree edges, thinning)."""
+"""A run folder loaded for the reports (:class:`RunData`), the numbers behind the convergence
+plots, and the small geometric constructions the figures draw (chart discs, tree edges,
+thinning)."""
 
 from __future__ import annotations
 
-import json
-import re
-import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from gpatlas.folders import run as run_folder
+from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.geometry import unit_rows
 
-__all__ = ["Frame", "RunData", "chart_discs", "coarsen_mesh", "disc_outlines", "load_run",
-           "thin", "tree_edges"]
-
-_FRAME_KEY = re.compile(r"^vertices_(\d+)$")
-
-
-@dataclass(frozen=True, eq=False)
-class Frame:
-    """A reconstructed surface with its per-vertex GP variance.
-
-    Parameters
-    ----------
-    touch : int
-        The surface after this many touches (0: the initial model; -1: ``surface.ply``).
-    vertices : (n, 3) float, metres
-    faces : (m, 3) int
-    variance : (n,) float
-    """
-
-    touch: int
-    vertices: np.ndarray
-    faces: np.ndarray
-    variance: np.ndarray
-
-    @property
-    def max_variance(self) -> float:
-        return float(np.max(self.variance)) if self.variance.size else float("nan")
+__all__ = ["RunData", "chart_discs", "coarsen_mesh", "convergence_series", "disc_outlines",
+           "load_run", "thin", "tree_edges"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,7 +29,7 @@ class RunData:
         ``result.json``.
     touches : list of dict
         ``touches.json`` records (empty if absent).
-    frames : tuple of Frame
+    frames : tuple of SurfaceSnapshot
         ``frames.npz``, ascending touch (empty if absent).
     plan : dict or None
         ``plan.json`` (the last atlas).
@@ -62,7 +37,7 @@ class RunData:
         ``initial_cloud.ply`` (n = 0 if absent).
     ground_truth : trimesh.Trimesh or None
         ``ground_truth.ply``.
-    surface : Frame or None
+    surface : SurfaceSnapshot or None
         ``surface.ply`` with its per-vertex variance (``None`` if absent or without variance).
     unreachable : (u, 3) float
         ``unreachable.ply``: ground-truth points no probe can reach past the gripper and the
@@ -76,7 +51,7 @@ class RunData:
     plan: dict | None
     initial_cloud: np.ndarray
     ground_truth: object
-    surface: Frame | None
+    surface: SurfaceSnapshot | None
     unreachable: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
@@ -129,59 +104,8 @@ def _stack(parts) -> np.ndarray:
     return np.vstack(parts) if parts else np.zeros((0, 3))
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: cannot read JSON ({err})") from None
-
-
-def _read_frames(path: Path) -> tuple[Frame, ...]:
-    try:
-        with np.load(path) as npz:
-            data = {k: npz[k] for k in npz.files}
-    except Exception as err:
-        raise ValueError(f"{path}: cannot read frames ({err})") from None
-    frames = []
-    for key in data:
-        match = _FRAME_KEY.match(key)
-        if not match:
-            continue
-        k = int(match.group(1))
-        try:
-            vertices = np.asarray(data[key], dtype=float).reshape(-1, 3)
-            faces = np.asarray(data[f"faces_{k}"], dtype=np.int64).reshape(-1, 3)
-            variance = np.asarray(data[f"variance_{k}"], dtype=float).reshape(-1)
-        except KeyError as err:
-            raise ValueError(f"{path}: frame {k} has no {err.args[0]}") from None
-        if variance.shape[0] != vertices.shape[0] or (
-                faces.size and (faces.min() < 0 or faces.max() >= len(vertices))):
-            raise ValueError(f"{path}: frame {k} is inconsistent ({len(vertices)} vertices, "
-                             f"{len(variance)} variances, face indices out of range?)")
-        frames.append(Frame(k, vertices, faces, variance))
-    return tuple(sorted(frames, key=lambda f: f.touch))
-
-
-def _read_surface(path: Path) -> Frame | None:
-    """``surface.ply`` with its ``variance`` vertex property, or None without one."""
-    from plyfile import PlyData
-
-    try:
-        ply = PlyData.read(str(path))
-        vertex = ply["vertex"].data
-        if "variance" not in vertex.dtype.names:
-            return None
-        vertices = np.column_stack([vertex["x"], vertex["y"], vertex["z"]]).astype(float)
-        faces = np.vstack(ply["face"].data["vertex_indices"]).astype(np.int64)
-    except Exception as err:
-        raise ValueError(f"{path}: cannot read the surface mesh ({err})") from None
-    if faces.shape[1] != 3:
-        return None
-    return Frame(-1, vertices, faces, np.asarray(vertex["variance"], dtype=float))
-
-
 def load_run(folder) -> RunData:
-    """Load a run folder; only ``result.json`` is required.
+    """Load a run folder (see :mod:`gpatlas.folders.run`); only ``result.json`` is required.
 
     Raises
     ------
@@ -190,34 +114,52 @@ def load_run(folder) -> RunData:
     ValueError
         No ``result.json`` in it, or a file that cannot be read (the message names it).
     """
-    from gpatlas.perception.io import read_cloud, read_mesh
-
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such run folder")
-    if not (folder / "result.json").is_file():
-        raise ValueError(f"{folder} is not a run folder: it has no result.json")
-    result = _read_json(folder / "result.json")
-    if not isinstance(result, dict):
-        raise ValueError(f"{folder / 'result.json'}: expected a JSON object")
-    touches = _read_json(folder / "touches.json") if (folder / "touches.json").is_file() else []
-    if not isinstance(touches, list):
-        raise ValueError(f"{folder / 'touches.json'}: expected a JSON list of touch records")
-    plan = _read_json(folder / "plan.json") if (folder / "plan.json").is_file() else None
-    frames = _read_frames(folder / "frames.npz") if (folder / "frames.npz").is_file() else ()
-    cloud = read_cloud(folder / "initial_cloud.ply") \
-        if (folder / "initial_cloud.ply").is_file() else np.zeros((0, 3))
-    ground_truth = None
-    if (folder / "ground_truth.ply").is_file():
-        with warnings.catch_warnings():  # a unit-plausibility warning is no news here
-            warnings.simplefilter("ignore", UserWarning)
-            ground_truth = read_mesh(folder / "ground_truth.ply")
-    surface = _read_surface(folder / "surface.ply") if (folder / "surface.ply").is_file() \
-        else None
-    unreachable = read_cloud(folder / "unreachable.ply") \
-        if (folder / "unreachable.ply").is_file() else np.zeros((0, 3))
-    return RunData(folder, result, touches, frames, plan, cloud, ground_truth, surface,
-                   unreachable)
+    return RunData(folder, run_folder.read_result(folder), run_folder.read_touches(folder),
+                   run_folder.read_frames(folder), run_folder.read_plan(folder),
+                   run_folder.read_initial_cloud(folder), run_folder.read_ground_truth(folder),
+                   run_folder.read_surface(folder), run_folder.read_unreachable(folder))
+
+
+def convergence_series(run: RunData) -> dict:
+    """The numbers behind the convergence plots.
+
+    Returns
+    -------
+    dict of (x, y) pairs of float arrays: ``surface_variance`` (max GP variance on the
+    reconstructed surface after touch k, k = 0 from the initial frame), ``atlas_variance``
+    (the planner's max variance when planning touch k + 1, at x = k), ``target`` (the variance
+    target in force, step-wise), ``rmse_mm`` (paper RMSE after touch k, mm), ``final_rmse_mm``
+    (the result's paper RMSE at the final resolution, at x = touches).
+    """
+    def arr(v):
+        return np.array([np.nan if x is None else float(x) for x in v], dtype=float)
+
+    history = run.result.get("history") or []
+    hx = [h.get("touch") for h in history]
+    sv_x, sv_y = hx, [h.get("max_variance") for h in history]
+    first = next((f for f in run.frames if f.touch == 0), None)
+    if first is not None:
+        sv_x, sv_y = [0, *sv_x], [first.max_variance, *sv_y]
+    ax = [r.get("index", i) for i, r in enumerate(run.touches)]
+    av = [r.get("max_variance") for r in run.touches]
+    tv = [r.get("variance_target") for r in run.touches]
+    n = int(run.result.get("touches") or len(run.touches))
+    if tv:
+        tx, ty = [*ax, max(n, ax[-1] + 1)], [*tv, tv[-1]]
+    else:
+        stop = (run.result.get("params") or {}).get("stop") or {}
+        target = stop.get("variance_target")
+        tx, ty = ([0, max(n, 1)], [target, target]) if target is not None else ([], [])
+    rmse = [None if h.get("paper_rmse_m") is None else h["paper_rmse_m"] * 1e3
+            for h in history]
+    final = run.result.get("paper_rmse_m")
+    return {"surface_variance": (arr(sv_x), arr(sv_y)), "atlas_variance": (arr(ax), arr(av)),
+            "target": (arr(tx), arr(ty)), "rmse_mm": (arr(hx), arr(rmse)),
+            "final_rmse_mm": (arr([n] if final is not None else []),
+                              arr([final * 1e3] if final is not None else []))}
 
 
 # ----------------------------------------------------------------------------- geometry

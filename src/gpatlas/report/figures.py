@@ -9,7 +9,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from gpatlas._files import atomic_file
-from gpatlas.report.data import RunData, thin
+from gpatlas.report.data import RunData, convergence_series, thin
 from gpatlas.report.params import ReportParams
 
 __all__ = ["write_convergence_png", "write_surface_png"]
@@ -28,8 +28,6 @@ def _save(fig: Figure, path: Path, dpi: int) -> None:
 
 def write_convergence_png(run: RunData, path, params: ReportParams | None = None) -> Path:
     """Max variance (surface and atlas) with the variance target, and paper RMSE, vs touch."""
-    from gpatlas.report.run import convergence_series
-
     params = params or ReportParams()
     s = convergence_series(run)
     fig = Figure(figsize=CONVERGENCE_SIZE, layout="constrained")

@@ -12,21 +12,23 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from gpatlas._files import write_text_atomic
+from gpatlas.folders import run as run_folder
+from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.report._html import details, fmt, page, plot_div, table
 from gpatlas.report.data import (
-    Frame,
     RunData,
     chart_discs,
     coarsen_mesh,
+    convergence_series,
     disc_outlines,
     load_run,
     thin,
     tree_edges,
 )
+from gpatlas.report.figures import write_convergence_png, write_surface_png
 from gpatlas.report.params import ReportParams
 
-__all__ = ["convergence_figure", "convergence_series", "frame_touches", "view_figure",
-           "write_run_report"]
+__all__ = ["convergence_figure", "frame_touches", "view_figure", "write_run_report"]
 
 VIEW_DIV = "gpatlas-view"
 CONVERGENCE_DIV = "gpatlas-convergence"
@@ -74,7 +76,7 @@ def frame_touches(run: RunData, params: ReportParams) -> list[int]:
     return [touches[i] for i in pick]
 
 
-def _surface_trace(frame: Frame | None, params: ReportParams) -> go.Mesh3d:
+def _surface_trace(frame: SurfaceSnapshot | None, params: ReportParams) -> go.Mesh3d:
     if frame is None or not len(frame.faces):
         return go.Mesh3d(x=[], y=[], z=[], name="reconstruction (GP variance)",
                          showlegend=True, coloraxis="coloraxis")
@@ -284,45 +286,6 @@ def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
 
 
 # ----------------------------------------------------------------------------- convergence
-def convergence_series(run: RunData) -> dict:
-    """The numbers behind the convergence plots.
-
-    Returns
-    -------
-    dict of (x, y) pairs of float arrays: ``surface_variance`` (max GP variance on the
-    reconstructed surface after touch k, k = 0 from the initial frame), ``atlas_variance``
-    (the planner's max variance when planning touch k + 1, at x = k), ``target`` (the variance
-    target in force, step-wise), ``rmse_mm`` (paper RMSE after touch k, mm), ``final_rmse_mm``
-    (the result's paper RMSE at the final resolution, at x = touches).
-    """
-    def arr(v):
-        return np.array([np.nan if x is None else float(x) for x in v], dtype=float)
-
-    history = run.result.get("history") or []
-    hx = [h.get("touch") for h in history]
-    sv_x, sv_y = hx, [h.get("max_variance") for h in history]
-    first = next((f for f in run.frames if f.touch == 0), None)
-    if first is not None:
-        sv_x, sv_y = [0, *sv_x], [first.max_variance, *sv_y]
-    ax = [r.get("index", i) for i, r in enumerate(run.touches)]
-    av = [r.get("max_variance") for r in run.touches]
-    tv = [r.get("variance_target") for r in run.touches]
-    n = int(run.result.get("touches") or len(run.touches))
-    if tv:
-        tx, ty = [*ax, max(n, ax[-1] + 1)], [*tv, tv[-1]]
-    else:
-        stop = (run.result.get("params") or {}).get("stop") or {}
-        target = stop.get("variance_target")
-        tx, ty = ([0, max(n, 1)], [target, target]) if target is not None else ([], [])
-    rmse = [None if h.get("paper_rmse_m") is None else h["paper_rmse_m"] * 1e3
-            for h in history]
-    final = run.result.get("paper_rmse_m")
-    return {"surface_variance": (arr(sv_x), arr(sv_y)), "atlas_variance": (arr(ax), arr(av)),
-            "target": (arr(tx), arr(ty)), "rmse_mm": (arr(hx), arr(rmse)),
-            "final_rmse_mm": (arr([n] if final is not None else []),
-                              arr([final * 1e3] if final is not None else []))}
-
-
 def convergence_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
     """Max variance and paper RMSE against the touch count, with the variance target."""
     params = params or ReportParams()
@@ -464,11 +427,9 @@ def write_run_report(folder, params: ReportParams | None = None, figures: bool =
         body.append(details("Last plan", f"<pre>{html.escape(run.plan.get('message', ''))}"
                                          f"</pre>"))
     body.append(details("Parameters", _params_tables(run)))
-    out = folder / "report.html"
+    out = folder / run_folder.REPORT
     write_text_atomic(out, page(_run_title(run.result), _run_subtitle(run.result), body))
     if figures:
-        from gpatlas.report.figures import write_convergence_png, write_surface_png
-
-        write_convergence_png(run, folder / "convergence.png", params)
-        write_surface_png(run, folder / "surface.png", params)
+        write_convergence_png(run, folder / run_folder.CONVERGENCE_PNG, params)
+        write_surface_png(run, folder / run_folder.SURFACE_PNG, params)
     return out
