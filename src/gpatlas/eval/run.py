@@ -23,7 +23,7 @@ from gpatlas.eval.metrics import (
 )
 from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME as SESSION_FILE
-from gpatlas.explore.session import SessionLog, differences
+from gpatlas.explore.session import SessionLog, differences, refuse_resume
 from gpatlas.explore.strategies import make_strategy
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.run import SurfaceSnapshot
@@ -131,6 +131,21 @@ def logged_run(out_dir) -> dict:
     return run
 
 
+@dataclass(frozen=True)
+class _RunSeeds:
+    """Independent seeds of a run's random parts (spawned from its seed, in this order)."""
+
+    camera: np.random.SeedSequence
+    explorer: np.random.SeedSequence
+    probe: np.random.SeedSequence
+    metric: np.random.SeedSequence
+    scene: np.random.SeedSequence
+
+    @classmethod
+    def of(cls, seed: int) -> _RunSeeds:
+        return cls(*np.random.SeedSequence(seed).spawn(5))
+
+
 def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_cloud=None,
                   ground_truth=None, progress=None, resume: bool = False,
                   run_info: dict | None = None) -> dict:
@@ -142,12 +157,10 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
     mesh : trimesh.Trimesh, metres
         The object the simulated camera and probe see.
     out_dir : Path, optional
-        Run folder: ``session.sqlite`` (the session log, written as the run goes: see
-        ``gpatlas.explore.session``), ``result.json``, ``surface.ply`` (reconstruction),
-        ``initial_cloud.ply``, ``touches.json`` (every action and observation),
-        ``ground_truth.ply`` (the object), ``frames.npz`` (the surface after each touch:
-        ``vertices_k``, ``faces_k``, ``variance_k``; k = 0 is the initial model),
-        ``plan.json`` (the last atlas). A fresh run replaces an old session log there.
+        Run folder (``gpatlas.folders.run``): the session log ``session.sqlite``, written as
+        the run goes (``gpatlas.explore.session``), then ``result.json``, ``surface.ply``,
+        ``initial_cloud.ply``, ``touches.json``, ``ground_truth.ply``, ``frames.npz``,
+        ``plan.json``. A fresh run replaces an old session log there.
     initial_cloud : (n, 3) float, optional
         Instead of the simulated camera view (used as given: clean raw clouds with
         ``gpatlas.perception.clean.clean_cloud`` first).
@@ -164,47 +177,70 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         JSON-able facts stored in the log's ``meta["run"]`` beside the spec and preset (the
         CLI stores its options there to resume with ``--resume DIR``).
     """
-    preset = spec.preset
-    camera_seed, explorer_seed, probe_seed, metric_seed, scene_seed = np.random.SeedSequence(
-        spec.seed).spawn(5)
-    scene = _in_hand_scene(mesh, scene_seed) if spec.scene == "in-hand" else None
-    log_path = None if out_dir is None else Path(out_dir) / SESSION_FILE
-    strategy = make_strategy(spec.strategy, preset.atlas)
-    run_meta = _run_meta(spec, run_info)
+    if resume and out_dir is None:
+        raise ValueError("resume=True needs the run folder out_dir")
+    seeds = _RunSeeds.of(spec.seed)
+    scene = _in_hand_scene(mesh, seeds.scene) if spec.scene == "in-hand" else None
+    strategy = make_strategy(spec.strategy, spec.preset.atlas)
     if resume:
-        if log_path is None:
-            raise ValueError("resume=True needs the run folder out_dir")
-        logged = logged_run(out_dir)
-        diffs = differences({"spec": logged.get("spec"), "preset": logged.get("preset")},
-                            {"spec": run_meta["spec"], "preset": run_meta["preset"]})
-        if diffs:
-            raise ValueError(f"{log_path}: refusing to resume with different parameters: "
-                             + "; ".join(diffs))
-        explorer = Explorer.from_log(log_path, strategy, preset.gp, preset.stop,
-                                     preset.explorer)
-        logged_cloud = explorer.session_.initial_cloud()
-        if initial_cloud is not None and not np.array_equal(
-                np.asarray(initial_cloud, dtype=float), logged_cloud):
-            explorer.close()
-            raise ValueError(f"{log_path}: the initial cloud differs from the logged one")
-        initial_cloud = logged_cloud
+        explorer = _resumed_explorer(spec, strategy, Path(out_dir), initial_cloud)
+        initial_cloud = explorer.session_.initial_cloud()
     else:
-        if initial_cloud is None and scene is not None:
-            initial_cloud = _segmented_view(scene, np.random.default_rng(camera_seed))
-        elif initial_cloud is None:
-            initial_cloud = DepthCamera(preset.camera).capture(
-                mesh, np.random.default_rng(camera_seed))
-        if log_path is not None:
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-            _remove_log(log_path)
-        explorer = Explorer(strategy, preset.gp, preset.stop, preset.explorer,
-                            np.random.default_rng(explorer_seed)).start(
-            initial_cloud, log=log_path, log_meta={"run": run_meta})
+        if initial_cloud is None:
+            initial_cloud = _initial_view(spec, mesh, scene, seeds.camera)
+        log_path = None if out_dir is None else Path(out_dir) / SESSION_FILE
+        explorer = _started_explorer(spec, strategy, initial_cloud, log_path, seeds.explorer,
+                                     run_info)
     try:
-        return _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth,
-                                  progress, resume, probe_seed, metric_seed, scene)
+        data, files = _explore(spec, mesh, explorer, seeds, scene=scene, resume=resume,
+                               n_initial_points=len(initial_cloud), ground_truth=ground_truth,
+                               progress=progress)
+        if out_dir is not None:
+            run_folder.write_run(out_dir, result=data, initial_cloud=initial_cloud,
+                                 ground_truth=mesh, plan=_last_plan(explorer), **files)
+        return data
     finally:
         explorer.close()
+
+
+def _resumed_explorer(spec: RunSpec, strategy, out_dir: Path, initial_cloud) -> Explorer:
+    """The explorer rebuilt from the session log in ``out_dir`` (refused if the log was
+    written for another spec, preset or initial cloud)."""
+    log_path = out_dir / SESSION_FILE
+    logged = logged_run(out_dir)
+    expected = _run_meta(spec, None)
+    refuse_resume(log_path, differences(
+        {"spec": logged.get("spec"), "preset": logged.get("preset")},
+        {"spec": expected["spec"], "preset": expected["preset"]}))
+    preset = spec.preset
+    explorer = Explorer.from_log(log_path, strategy, preset.gp, preset.stop, preset.explorer)
+    logged_cloud = explorer.session_.initial_cloud()
+    if initial_cloud is not None and not np.array_equal(
+            np.asarray(initial_cloud, dtype=float), logged_cloud):
+        explorer.close()
+        raise ValueError(f"{log_path}: the initial cloud differs from the logged one")
+    return explorer
+
+
+def _initial_view(spec: RunSpec, mesh, scene, seed) -> np.ndarray:
+    """The simulated initial partial view: the depth camera's, or the held object segmented
+    from the in-hand scene."""
+    rng = np.random.default_rng(seed)
+    if scene is not None:
+        return _segmented_view(scene, rng)
+    return DepthCamera(spec.preset.camera).capture(mesh, rng)
+
+
+def _started_explorer(spec: RunSpec, strategy, initial_cloud, log_path: Path | None, seed,
+                      run_info: dict | None) -> Explorer:
+    """A new explorer on ``initial_cloud``, logging to ``log_path`` (an old log is removed)."""
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_log(log_path)
+    preset = spec.preset
+    return Explorer(strategy, preset.gp, preset.stop, preset.explorer,
+                    np.random.default_rng(seed)).start(
+        initial_cloud, log=log_path, log_meta={"run": _run_meta(spec, run_info)})
 
 
 def _in_hand_scene(mesh, seed):
@@ -243,15 +279,11 @@ def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.nd
     return {"reachable_fraction": float(np.mean(ok)), "reachable_error_m": error}, points[~ok]
 
 
-def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_truth, progress,
-                       resume, probe_seed, metric_seed, scene=None) -> dict:
-    """The exploration and its outputs (``run_simulated`` after the explorer is set up)."""
-    preset = spec.preset
-    metric_rng = np.random.default_rng(metric_seed)
-    gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
-                                                                      metric_rng)
-    base_probe = PROBES[spec.probe](mesh, preset.probe, rng=np.random.default_rng(probe_seed))
-    probe = _PerTouchNoise(base_probe, probe_seed, lambda: len(explorer.records_))
+def _simulated_probe(spec: RunSpec, mesh, seed, scene, touch_index):
+    """The run's probe (per-touch noise; blocked by the gripper and table in a scene) and the
+    bare probe inside it (whose parameters the reachability metrics use)."""
+    base_probe = PROBES[spec.probe](mesh, spec.preset.probe, rng=np.random.default_rng(seed))
+    probe = _PerTouchNoise(base_probe, seed, touch_index)
     if scene is not None:
         from gpatlas.sim.scene import ObstructedProbe
 
@@ -260,44 +292,93 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
             approach_distance=base_probe.params.approach_distance,
             travel=base_probe.params.travel,
             tip_radius=base_probe.params.tip_radius if spec.probe == "sphere" else 0.0)
-    history = []
-    frames = []
-    history_params = SurfaceParams(resolution=preset.history_resolution) \
-        if preset.history_resolution else None
+    return probe, base_probe
 
-    def on_touch(explorer_, record):
+
+class _TouchHistory:
+    """The per-touch part of a run: ``result.json``'s ``history`` entries and the surfaces
+    for ``frames.npz``, on the ``preset.history_resolution`` grid (none if it is 0).
+
+    Called back by the explorer after each touch (replayed or new).
+    """
+
+    def __init__(self, preset: Preset, ground_truth: np.ndarray, rng: np.random.Generator,
+                 progress=None):
+        self.params = SurfaceParams(resolution=preset.history_resolution) \
+            if preset.history_resolution else None
+        self.ground_truth = ground_truth
+        self.rng = rng
+        self.progress = progress
+        self.entries: list[dict] = []
+        self.frames: list[SurfaceSnapshot] = []
+
+    def start(self, model, rng: np.random.Generator) -> dict:
+        """Frame 0 and the initial metrics (``initial_*`` fields; {} without a history)."""
+        if self.params is None:
+            return {}
+        surface0 = extract_surface(model, self.params)
+        self.frames.append(SurfaceSnapshot.from_mesh(0, surface0))
+        m0 = evaluate_model(model, self.ground_truth, rng, mesh=surface0)
+        return {"initial_paper_rmse_m": m0["paper_rmse_m"],
+                "initial_max_variance": m0["max_variance"]}
+
+    def __call__(self, explorer, record) -> None:
         entry = {"touch": record.index + 1, "contacts": record.observation.n_contacts,
                  "plan_status": record.plan_status}
-        if history_params is not None and explorer_.fitted:
-            surface = extract_surface(explorer_.model_, history_params)
-            m = evaluate_model(explorer_.model_, gt, metric_rng, mesh=surface)
+        if self.params is not None and explorer.fitted:
+            surface = extract_surface(explorer.model_, self.params)
+            m = evaluate_model(explorer.model_, self.ground_truth, self.rng, mesh=surface)
             entry.update(max_variance=m["max_variance"], paper_rmse_m=m["paper_rmse_m"])
-            frames.append(SurfaceSnapshot.from_mesh(record.index + 1, surface))
-        history.append(jsonable(entry))
-        if progress is not None:
-            progress(record, entry)
+            self.frames.append(SurfaceSnapshot.from_mesh(record.index + 1, surface))
+        self.entries.append(jsonable(entry))
+        if self.progress is not None:
+            self.progress(record, entry)
 
-    initial = {}
-    if history_params is not None:
-        surface0 = extract_surface(explorer.model_, history_params)
-        frames.append(SurfaceSnapshot.from_mesh(0, surface0))
-        # A generator of its own, so that the run's other metrics do not depend on it.
-        m0 = evaluate_model(explorer.model_, gt, np.random.default_rng(metric_seed),
-                            mesh=surface0)
-        initial = {"initial_paper_rmse_m": m0["paper_rmse_m"],
-                   "initial_max_variance": m0["max_variance"]}
+
+def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: bool,
+             n_initial_points: int, ground_truth, progress) -> tuple[dict, dict]:
+    """Replay (when resuming) and run the exploration, then measure it.
+
+    Returns the result (``result.json``, JSON-able) and the run-folder files that come from
+    the exploration (keyword arguments of ``gpatlas.folders.run.write_run``).
+    """
+    metric_rng = np.random.default_rng(seeds.metric)
+    gt = ground_truth if ground_truth is not None else sample_surface(mesh, N_GROUND_TRUTH,
+                                                                      metric_rng)
+    probe, base_probe = _simulated_probe(spec, mesh, seeds.probe, scene,
+                                         lambda: len(explorer.records_))
+    history = _TouchHistory(spec.preset, gt, metric_rng, progress)
+    # A generator of its own, so that the run's other metrics do not depend on it.
+    initial = history.start(explorer.model_, np.random.default_rng(seeds.metric))
     t0 = time.perf_counter()
     if resume:
-        explorer.replay(callback=on_touch)
-    result = explorer.run(probe, callback=on_touch)
+        explorer.replay(callback=history)
+    result = explorer.run(probe, callback=history)
     wall = time.perf_counter() - t0
-    mesh_out = extract_surface(explorer.model_, preset.surface)
+    mesh_out = extract_surface(explorer.model_, spec.preset.surface)
     metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out)
-    unreachable = None
+    files = {"surface": mesh_out, "frames": history.frames,
+             "touches": [r.to_dict() for r in result.records]}
     if scene is not None:
-        extra, unreachable = _reachable_metrics(scene, mesh, base_probe, mesh_out, metric_rng)
+        extra, files["unreachable"] = _reachable_metrics(scene, mesh, base_probe, mesh_out,
+                                                         metric_rng)
         metrics.update(extra)
-    data = {
+        files["scene"] = {"boxes": [b.to_dict() for b in scene.gripper_boxes],
+                          "table_z": scene.table_z}
+    data = _result_fields(spec, result, metrics, wall_time_s=wall,
+                          n_initial_points=n_initial_points, run_params=explorer.params_dict())
+    data.update(initial, history=history.entries)
+    if scene is not None:
+        data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
+                    reachable_error_m=metrics["reachable_error_m"])
+    return jsonable(data), files
+
+
+def _result_fields(spec: RunSpec, result, metrics: dict, *, wall_time_s: float,
+                   n_initial_points: int, run_params: dict) -> dict:
+    """The fields of result.json up to ``params`` (the history and scene fields follow)."""
+    preset = spec.preset
+    return {
         "object": spec.object_name, "strategy": spec.strategy, "preset": preset.name,
         "probe": spec.probe, "seed": spec.seed, "touches": result.touches,
         "contacts": result.contacts, "converged": result.converged,
@@ -308,29 +389,18 @@ def _explore_and_write(spec, mesh, out_dir, explorer, initial_cloud, ground_trut
         "fscore_5mm": metrics["fscore_5mm"], "ci95_coverage": metrics["ci95_coverage"],
         "z_rms": metrics["z_rms"],
         "time_plan_s": result.time_plan_s, "time_update_s": result.time_update_s,
-        "wall_time_s": wall, "n_points": result.n_points,
-        "n_initial_points": len(initial_cloud),
-        "params": {**preset.to_dict(), "run": explorer.params_dict()},
-        **initial,
-        "history": history,
+        "wall_time_s": wall_time_s, "n_points": result.n_points,
+        "n_initial_points": n_initial_points,
+        "params": {**preset.to_dict(), "run": run_params},
     }
-    if scene is not None:
-        data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
-                    reachable_error_m=metrics["reachable_error_m"])
-    data = jsonable(data)
-    if out_dir is not None:
-        last = explorer.last_proposal_
-        if last is not None and last.plan is not None:
-            plan = last.plan.to_dict()
-        elif last is None and explorer.session_ is not None:  # resumed after the last plan
-            plan = explorer.session_.last_plan()
-        else:
-            plan = None
-        scene_json = None if scene is None else {
-            "boxes": [b.to_dict() for b in scene.gripper_boxes], "table_z": scene.table_z}
-        run_folder.write_run(out_dir, result=data,
-                             touches=[r.to_dict() for r in result.records],
-                             initial_cloud=initial_cloud, ground_truth=mesh, surface=mesh_out,
-                             frames=frames, plan=plan, unreachable=unreachable,
-                             scene=scene_json)
-    return data
+
+
+def _last_plan(explorer) -> dict | None:
+    """The last atlas (``plan.json``): the last proposal's, or the log's when a resumed run
+    proposed nothing more; None for strategies without an atlas."""
+    last = explorer.last_proposal_
+    if last is not None:
+        return None if last.plan is None else last.plan.to_dict()
+    if explorer.session_ is not None:
+        return explorer.session_.last_plan()
+    return None
