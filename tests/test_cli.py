@@ -74,6 +74,21 @@ def test_explore_unknown_strategy(tmp_path):
     assert "psychic" in line and "atlas-slide" in line
 
 
+def test_explore_needs_a_run_folder():
+    line = _bad(["explore", "--object", "mug"])
+    assert "--out DIR" in line and "--resume DIR" in line
+
+
+def test_explore_resumes_in_its_own_folder(tmp_path):
+    line = _bad(["explore", "--resume", str(tmp_path / "a"), "--out", str(tmp_path / "b")])
+    assert "differ" in line and "--resume" in line
+
+
+def test_explore_resume_without_a_log(tmp_path):
+    line = _bad(["explore", "--resume", str(tmp_path)])
+    assert "session.sqlite" in line and "no session log" in line
+
+
 def test_fit_writes_a_mesh_of_the_cloud(tmp_path):
     cloud = _sphere_cloud(tmp_path / "sphere.pcd")
     out = tmp_path / "surface.ply"

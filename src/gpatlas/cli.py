@@ -6,6 +6,7 @@ value (never a traceback).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import sys
@@ -99,25 +100,6 @@ def objects() -> None:
                    f"{len(mesh.faces):6d} faces")
 
 
-def _load_target(object_name: str | None, mesh_file: Path | None, units: str):
-    from gpatlas.sim.objects import load_object
-
-    if (object_name is None) == (mesh_file is None):
-        raise ValueError("give exactly one of --object NAME or --mesh FILE")
-    if mesh_file is not None:
-        from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M
-
-        with warnings.catch_warnings():  # an implausible size is an error here, said once
-            warnings.simplefilter("ignore", UserWarning)
-            mesh = load_object(str(mesh_file), units=units)
-        extent = float(max(mesh.extents))
-        if extent > MAX_PLAUSIBLE_EXTENT_M:
-            raise ValueError(f"{mesh_file}: the object is {extent:.0f} m across with "
-                             f"--units {units}; a scan in millimetres needs --units mm")
-        return mesh_file.stem, mesh
-    return object_name, load_object(object_name)
-
-
 @app.command()
 @handles_bad_input
 def explore(
@@ -159,116 +141,54 @@ def explore(
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
     (session.sqlite) and a report."""
-    import hashlib
-    from dataclasses import replace
+    from gpatlas.eval.options import FLAGS, ExploreOptions, explore_folder, prepare_run
 
+    values = {"object_name": object_name, "mesh": mesh, "units": units,
+              "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
+              "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
+              "seed": seed, "history_resolution": history_resolution,
+              "resolution": resolution, "scene": scene}
+    folder = explore_folder(out, resume)
+    if resume is None:
+        options = ExploreOptions(**values)
+    else:
+        options = ExploreOptions.resumed(folder, {k: values[k] for k in FLAGS
+                                                  if _given_on_command_line(ctx, k)})
+    run = prepare_run(options, folder, resume=resume is not None)
+    with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
+                         run.spec.preset.stop.max_touches) as progress:
+        result = run.run(progress)
+    if report:
+        from gpatlas.report import write_run_report
+
+        write_run_report(folder)
+    summary = {k: result[k] for k in ("object", "strategy", "touches", "converged",
+                                      "stop_reason", "max_variance", "paper_rmse_m")}
+    typer.echo(json.dumps(summary))
+
+
+def _given_on_command_line(ctx: typer.Context, name: str) -> bool:
+    source = ctx.get_parameter_source(name)  # typer vendors click: compare names
+    return source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP")
+
+
+@contextlib.contextmanager
+def _touch_progress(description: str, total: int):
+    """A progress bar over the touches; yields the ``progress(record, entry)`` callback."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from gpatlas.eval.run import RunSpec, logged_run, run_simulated
-    from gpatlas.gp.surface import SurfaceParams
-    from gpatlas.perception.clean import clean_cloud
-    from gpatlas.perception.io import read_cloud
-    from gpatlas.presets import get_preset
-
-    flags = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
-             "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
-             "max_variance": "--max-variance", "max_touches": "--max-touches",
-             "probe": "--probe", "seed": "--seed", "history_resolution": "--history-resolution",
-             "resolution": "--resolution", "scene": "--scene"}
-    given_values = {"object_name": object_name, "mesh": mesh, "units": units,
-                    "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
-                    "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
-                    "seed": seed, "history_resolution": history_resolution,
-                    "resolution": resolution, "scene": scene}
-    options = {k: str(v.resolve()) if isinstance(v, Path) else v
-               for k, v in given_values.items()}
-    if resume is not None:
-        if out is not None and out.resolve() != resume.resolve():
-            raise ValueError(f"--out {out} and --resume {resume} differ: a run is resumed in "
-                             "its own folder")
-        out = resume
-        logged = logged_run(resume).get("cli")
-        if not isinstance(logged, dict):
-            raise ValueError(f"{resume}: the session log was not written by `gpatlas explore` "
-                             "(resume it with Explorer.resume)")
-        sources = {k: ctx.get_parameter_source(k) for k in flags}
-        given = [k for k, source in sources.items()  # typer vendors click: compare names
-                 if source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP")]
-        diffs = [f"{flags[k]} {options[k]!r} (log: {logged.get(k)!r})" for k in given
-                 if options[k] != logged.get(k)]
-        if diffs:
-            raise ValueError(f"{resume}: refusing to resume with different options: "
-                             + ", ".join(diffs))
-        options = {k: logged.get(k) for k in flags}
-    elif out is None:
-        raise ValueError("give --out DIR (or --resume DIR to continue an interrupted run)")
-
-    p = get_preset(options["preset"])
-    if options["units"] not in ("m", "mm"):
-        raise ValueError(f"--units must be m or mm, got {options['units']!r}")
-    stop = p.stop
-    if options["max_variance"] is not None:
-        if not options["max_variance"] > 0:
-            raise ValueError(f"--max-variance must be > 0, got {options['max_variance']!r}")
-        stop = replace(stop, variance_target=options["max_variance"])
-    if options["max_touches"] is not None:
-        if options["max_touches"] < 0:
-            raise ValueError(f"--max-touches must be >= 0, got {options['max_touches']!r}")
-        stop = replace(stop, max_touches=options["max_touches"])
-    p = p.with_(stop=stop)
-    if options["history_resolution"] is not None:
-        if options["history_resolution"] < 0:
-            raise ValueError(f"--history-resolution must be >= 0, "
-                             f"got {options['history_resolution']!r}")
-        if options["history_resolution"]:
-            SurfaceParams(resolution=options["history_resolution"])  # validates
-        p = p.with_(history_resolution=options["history_resolution"])
-    if options["resolution"] is not None:
-        p = p.with_(surface=replace(p.surface, resolution=options["resolution"]))
-    mesh_path = None if options["mesh"] is None else Path(options["mesh"])
-    name, target = _load_target(options["object_name"], mesh_path, options["units"])
-    spec = RunSpec(name, options["strategy"], p, options["seed"], options["probe"],
-                   options.get("scene"))
-    digest = hashlib.sha256(mesh_path.read_bytes()).hexdigest() if mesh_path else None
-    cloud, run_info = None, {"cli": options, "mesh_sha256": digest}
-    if resume is not None:
-        if digest != logged_run(resume).get("mesh_sha256"):
-            raise ValueError(f"{resume}: the mesh file {mesh_path} changed since the run began")
-    elif options["initial_cloud"] is not None:
-        cloud_path = Path(options["initial_cloud"])
-        cloud = read_cloud(cloud_path, drop_invalid=True) * (
-            1e-3 if options["units"] == "mm" else 1.0)
-        cloud, cleaning = clean_cloud(cloud, name=str(cloud_path))
-        if cleaning.n_out < cleaning.n_in:
-            warnings.warn(f"{cloud_path}: kept {cleaning.n_out} of {cleaning.n_in} points ("
-                          + "; ".join(cleaning.messages) + ")", UserWarning, stacklevel=1)
-        run_info["initial_cloud_cleaning"] = cleaning.to_dict()
     columns = [TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.completed}/{task.total} touches  max var {task.fields[var]}"),
                TimeElapsedColumn()]
     with Progress(*columns, transient=True) as bar:
-        task = bar.add_task(f"{name} {options['strategy']}", total=stop.max_touches, var="-")
+        task = bar.add_task(description, total=total, var="-")
 
         def progress(record, entry):
             var = entry.get("max_variance")
             bar.update(task, completed=record.index + 1,
                        var=f"{var:.3f}" if isinstance(var, float) else "-")
 
-        result = run_simulated(spec, target, out, initial_cloud=cloud, progress=progress,
-                               resume=resume is not None, run_info=run_info)
-    if report:
-        _write_report(out)
-    summary = {k: result[k] for k in ("object", "strategy", "touches", "converged",
-                                      "stop_reason", "max_variance", "paper_rmse_m")}
-    typer.echo(json.dumps(summary))
-
-
-def _write_report(folder: Path) -> None:
-    try:
-        from gpatlas.report import write_run_report
-    except ImportError:  # the report module is optional until it lands
-        return
-    write_run_report(folder)
+        yield progress
 
 
 @app.command()
@@ -344,14 +264,10 @@ def _benchmark_command(options: dict) -> str:
 
 
 def _write_campaign_report(folder: Path) -> None:
-    try:
-        import gpatlas.report as report
+    from gpatlas.report import write_campaign_report
 
-        write = report.write_campaign_report
-    except (ImportError, AttributeError):  # the report module is optional until it lands
-        return
     try:
-        write(folder)
+        write_campaign_report(folder)
     except Exception as err:  # the campaign's results are written; the report is extra
         warnings.warn(f"campaign report not written ({type(err).__name__}: {err})",
                       UserWarning, stacklevel=2)
@@ -536,6 +452,7 @@ def scene(
     """
     import numpy as np
 
+    from gpatlas.eval.options import load_target
     from gpatlas.perception.io import write_cloud
     from gpatlas.sim.scene import PART_NAMES, make_in_hand_scene
 
@@ -543,7 +460,7 @@ def scene(
         raise ValueError(f"--units must be m or mm, got {units!r}")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
-    _, target = _load_target(object_name, mesh, units)
+    _, target = load_target(object_name, mesh, units)
     rng = np.random.default_rng(seed)
     held = make_in_hand_scene(target, None, rng)
     points, labels = held.capture(rng)

@@ -1,0 +1,268 @@
+"""The options of ``gpatlas explore``, decided: validation, the run spec, resuming, the object.
+
+The command line parses its flags into :class:`ExploreOptions` (or takes them from the session
+log with :meth:`ExploreOptions.resumed`), prepares the run (:func:`prepare_run`) and runs it;
+every decision is made here. Messages name the flags (``--max-variance``, see :data:`FLAGS`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from gpatlas.eval.run import RunSpec, logged_run, run_simulated
+from gpatlas.explore.session import refuse_resume
+from gpatlas.gp.surface import SurfaceParams
+from gpatlas.presets import get_preset
+
+__all__ = ["FLAGS", "UNITS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
+           "prepare_run"]
+
+#: The command-line flag of each option (field of :class:`ExploreOptions`).
+FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
+         "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
+         "max_variance": "--max-variance", "max_touches": "--max-touches", "probe": "--probe",
+         "seed": "--seed", "history_resolution": "--history-resolution",
+         "resolution": "--resolution", "scene": "--scene"}
+#: Scale to metres of the ``--units`` of meshes and clouds.
+UNITS = {"m": 1.0, "mm": 1e-3}
+_FILE_OPTIONS = ("mesh", "initial_cloud")
+
+
+@dataclass(frozen=True)
+class ExploreOptions:
+    """One ``gpatlas explore`` run as its options give it (validated on construction).
+
+    :meth:`to_dict` is stored in the session log (``meta["run"]["cli"]``) and
+    :meth:`resumed` reads it back, so that ``--resume DIR`` continues the same run.
+
+    Parameters
+    ----------
+    object_name : str, optional
+        A built-in object (``--object``); exactly one of it and ``mesh``.
+    mesh : str or path-like, optional
+        A mesh file (``--mesh``; stored as an absolute path); the object is named by its stem.
+    units : {"m", "mm"}
+        Units of ``mesh`` and ``initial_cloud``.
+    initial_cloud : str or path-like, optional
+        The initial partial cloud (else a simulated depth camera view), cleaned first.
+    strategy, preset, probe, scene : str
+        See :class:`gpatlas.eval.run.RunSpec` and :func:`gpatlas.presets.get_preset`.
+    max_variance : float, optional
+        Overrides the preset's variance target (> 0).
+    max_touches : int, optional
+        Overrides the preset's touch budget (>= 0).
+    seed : int
+    history_resolution : int, optional
+        Overrides the preset's per-touch marching-cubes grid (0: no per-touch history).
+    resolution : int, optional
+        Overrides the preset's final marching-cubes grid.
+    """
+
+    object_name: str | None = None
+    mesh: str | None = None
+    units: str = "m"
+    initial_cloud: str | None = None
+    strategy: str = "atlas-slide"
+    preset: str = "default"
+    max_variance: float | None = None
+    max_touches: int | None = None
+    probe: str = "ray"
+    seed: int = 0
+    history_resolution: int | None = None
+    resolution: int | None = None
+    scene: str | None = None
+
+    def __post_init__(self):
+        for key, value in _absolute_paths(asdict(self)).items():
+            object.__setattr__(self, key, value)
+        get_preset(self.preset)  # validates the name
+        if self.units not in UNITS:
+            raise ValueError(f"--units must be m or mm, got {self.units!r}")
+        if self.max_variance is not None and not self.max_variance > 0:
+            raise ValueError(f"--max-variance must be > 0, got {self.max_variance!r}")
+        if self.max_touches is not None and self.max_touches < 0:
+            raise ValueError(f"--max-touches must be >= 0, got {self.max_touches!r}")
+        if self.history_resolution is not None:
+            if self.history_resolution < 0:
+                raise ValueError(f"--history-resolution must be >= 0, "
+                                 f"got {self.history_resolution!r}")
+            if self.history_resolution:
+                SurfaceParams(resolution=self.history_resolution)  # validates
+        if (self.object_name is None) == (self.mesh is None):
+            raise ValueError("give exactly one of --object NAME or --mesh FILE")
+
+    @classmethod
+    def resumed(cls, folder, given: dict | None = None) -> ExploreOptions:
+        """The options of the run whose session log is in ``folder``.
+
+        Parameters
+        ----------
+        folder : path-like
+        given : dict, optional
+            Options given again (by field name); each must equal the logged one.
+
+        Raises
+        ------
+        ValueError
+            The log was not written by ``gpatlas explore``, or a given option differs
+            (every difference named: ``--seed 3 (log: 2)``).
+        """
+        logged = logged_run(folder).get("cli")
+        if not isinstance(logged, dict):
+            raise ValueError(f"{folder}: the session log was not written by `gpatlas explore` "
+                             "(resume it with Explorer.resume)")
+        given = _absolute_paths(given or {})
+        refuse_resume(folder, [f"{FLAGS[k]} {v!r} (log: {logged.get(k)!r})"
+                               for k, v in given.items() if v != logged.get(k)], what="options")
+        return cls(**{k: logged.get(k) for k in FLAGS})
+
+    def to_dict(self) -> dict:
+        """The options as JSON values (file paths absolute)."""
+        return asdict(self)
+
+    @property
+    def object_label(self) -> str:
+        """The object's name in the run: the built-in name, or the mesh file's stem."""
+        return self.object_name if self.mesh is None else Path(self.mesh).stem
+
+    def run_spec(self) -> RunSpec:
+        """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
+        p = get_preset(self.preset)
+        stop = p.stop
+        if self.max_variance is not None:
+            stop = replace(stop, variance_target=self.max_variance)
+        if self.max_touches is not None:
+            stop = replace(stop, max_touches=self.max_touches)
+        p = p.with_(stop=stop)
+        if self.history_resolution is not None:
+            p = p.with_(history_resolution=self.history_resolution)
+        if self.resolution is not None:
+            p = p.with_(surface=replace(p.surface, resolution=self.resolution))
+        return RunSpec(self.object_label, self.strategy, p, self.seed, self.probe, self.scene)
+
+
+def _absolute_paths(options: dict) -> dict:
+    """``options`` with the file options as absolute path strings (the log must name the
+    same files when the run is resumed from another directory)."""
+    return {k: str(Path(v).resolve()) if k in _FILE_OPTIONS and v is not None else v
+            for k, v in options.items()}
+
+
+def explore_folder(out=None, resume=None) -> Path:
+    """The run folder of ``gpatlas explore``: ``--out DIR``, or ``--resume DIR`` (where
+    ``--out``, if given too, must be the same folder)."""
+    if resume is None:
+        if out is None:
+            raise ValueError("give --out DIR (or --resume DIR to continue an interrupted run)")
+        return Path(out)
+    if out is not None and Path(out).resolve() != Path(resume).resolve():
+        raise ValueError(f"--out {out} and --resume {resume} differ: a run is resumed in "
+                         "its own folder")
+    return Path(resume)
+
+
+def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"):
+    """The object to explore: a built-in object or a mesh file, and its name.
+
+    An implausible size (more than ``MAX_PLAUSIBLE_EXTENT_M`` across: a scan in millimetres
+    read as metres) is an error here, not a warning: the run would be meaningless.
+
+    Returns
+    -------
+    name : str
+        ``object_name``, or the mesh file's stem.
+    mesh : trimesh.Trimesh, metres
+    """
+    from gpatlas.sim.objects import load_object
+
+    if (object_name is None) == (mesh_file is None):
+        raise ValueError("give exactly one of --object NAME or --mesh FILE")
+    if mesh_file is None:
+        return object_name, load_object(object_name)
+    from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M
+
+    mesh_file = Path(mesh_file)
+    with warnings.catch_warnings():  # an implausible size is an error here, said once
+        warnings.simplefilter("ignore", UserWarning)
+        mesh = load_object(str(mesh_file), units=units)
+    extent = float(max(mesh.extents))
+    if extent > MAX_PLAUSIBLE_EXTENT_M:
+        raise ValueError(f"{mesh_file}: the object is {extent:.0f} m across with "
+                         f"--units {units}; a scan in millimetres needs --units mm")
+    return mesh_file.stem, mesh
+
+
+def _read_initial_cloud(path, units: str):
+    """The initial cloud file in metres, cleaned (a warning says what was dropped), and the
+    cleaning report."""
+    from gpatlas.perception.clean import clean_cloud
+    from gpatlas.perception.io import read_cloud
+
+    path = Path(path)
+    cloud = read_cloud(path, drop_invalid=True) * UNITS[units]
+    cloud, cleaning = clean_cloud(cloud, name=str(path))
+    if cleaning.n_out < cleaning.n_in:
+        warnings.warn(f"{path}: kept {cleaning.n_out} of {cleaning.n_in} points ("
+                      + "; ".join(cleaning.messages) + ")", UserWarning, stacklevel=2)
+    return cloud, cleaning
+
+
+def _sha256(path) -> str | None:
+    return None if path is None else hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedRun:
+    """A ``gpatlas explore`` run with everything read and checked, ready to :meth:`run`.
+
+    Parameters
+    ----------
+    spec : RunSpec
+    mesh : trimesh.Trimesh, metres
+    folder : Path
+    resume : bool
+    initial_cloud : (n, 3) float or None
+        Cleaned, metres (None: the simulated camera's view, or the logged cloud).
+    run_info : dict
+        Stored in the session log: the options (``cli``), the mesh file's ``mesh_sha256``
+        and the ``initial_cloud_cleaning`` report.
+    """
+
+    spec: RunSpec
+    mesh: object
+    folder: Path
+    resume: bool
+    initial_cloud: np.ndarray | None
+    run_info: dict
+
+    def run(self, progress=None) -> dict:
+        """Run (or resume) the exploration and return its result (``result.json``); see
+        :func:`gpatlas.eval.run.run_simulated` for ``progress`` and the files written."""
+        return run_simulated(self.spec, self.mesh, self.folder,
+                             initial_cloud=self.initial_cloud, progress=progress,
+                             resume=self.resume, run_info=self.run_info)
+
+
+def prepare_run(options: ExploreOptions, folder, *, resume: bool = False) -> PreparedRun:
+    """Load the object and the initial cloud of ``options`` for a run in ``folder``.
+
+    The options and the mesh file's SHA-256 go into the session log; resuming refuses a mesh
+    file that changed since the run began (the initial cloud is then the logged one).
+    """
+    spec = options.run_spec()
+    _, mesh = load_target(options.object_name, options.mesh, options.units)
+    digest = _sha256(options.mesh)
+    cloud, run_info = None, {"cli": options.to_dict(), "mesh_sha256": digest}
+    if resume:
+        if digest != logged_run(folder).get("mesh_sha256"):
+            raise ValueError(f"{folder}: the mesh file {options.mesh} changed since the run "
+                             "began")
+    elif options.initial_cloud is not None:
+        cloud, cleaning = _read_initial_cloud(options.initial_cloud, options.units)
+        run_info["initial_cloud_cleaning"] = cleaning.to_dict()
+    return PreparedRun(spec, mesh, Path(folder), resume, cloud, run_info)

@@ -1,0 +1,159 @@
+"""Tests for gpatlas.eval.options: what `gpatlas explore` decides, without the command line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from gpatlas.eval.options import (
+    FLAGS,
+    ExploreOptions,
+    explore_folder,
+    load_target,
+    prepare_run,
+)
+from gpatlas.eval.run import logged_run
+from gpatlas.perception.io import write_cloud
+from gpatlas.presets import get_preset
+
+#: A run with no touch: the camera view, the fit, the surface and the metrics (about a second).
+QUICK = {"max_touches": 0, "history_resolution": 0, "resolution": 16}
+
+
+@pytest.fixture(scope="module")
+def cup_mesh(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mesh") / "cup.stl"
+    trimesh.creation.cylinder(radius=0.04, height=0.09).export(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def logged_folder(tmp_path_factory, cup_mesh):
+    folder = tmp_path_factory.mktemp("run") / "cup"
+    options = ExploreOptions(mesh=cup_mesh, strategy="random", seed=2, **QUICK)
+    prepare_run(options, folder).run()
+    return folder, options
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"units": "cm"}, "--units must be m or mm, got 'cm'"),
+    ({"max_variance": 0.0}, "--max-variance must be > 0, got 0.0"),
+    ({"max_touches": -1}, "--max-touches must be >= 0, got -1"),
+    ({"history_resolution": -2}, "--history-resolution must be >= 0, got -2"),
+    ({"preset": "fastest"}, "unknown preset 'fastest'"),
+    ({"object_name": None}, "give exactly one of --object NAME or --mesh FILE"),
+    ({"mesh": "cup.stl"}, "give exactly one of --object NAME or --mesh FILE"),
+])
+def test_bad_options_are_refused_naming_the_flag(changes, message):
+    with pytest.raises(ValueError, match=message):
+        ExploreOptions(**{"object_name": "mug", **changes})
+
+
+def test_every_option_has_a_flag():
+    assert set(FLAGS) == set(ExploreOptions(object_name="mug").to_dict())
+
+
+def test_run_spec_applies_the_overrides():
+    spec = ExploreOptions(object_name="mug", preset="paper", max_variance=0.3, max_touches=5,
+                          history_resolution=0, resolution=20, seed=4, probe="sphere").run_spec()
+    paper = get_preset("paper")
+    assert (spec.object_name, spec.seed, spec.probe, spec.strategy) == \
+        ("mug", 4, "sphere", "atlas-slide")
+    assert spec.preset.stop.variance_target == 0.3 and spec.preset.stop.max_touches == 5
+    assert spec.preset.history_resolution == 0 and spec.preset.surface.resolution == 20
+    assert spec.preset.gp == paper.gp and spec.preset.camera == paper.camera
+    default = ExploreOptions(object_name="mug").run_spec().preset
+    assert default.to_dict() == get_preset("default").to_dict()
+
+
+def test_run_spec_validates_the_strategy():
+    with pytest.raises(ValueError, match="psychic"):
+        ExploreOptions(object_name="mug", strategy="psychic").run_spec()
+
+
+def test_file_options_are_stored_as_absolute_paths(cup_mesh, monkeypatch):
+    monkeypatch.chdir(cup_mesh.parent)
+    options = ExploreOptions(mesh="cup.stl")
+    assert options.mesh == str(cup_mesh.resolve())
+    assert options.object_label == "cup"
+    assert json.loads(json.dumps(options.to_dict())) == options.to_dict()
+
+
+def test_explore_folder():
+    assert str(explore_folder("a", None)) == "a"
+    assert str(explore_folder(None, "b")) == "b"
+    assert str(explore_folder("b", "b")) == "b"
+    with pytest.raises(ValueError, match="give --out DIR"):
+        explore_folder(None, None)
+    with pytest.raises(ValueError, match="--out a and --resume b differ"):
+        explore_folder("a", "b")
+
+
+def test_load_target_refuses_a_millimetre_mesh_read_as_metres(tmp_path):
+    path = tmp_path / "cup_mm.stl"
+    trimesh.creation.cylinder(radius=40.0, height=90.0).export(path)
+    with pytest.raises(ValueError, match=r"cup_mm\.stl: the object is .* --units mm"):
+        load_target(mesh_file=path)
+    name, mesh = load_target(mesh_file=path, units="mm")
+    assert name == "cup_mm" and mesh.extents.max() == pytest.approx(0.09)
+    with pytest.raises(ValueError, match="exactly one"):
+        load_target("mug", path)
+
+
+def test_the_log_holds_the_options_and_resuming_returns_them(logged_folder, cup_mesh,
+                                                             monkeypatch):
+    folder, options = logged_folder
+    run = logged_run(folder)
+    assert run["cli"] == options.to_dict()
+    assert run["mesh_sha256"] is not None and run["spec"]["object"] == "cup"
+    assert ExploreOptions.resumed(folder) == options
+    # options given again are compared with the logged ones, paths after resolving
+    monkeypatch.chdir(cup_mesh.parent)
+    assert ExploreOptions.resumed(folder, {"seed": 2, "mesh": "cup.stl"}) == options
+
+
+def test_resuming_with_other_options_is_refused_naming_each(logged_folder):
+    folder, _ = logged_folder
+    with pytest.raises(ValueError, match=r"refusing to resume with different options: "
+                                         r"--seed 3 \(log: 2\); --strategy 'atlas-poke'"):
+        ExploreOptions.resumed(folder, {"seed": 3, "strategy": "atlas-poke"})
+
+
+def test_resuming_refuses_a_changed_mesh_file(tmp_path):
+    mesh_file = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(0.06, 0.05, 0.04)).export(mesh_file)
+    folder = tmp_path / "run"
+    options = ExploreOptions(mesh=mesh_file, strategy="random", **QUICK)
+    prepare_run(options, folder).run()
+    trimesh.creation.box(extents=(0.06, 0.05, 0.05)).export(mesh_file)
+    with pytest.raises(ValueError, match=r"box\.stl changed since the run began"):
+        prepare_run(ExploreOptions.resumed(folder), folder, resume=True)
+
+
+def test_a_log_of_another_writer_cannot_be_resumed_as_options(tmp_path):
+    from gpatlas.eval.run import RunSpec, run_simulated
+    from gpatlas.sim.objects import make_object
+
+    spec = ExploreOptions(object_name="bowl", strategy="random", **QUICK).run_spec()
+    run_simulated(RunSpec("bowl", "random", spec.preset), make_object("bowl"), tmp_path)
+    with pytest.raises(ValueError, match="not written by `gpatlas explore`"):
+        ExploreOptions.resumed(tmp_path)
+
+
+def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(400, 3))
+    cloud = 40.0 * d / np.linalg.norm(d, axis=1, keepdims=True)  # millimetres
+    cloud[:3] = cloud[3]  # duplicates, dropped with a warning
+    path = tmp_path / "view.xyz"
+    write_cloud(path, cloud)
+    options = ExploreOptions(object_name="bowl", initial_cloud=path, units="mm")
+    with pytest.warns(UserWarning, match=r"view\.xyz: kept \d+ of 400 points"):
+        run = prepare_run(options, tmp_path / "run")
+    assert run.initial_cloud.shape[0] < 400
+    np.testing.assert_allclose(np.linalg.norm(run.initial_cloud, axis=1), 0.04)
+    assert run.run_info["cli"] == options.to_dict() and run.run_info["mesh_sha256"] is None
+    assert run.run_info["initial_cloud_cleaning"]["n_in"] == 400
