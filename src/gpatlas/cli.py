@@ -315,12 +315,7 @@ def benchmark(
         TimeRemainingColumn,
     )
 
-    from gpatlas.eval.benchmark import (
-        CampaignSpec,
-        builtin_campaign_objects,
-        discover_objects,
-        run_campaign,
-    )
+    from gpatlas.eval.benchmark import CampaignSpec, choose_campaign_objects, run_campaign
 
     if units not in ("m", "mm"):
         raise ValueError(f"--units must be m or mm, got {units!r}")
@@ -328,18 +323,8 @@ def benchmark(
         raise ValueError(f"--workers must be >= 1, got {workers!r}")
     if workers > 1 and dask_scheduler is not None:
         raise ValueError("give either --workers N or --dask-scheduler ADDRESS, not both")
-    if objects is not None and mesh_dir is not None:
-        raise ValueError("give either --objects or --mesh-dir, not both")
-    if mesh_dir is None:
-        for option, value in (("--initial-dir", initial_dir), ("--gt-dir", gt_dir)):
-            if value is not None:
-                raise ValueError(f"{option} needs --mesh-dir")
-        if units != "m":
-            raise ValueError("--units applies to --mesh-dir meshes (built-in objects are in m)")
-        names = None if objects is None else _split_list(objects, "--objects")
-        campaign_objects = builtin_campaign_objects(names)
-    else:
-        campaign_objects = discover_objects(mesh_dir, initial_dir, gt_dir, units)
+    names = None if objects is None else _split_list(objects, "--objects")
+    campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
     preset_arg = preset
     if history_resolution is not None:
         from gpatlas.presets import get_preset

@@ -16,6 +16,7 @@ from gpatlas.eval.benchmark import (
     CampaignObject,
     CampaignSpec,
     builtin_campaign_objects,
+    choose_campaign_objects,
     discover_objects,
     plan_runs,
     run_campaign,
@@ -113,6 +114,18 @@ def test_campaign_spec_applies_overrides_and_validates(tiny_objects):
     for changes in bad:
         with pytest.raises(ValueError):
             tiny_spec(tiny_objects, **changes)
+
+
+def test_choose_campaign_objects_built_in_or_a_mesh_folder(tmp_path):
+    assert choose_campaign_objects(["mug"]) == [CampaignObject("mug", "mug")]
+    assert choose_campaign_objects() == builtin_campaign_objects()
+    trimesh.creation.box(extents=(0.05, 0.05, 0.05)).export(tmp_path / "box.stl")
+    assert [o.name for o in choose_campaign_objects(mesh_dir=tmp_path)] == ["box"]
+    for kwargs, message in ((dict(names=["mug"], mesh_dir=tmp_path), "not both"),
+                            (dict(gt_dir=tmp_path), "--gt-dir needs --mesh-dir"),
+                            (dict(units="mm"), "--units applies to --mesh-dir")):
+        with pytest.raises(ValueError, match=message):
+            choose_campaign_objects(**kwargs)
 
 
 # ----------------------------------------------------------------------------- campaigns

@@ -47,6 +47,7 @@ __all__ = [
     "CampaignSpec",
     "RunTask",
     "builtin_campaign_objects",
+    "choose_campaign_objects",
     "discover_objects",
     "plan_runs",
     "run_campaign",
@@ -179,6 +180,26 @@ def discover_objects(mesh_dir, initial_dir=None, gt_dir=None,
                           f"name (expected NAME{'|'.join(PAIR_EXTENSIONS)})", UserWarning,
                           stacklevel=2)
     return objects
+
+
+def choose_campaign_objects(names: Sequence[str] | None = None, mesh_dir=None, initial_dir=None,
+                            gt_dir=None, units: str = "m") -> list[CampaignObject]:
+    """The objects of a campaign: built-in ones (``names``, default all of them) or every
+    mesh in ``mesh_dir`` with its paired clouds (:func:`discover_objects`), not both.
+
+    ``initial_dir``, ``gt_dir`` and ``units`` other than "m" apply to ``mesh_dir`` only (the
+    messages name the ``gpatlas benchmark`` options).
+    """
+    if names is not None and mesh_dir is not None:
+        raise ValueError("give either --objects or --mesh-dir, not both")
+    if mesh_dir is not None:
+        return discover_objects(mesh_dir, initial_dir, gt_dir, units)
+    for option, value in (("--initial-dir", initial_dir), ("--gt-dir", gt_dir)):
+        if value is not None:
+            raise ValueError(f"{option} needs --mesh-dir")
+    if units != "m":
+        raise ValueError("--units applies to --mesh-dir meshes (built-in objects are in m)")
+    return builtin_campaign_objects(names)
 
 
 @dataclass(frozen=True)
