@@ -337,6 +337,15 @@ def test_campaign_report_rewrites_stale_run_report(campaign_folder, campaign_exp
     assert "Plotly.newPlot" in report.read_text()
 
 
+def test_campaign_report_states_the_stop_criteria_of_campaign_json(campaign_folder, tmp_path):
+    shutil.copy(campaign_folder / "results.csv", tmp_path / "results.csv")
+    (tmp_path / "campaign.json").write_text(json.dumps(
+        {"preset": "default", "preset_params": {"stop": {"variance_target": 0.07,
+                                                         "max_touches": 12}}}))
+    text = write_campaign_report(tmp_path).read_text(encoding="utf-8")
+    assert "variance target 0.07, touch budget 12" in text
+
+
 def test_campaign_csv_missing_column(tmp_path):
     (tmp_path / "results.csv").write_text("object,strategy,seed\nmug,random,0\n")
     with pytest.raises(ValueError, match=r"results.csv: missing column\(s\) touches, "

@@ -207,19 +207,23 @@ def _subtitle(folder: Path, rows: list[dict]) -> str:
             f"{len(_ordered(rows, 'object'))} objects × {len(_ordered(rows, 'strategy'))} "
             f"strategies × {len(seeds)} seeds; presets "
             f"{', '.join(map(str, _ordered(rows, 'preset')))}")
-    try:
-        campaign = campaign_folder.read_campaign(folder)
-    except ValueError:
-        campaign = None
-    if campaign is not None:
-        try:
-            stop = (campaign.get("preset") or {}).get("stop") or {}
-        except AttributeError:
-            stop = {}
-        if stop:
-            text += (f"; variance target {stop.get('variance_target')}, touch budget "
-                     f"{stop.get('max_touches')}")
+    stop = _stop_criteria(folder)
+    if stop:
+        text += (f"; variance target {stop.get('variance_target')}, touch budget "
+                 f"{stop.get('max_touches')}")
     return text
+
+
+def _stop_criteria(folder: Path) -> dict:
+    """The campaign's stop criteria (``preset_params.stop`` of campaign.json; {} if absent or
+    unreadable: the report does without)."""
+    try:
+        campaign = campaign_folder.read_campaign(folder) or {}
+    except ValueError:
+        return {}
+    params = campaign.get("preset_params")
+    stop = params.get("stop") if isinstance(params, dict) else None
+    return stop if isinstance(stop, dict) else {}
 
 
 def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
