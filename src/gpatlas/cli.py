@@ -316,6 +316,7 @@ def benchmark(
     )
 
     from gpatlas.eval.benchmark import CampaignSpec, choose_campaign_objects, run_campaign
+    from gpatlas.folders import campaign as campaign_folder
 
     if units not in ("m", "mm"):
         raise ValueError(f"--units must be m or mm, got {units!r}")
@@ -361,13 +362,12 @@ def benchmark(
         rows = run_campaign(spec, out, workers=workers, dask_scheduler=dask_scheduler,
                             progress=progress, command=command)
     _write_campaign_report(out)
-    summary = (out / "summary.md").read_text()
-    typer.echo(summary.split("## Details")[0].rstrip())
-    typer.echo(f"\n{len(rows)} runs; results: {out / 'results.csv'}, summary: "
-               f"{out / 'summary.md'}")
+    results, summary = out / campaign_folder.RESULTS, out / campaign_folder.SUMMARY
+    typer.echo(summary.read_text().split("## Details")[0].rstrip())
+    typer.echo(f"\n{len(rows)} runs; results: {results}, summary: {summary}")
     if failed:
         typer.echo(f"gpatlas: warning: {len(failed)} runs failed (status 'error' in "
-                   f"results.csv; rerun the same command to retry them)", err=True)
+                   f"{results.name}; rerun the same command to retry them)", err=True)
 
 
 @app.command()
@@ -437,6 +437,7 @@ def scene(
     """
     import numpy as np
 
+    from gpatlas._files import atomic_file, write_text_atomic
     from gpatlas.eval.options import load_target
     from gpatlas.perception.io import write_cloud
     from gpatlas.sim.scene import PART_NAMES, make_in_hand_scene
@@ -452,8 +453,9 @@ def scene(
     out.mkdir(parents=True, exist_ok=True)
     write_cloud(out / "scene.pcd", points)
     rows = ",\n  ".join(json.dumps(box) for box in held.boxes_dict()["boxes"])
-    (out / "boxes.json").write_text(f'{{"boxes": [\n  {rows}\n]}}\n')
-    np.save(out / "labels.npy", labels)
+    write_text_atomic(out / "boxes.json", f'{{"boxes": [\n  {rows}\n]}}\n')
+    with atomic_file(out / "labels.npy") as fh:
+        np.save(fh, labels)
     center = " ".join(f"{v:.4f}" for v in held.workspace_center)
     command = (f"gpatlas segment --scene {out / 'scene.pcd'} --boxes {out / 'boxes.json'} "
                f"--table --workspace-center {center} --workspace-radius "

@@ -20,7 +20,6 @@ A run that raises is a row with ``status = "error"`` and the message (and
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import shutil
@@ -377,10 +376,6 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
         return _error_row(task, err)
 
 
-def _normalised(value):
-    return json.loads(json.dumps(jsonable(value)))
-
-
 def _finished_row(task: RunTask, out_root: Path, expected_params: dict) -> dict | None:
     """The row of a finished run (its result.json), None if the run has to be done; a run
     made with other parameters is refused."""
@@ -516,7 +511,7 @@ def run_campaign(spec: CampaignSpec, out_dir, workers: int = 1, dask_scheduler=N
     threads = blas_threads
     out_root = Path(out_dir).resolve()
     tasks = plan_runs(spec)
-    expected = _normalised(spec.resolved_preset.to_dict())
+    expected = jsonable(spec.resolved_preset.to_dict())  # as result.json holds it
     rows, pending = [], []
     for task in tasks:
         row = _finished_row(task, out_root, expected)
