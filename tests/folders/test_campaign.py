@@ -11,7 +11,7 @@ from gpatlas.folders.campaign import (
     read_campaign,
     read_results_csv,
     result_row,
-    run_folder,
+    run_dir,
     run_folder_name,
     run_id,
     write_campaign,
@@ -78,7 +78,7 @@ def test_run_ids_and_folders(tmp_path):
     row = {"object": "mug", "strategy": "atlas-poke", "preset": "paper", "seed": 3}
     assert run_folder_name(row) == "mug__atlas-poke__paper__s3"
     assert run_folder_name({**row, "run_id": "custom"}) == "custom"
-    assert run_folder(tmp_path, "custom") == tmp_path / "runs" / "custom"
+    assert run_dir(tmp_path, "custom") == tmp_path / "runs" / "custom"
 
 
 def test_campaign_json_round_trip(tmp_path):

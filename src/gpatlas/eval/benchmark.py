@@ -350,7 +350,7 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
     """
     from gpatlas.sim.objects import load_object
 
-    run_dir = campaign_folder.run_folder(out_root, task.run_id)
+    run_dir = campaign_folder.run_dir(out_root, task.run_id)
     if blas_threads is None:
         limit = contextlib.nullcontext()
     else:
@@ -379,7 +379,7 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
 def _finished_row(task: RunTask, out_root: Path, expected_params: dict) -> dict | None:
     """The row of a finished run (its result.json), None if the run has to be done; a run
     made with other parameters is refused."""
-    folder = campaign_folder.run_folder(out_root, task.run_id)
+    folder = campaign_folder.run_dir(out_root, task.run_id)
     if not run_folder.has_result(folder):
         return None
     try:
@@ -453,7 +453,7 @@ def _run_dask(tasks, out_root: Path, client, threads, on_row) -> None:
             except Exception as err:  # a lost worker, a pickling problem...
                 row = _error_row(task, err)
             if row["status"] == "ok" and \
-                    not run_folder.has_result(campaign_folder.run_folder(out_root, task.run_id)):
+                    not run_folder.has_result(campaign_folder.run_dir(out_root, task.run_id)):
                 missing.append(task.run_id)
             on_row(row)
     except BaseException:

@@ -123,8 +123,10 @@ def refuse_resume(where, conflicts: list[str], what: str = "parameters",
                   advice: str | None = None) -> None:
     """Refuse to resume a logged run if anything differs from the log.
 
-    Every resume (``Explorer.from_log``, ``gpatlas.eval.run``, ``gpatlas explore --resume``)
-    is decided here, with the same message.
+    Every resume is decided here, with one message: ``Explorer.from_log`` (the explorer's
+    parameters), ``gpatlas.eval.run`` (a simulated run's spec and preset),
+    ``gpatlas.eval.options`` (the options of ``gpatlas explore --resume``) and
+    ``gpatlas.eval.benchmark`` (a restarted campaign's finished runs).
 
     Parameters
     ----------

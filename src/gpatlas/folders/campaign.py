@@ -28,7 +28,7 @@ from gpatlas._files import read_json, write_json_atomic, write_text_atomic
 
 __all__ = [
     "CAMPAIGN", "REPORT", "RESULTS", "RESULT_COLUMNS", "RUNS", "SUMMARY", "TIMING_COLUMNS",
-    "parse_cell", "read_campaign", "read_results_csv", "result_row", "run_folder",
+    "parse_cell", "read_campaign", "read_results_csv", "result_row", "run_dir",
     "run_folder_name", "run_id", "write_campaign", "write_results_csv", "write_summary",
 ]
 
@@ -64,7 +64,7 @@ def run_folder_name(row: dict) -> str:
     return run_id(row.get("object"), row.get("strategy"), row.get("preset"), row.get("seed"))
 
 
-def run_folder(campaign, run: str) -> Path:
+def run_dir(campaign, run: str) -> Path:
     """The run folder of run id ``run`` in the campaign folder ``campaign``."""
     return Path(campaign) / RUNS / run
 

@@ -81,4 +81,3 @@ def page(title: str, subtitle: str, body: list[str]) -> str:
             f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
             f"<h1>{html.escape(title)}</h1><p class=\"sub\">{html.escape(subtitle)}</p>"
             + "\n".join(body) + "\n</body></html>\n")
-

@@ -257,7 +257,7 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
     links = {}
     for r in rows:
         name = run_folder_name(r)
-        report = _ensure_run_report(campaign_folder.run_folder(folder, name), params)
+        report = _ensure_run_report(campaign_folder.run_dir(folder, name), params)
         if report is not None:
             links[name] = Path(report).relative_to(folder).as_posix()
     body = ["<h2>Touches and error</h2>",
