@@ -38,6 +38,7 @@ from gpatlas.explore.strategies import STRATEGIES, make_strategy
 from gpatlas.folders import campaign as campaign_folder
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.campaign import result_row, run_id, write_results_csv
+from gpatlas.perception.io import UNIT_SCALE, read_cloud
 from gpatlas.presets import Preset, get_preset
 
 __all__ = [
@@ -57,7 +58,6 @@ __all__ = [
 #: Extensions of the initial / ground-truth clouds paired with a mesh by name (``--mesh-dir``).
 PAIR_EXTENSIONS = (".pcd", ".ply", ".xyz")
 _MESH_DIR_EXTENSIONS = (".stl", ".ply", ".obj")
-_UNITS = {"m": 1.0, "mm": 1e-3}
 
 # ----------------------------------------------------------------------------- the campaign
 
@@ -94,7 +94,7 @@ class CampaignObject:
                 or any(c in self.name for c in "/\\"):
             raise ValueError(f"object name must be a non-empty file-name-safe string, "
                              f"got {self.name!r}")
-        if self.units not in _UNITS:
+        if self.units not in UNIT_SCALE:
             raise ValueError(f"units of object {self.name!r} must be m or mm, "
                              f"got {self.units!r}")
         mesh = str(self.mesh)
@@ -326,9 +326,7 @@ def _error_row(task: RunTask, err: BaseException) -> dict:
 def _read_scaled(path: str | None, units: str) -> np.ndarray | None:
     if path is None:
         return None
-    from gpatlas.perception.io import read_cloud
-
-    return read_cloud(path) * _UNITS[units]
+    return read_cloud(path) * UNIT_SCALE[units]
 
 
 def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:

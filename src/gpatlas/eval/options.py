@@ -17,9 +17,12 @@ import numpy as np
 from gpatlas.eval.run import RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import refuse_resume
 from gpatlas.gp.surface import SurfaceParams
+from gpatlas.perception.clean import clean_cloud
+from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE, read_cloud
 from gpatlas.presets import get_preset
+from gpatlas.sim.objects import load_object
 
-__all__ = ["FLAGS", "UNITS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
+__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
            "prepare_run"]
 
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
@@ -28,8 +31,6 @@ FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "max_variance": "--max-variance", "max_touches": "--max-touches", "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
          "resolution": "--resolution", "scene": "--scene"}
-#: Scale to metres of the ``--units`` of meshes and clouds.
-UNITS = {"m": 1.0, "mm": 1e-3}
 _FILE_OPTIONS = ("mesh", "initial_cloud")
 
 
@@ -81,7 +82,7 @@ class ExploreOptions:
         for key, value in _absolute_paths(asdict(self)).items():
             object.__setattr__(self, key, value)
         get_preset(self.preset)  # validates the name
-        if self.units not in UNITS:
+        if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
         if self.max_variance is not None and not self.max_variance > 0:
             raise ValueError(f"--max-variance must be > 0, got {self.max_variance!r}")
@@ -93,8 +94,7 @@ class ExploreOptions:
                                  f"got {self.history_resolution!r}")
             if self.history_resolution:
                 SurfaceParams(resolution=self.history_resolution)  # validates
-        if (self.object_name is None) == (self.mesh is None):
-            raise ValueError("give exactly one of --object NAME or --mesh FILE")
+        _check_one_target(self.object_name, self.mesh)
 
     @classmethod
     def resumed(cls, folder, given: dict | None = None) -> ExploreOptions:
@@ -166,6 +166,11 @@ def explore_folder(out=None, resume=None) -> Path:
     return Path(resume)
 
 
+def _check_one_target(object_name, mesh_file) -> None:
+    if (object_name is None) == (mesh_file is None):
+        raise ValueError("give exactly one of --object NAME or --mesh FILE")
+
+
 def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"):
     """The object to explore: a built-in object or a mesh file, and its name.
 
@@ -178,14 +183,9 @@ def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"
         ``object_name``, or the mesh file's stem.
     mesh : trimesh.Trimesh, metres
     """
-    from gpatlas.sim.objects import load_object
-
-    if (object_name is None) == (mesh_file is None):
-        raise ValueError("give exactly one of --object NAME or --mesh FILE")
+    _check_one_target(object_name, mesh_file)
     if mesh_file is None:
         return object_name, load_object(object_name)
-    from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M
-
     mesh_file = Path(mesh_file)
     with warnings.catch_warnings():  # an implausible size is an error here, said once
         warnings.simplefilter("ignore", UserWarning)
@@ -200,11 +200,8 @@ def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"
 def _read_initial_cloud(path, units: str):
     """The initial cloud file in metres, cleaned (a warning says what was dropped), and the
     cleaning report."""
-    from gpatlas.perception.clean import clean_cloud
-    from gpatlas.perception.io import read_cloud
-
     path = Path(path)
-    cloud = read_cloud(path, drop_invalid=True) * UNITS[units]
+    cloud = read_cloud(path, drop_invalid=True) * UNIT_SCALE[units]
     cloud, cleaning = clean_cloud(cloud, name=str(path))
     if cleaning.n_out < cleaning.n_in:
         warnings.warn(f"{path}: kept {cleaning.n_out} of {cleaning.n_in} points ("

@@ -31,6 +31,7 @@ __all__ = [
     "MESH_EXTENSIONS",
     "MIN_PLAUSIBLE_EXTENT_M",
     "PCD_ENCODINGS",
+    "UNIT_SCALE",
     "check_cloud_units",
     "read_cloud",
     "read_mesh",
@@ -45,7 +46,8 @@ PCD_ENCODINGS = ("ascii", "binary", "binary_compressed")
 MAX_PLAUSIBLE_EXTENT_M = 5.0
 #: Largest extent (m) below which a mesh is taken to be given in the wrong unit.
 MIN_PLAUSIBLE_EXTENT_M = 5e-3
-_UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
+#: Scale to metres of the units files may be in.
+UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
 _TEXT_FORMAT = "%.17g"  # round-trips float64 exactly
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -287,8 +289,8 @@ def read_mesh(path, units: str = "m") -> trimesh.Trimesh:
         issued when the largest extent is > :data:`MAX_PLAUSIBLE_EXTENT_M` or
         < :data:`MIN_PLAUSIBLE_EXTENT_M` after conversion.
     """
-    if units not in _UNIT_SCALE:
-        raise ValueError(f"units must be one of {tuple(_UNIT_SCALE)}, got {units!r}")
+    if units not in UNIT_SCALE:
+        raise ValueError(f"units must be one of {tuple(UNIT_SCALE)}, got {units!r}")
     p, ext = _check_source(path, MESH_EXTENSIONS, "mesh")
     try:
         mesh = trimesh.load(p, force="mesh", process=True)
@@ -298,8 +300,8 @@ def read_mesh(path, units: str = "m") -> trimesh.Trimesh:
         raise ValueError(f"{p}: mesh has no faces")
     if not np.isfinite(mesh.vertices).all():
         raise ValueError(f"{p}: mesh has NaN/inf vertex coordinates")
-    if _UNIT_SCALE[units] != 1.0:
-        mesh.apply_scale(_UNIT_SCALE[units])
+    if UNIT_SCALE[units] != 1.0:
+        mesh.apply_scale(UNIT_SCALE[units])
     _warn_mesh_units(float(mesh.extents.max()), units, p)
     return mesh
 
