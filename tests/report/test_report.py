@@ -21,6 +21,7 @@ from gpatlas.report.campaign import group_stats, read_rows
 from gpatlas.report.data import (
     chart_discs,
     coarsen_mesh,
+    convergence_series,
     disc_outlines,
     load_run,
     thin,
@@ -31,7 +32,6 @@ from gpatlas.report.run import (
     CONTACTS,
     FREE_SPACE,
     SURFACE,
-    convergence_series,
     frame_touches,
     view_figure,
 )
@@ -335,6 +335,15 @@ def test_campaign_report_rewrites_stale_run_report(campaign_folder, campaign_exp
     os.utime(report, (stat.st_atime - 10, stat.st_mtime - 10))
     write_campaign_report(campaign_folder)
     assert "Plotly.newPlot" in report.read_text()
+
+
+def test_campaign_report_states_the_stop_criteria_of_campaign_json(campaign_folder, tmp_path):
+    shutil.copy(campaign_folder / "results.csv", tmp_path / "results.csv")
+    (tmp_path / "campaign.json").write_text(json.dumps(
+        {"preset": "default", "preset_params": {"stop": {"variance_target": 0.07,
+                                                         "max_touches": 12}}}))
+    text = write_campaign_report(tmp_path).read_text(encoding="utf-8")
+    assert "variance target 0.07, touch budget 12" in text
 
 
 def test_campaign_csv_missing_column(tmp_path):

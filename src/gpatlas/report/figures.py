@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from gpatlas.report.data import RunData, thin
+from gpatlas._files import atomic_file
+from gpatlas.report.data import RunData, convergence_series, thin
 from gpatlas.report.params import ReportParams
 
 __all__ = ["write_convergence_png", "write_surface_png"]
@@ -22,15 +22,12 @@ SURFACE_SIZE = (6.5, 5.5)
 def _save(fig: Figure, path: Path, dpi: int) -> None:
     FigureCanvasAgg(fig)
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
+    with atomic_file(path) as fh:
+        fig.savefig(fh, format=path.suffix.lstrip(".").lower(), dpi=dpi)
 
 
 def write_convergence_png(run: RunData, path, params: ReportParams | None = None) -> Path:
     """Max variance (surface and atlas) with the variance target, and paper RMSE, vs touch."""
-    from gpatlas.report.run import convergence_series
-
     params = params or ReportParams()
     s = convergence_series(run)
     fig = Figure(figsize=CONVERGENCE_SIZE, layout="constrained")
