@@ -11,7 +11,7 @@ from dataclasses import FrozenInstanceError, dataclass, fields
 import pytest
 
 import gpatlas
-from gpatlas._params import Integer, Nested, Ordered, Params, Real, Rule, param
+from gpatlas._params import Integer, Nested, Ordered, Params, Real, Rule, Text, param
 
 for _module in pkgutil.walk_packages(gpatlas.__path__, "gpatlas."):
     importlib.import_module(_module.name)
@@ -80,6 +80,40 @@ def test_coercion_relations_nested_and_dotted_names():
     with pytest.raises(ValueError, match="low is not a parameter group"):
         p.with_(**{"low.x": 1})
     assert _Outer.from_dict(json.loads(json.dumps(q.to_dict()))) == q
+
+
+def test_text_constraint():
+    assert Text().check("any thing", "x") == "any thing"
+    name = Text(pattern=r"[a-z]+")
+    assert name.check("paper", "Preset.name") == "paper"
+    for bad in ("", "a b", "a/b", 3, None):
+        with pytest.raises(ValueError, match=r"Preset.name must be a string matching"):
+            name.check(bad, "Preset.name")
+    assert all(not name.accepts(v)[0] for v in name.invalid_examples())
+
+
+@dataclass(frozen=True)
+class _Plain:  # a group that is a plain dataclass (not declared with param())
+    count: int = 2
+    names: tuple = ("a",)
+
+
+@dataclass(frozen=True)
+class _Holder(Params):
+    plain: _Plain = param(constraint=Nested(_Plain))
+    inner: _Inner = param(constraint=Nested(_Inner))
+
+
+def test_a_plain_dataclass_group_round_trips_and_refuses_unknown_keys():
+    h = _Holder(plain=_Plain(count=5), inner={"steps": 2})
+    assert h.to_dict() == {"plain": {"count": 5, "names": ["a"]},
+                           "inner": {"tol": 1e-4, "steps": 2}}
+    back = _Holder.from_dict(json.loads(json.dumps(h.to_dict())))
+    assert back.plain.count == 5 and back.inner == h.inner
+    with pytest.raises(ValueError, match=r"_Plain has no parameter 'colour'"):
+        _Holder(plain={"colour": 1})
+    with pytest.raises(ValueError, match=r"_Holder.plain must be a _Plain, got 3"):
+        _Holder(plain=3)
 
 
 def test_a_field_without_a_constraint_is_a_programming_error():

@@ -21,13 +21,15 @@ JSON.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
+from functools import partial
 from itertools import pairwise
 from typing import Any, ClassVar
 
 __all__ = ["Boolean", "Integer", "Nested", "Options", "Ordered", "Params", "Real", "Rule",
-           "Sequence", "maybe", "param", "validate_params"]
+           "Sequence", "Text", "maybe", "param", "validate_params"]
 
 
 # --------------------------------------------------------------------------- constraints
@@ -174,6 +176,24 @@ class Boolean(Constraint):
 
 
 @dataclass(frozen=True)
+class Text(Constraint):
+    """A string; with ``pattern``, one that the regular expression matches in full."""
+
+    pattern: str | None = None
+
+    def accepts(self, value):
+        ok = isinstance(value, str) and (self.pattern is None
+                                         or re.fullmatch(self.pattern, value) is not None)
+        return ok, value
+
+    def describe(self) -> str:
+        return "a string" + ("" if self.pattern is None else f" matching {self.pattern!r}")
+
+    def invalid_examples(self) -> list:
+        return [None, 3, ["x"]] + [v for v in ("", "a b/c") if not self.accepts(v)[0]]
+
+
+@dataclass(frozen=True)
 class maybe(Constraint):
     """``None`` or a value accepted by ``inner``."""
 
@@ -226,7 +246,12 @@ class Sequence(Constraint):
 
 @dataclass(frozen=True)
 class Nested(Constraint):
-    """A parameter group: an instance of ``cls`` (a mapping is turned into one)."""
+    """A parameter group: an instance of ``cls`` (a mapping is turned into one).
+
+    ``cls`` is normally a :class:`Params`; a plain frozen dataclass is accepted too (built
+    from a mapping by its constructor, written by its ``to_dict`` or field by field), so that
+    a group of groups can hold a parameter set that is not declared yet.
+    """
 
     cls: type
 
@@ -234,7 +259,8 @@ class Nested(Constraint):
         if isinstance(value, self.cls):
             return True, value
         if isinstance(value, dict):
-            return True, self.cls.from_dict(value)  # its own errors name its fields
+            build = getattr(self.cls, "from_dict", None) or partial(_from_mapping, self.cls)
+            return True, build(value)  # its own errors name its fields
         return False, None
 
     def describe(self) -> str:
@@ -242,6 +268,19 @@ class Nested(Constraint):
 
     def invalid_examples(self) -> list:
         return [3, "x", None]
+
+
+def _from_mapping(cls: type, data):
+    """``cls(**data)`` for a dataclass ``cls``: unknown keys are refused, missing ones take
+    defaults."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__} needs a mapping, got {data!r}")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no parameter {unknown[0]!r}; "
+                         f"valid: {', '.join(sorted(names))}")
+    return cls(**data)
 
 
 def param(default=MISSING, constraint: Constraint | None = None, *,
@@ -351,6 +390,9 @@ class Params:
         def plain(v):
             if isinstance(v, Params):
                 return v.to_dict()
+            if is_dataclass(v) and not isinstance(v, type):  # a group not declared (yet)
+                return v.to_dict() if hasattr(v, "to_dict") else \
+                    {f.name: plain(getattr(v, f.name)) for f in fields(v)}
             if isinstance(v, tuple):
                 return [plain(x) for x in v]
             return v
@@ -360,11 +402,4 @@ class Params:
     @classmethod
     def from_dict(cls, data) -> Params:
         """Inverse of :meth:`to_dict`; unknown keys are refused, missing ones take defaults."""
-        if not isinstance(data, dict):
-            raise ValueError(f"{cls.__name__} needs a mapping, got {data!r}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"{cls.__name__} has no parameter {unknown[0]!r}; "
-                             f"valid: {', '.join(sorted(names))}")
-        return cls(**data)
+        return _from_mapping(cls, data)
