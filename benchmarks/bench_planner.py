@@ -18,11 +18,12 @@ first time is slow here):
 
 Three atlas parameter sets are measured: ``paper`` (``AtlasParams.paper()``: variance ranked
 on the tangent plane, one tree), ``forest`` (the default exploration preset's: ``paper`` with
-``max_trees`` = 8, i.e. an exhausted atlas is checked against the predicted surface and new
-trees are rooted where it is uncovered) and ``projected`` (``AtlasParams()``: ranked at the
-projected point, with the forest). When threadpoolctl is importable the whole run is repeated
-with BLAS limited to one thread: the GP's many small triangular solves suffer from thread
-hand-off on this 2-core machine, especially when other processes compete for the cores.
+``limits.max_trees`` = 8, i.e. an exhausted atlas is checked against the predicted surface and
+new trees are rooted where it is uncovered) and ``projected`` (``forest`` with
+``sampling.sample_variance = "projected"``: ranked at the projected point). When threadpoolctl
+is importable the whole run is repeated with BLAS limited to one thread: the GP's many small
+triangular solves suffer from thread hand-off on this 2-core machine, especially when other
+processes compete for the cores.
 """
 
 from __future__ import annotations
@@ -42,7 +43,9 @@ from gpatlas.presets import get_preset
 
 SIZES = (250, 700, 2000)
 ATLAS_PARAMS = {"paper": AtlasParams.paper(), "forest": get_preset("default").atlas,
-                "projected": AtlasParams()}
+                "projected": AtlasParams().with_(**{"sampling.sample_variance": "projected"})}
+#: The variance target of each mode (see above).
+TARGETS = {"solve": 0.1, "full atlas": 1e9}
 AXES_M = np.array([0.10, 0.09, 0.08])
 N_PRIORS = 15
 SEED = 20240612
@@ -51,14 +54,14 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bench_planner.md"
 
 
 
-def run_case(models, params: AtlasParams, repeats: int) -> dict:
+def run_case(models, params: AtlasParams, target: float, repeats: int) -> dict:
     times, cpu, var_times, charts, statuses = [], [], [], [], {}
     planner = AtlasRRT(params)
     for v, model in enumerate(models):
-        planner.solve(model, np.random.default_rng(10_000 + v))  # warm-up, untimed
+        planner.solve(model, np.random.default_rng(10_000 + v), target)  # warm-up, untimed
         for r in range(repeats):
             c0 = time.process_time()
-            plan = planner.solve(model, np.random.default_rng(1000 * v + r))
+            plan = planner.solve(model, np.random.default_rng(1000 * v + r), target)
             cpu.append(time.process_time() - c0)
             times.append(plan.time_s)
             var_times.append(plan.time_variance_s)
@@ -84,9 +87,9 @@ def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
         rng = np.random.default_rng(SEED + n)
         models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M)) for _ in range(views)]
         assert all(m.gp_.n_ == n for m in models)
-        for preset, base in ATLAS_PARAMS.items():
-            for mode, params in (("solve", base), ("full atlas", base.with_(variance_target=1e9))):
-                res = run_case(models, params, repeats)
+        for preset, params in ATLAS_PARAMS.items():
+            for mode, target in TARGETS.items():
+                res = run_case(models, params, target, repeats)
                 st = ", ".join(f"{k} {v}" for k, v in sorted(res["statuses"].items()))
                 rows.append(f"| {label} | {n} | {preset} | {mode} | {fmt_iqr(res['time'])} | "
                             f"{res['cpu']:.3f} | {fmt_iqr(res['charts'], digits=0)} | "
@@ -105,9 +108,9 @@ def coverage_row(models, label: str, n: int) -> str:
     planner = AtlasRRT(ATLAS_PARAMS["forest"])
     times = []
     for model in models:
-        planner._uncovered_above_target(model, _Atlas(1))  # warm-up
+        planner._uncovered_above_target(model, _Atlas(1), TARGETS["solve"])  # warm-up
         t = time.perf_counter()
-        planner._uncovered_above_target(model, _Atlas(1))
+        planner._uncovered_above_target(model, _Atlas(1), TARGETS["solve"])
         times.append(time.perf_counter() - t)
     q = np.percentile(times, [25, 50, 75])
     return (f"| {label} | {n} | forest | coverage check (32³, no chart yet) | {fmt_iqr(q)} "

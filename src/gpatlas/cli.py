@@ -67,11 +67,12 @@ def fit(
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface."""
-    from gpatlas.gp.shape import GPParams, ShapeModel
+    from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import SurfaceParams, extract_surface
     from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
+    from gpatlas.presets import get_preset
 
-    params = GPParams.preset(preset)
+    params = get_preset(preset).gp
     surface_params = SurfaceParams(resolution=resolution)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
@@ -208,9 +209,7 @@ def explore(
         raise ValueError(f"--units must be m or mm, got {options['units']!r}")
     stop = p.stop
     if options["max_variance"] is not None:
-        if not options["max_variance"] > 0:
-            raise ValueError(f"--max-variance must be > 0, got {options['max_variance']!r}")
-        stop = replace(stop, variance_target=options["max_variance"])
+        stop = _with_variance_target(stop, options["max_variance"])
     if options["max_touches"] is not None:
         if options["max_touches"] < 0:
             raise ValueError(f"--max-touches must be >= 0, got {options['max_touches']!r}")
@@ -263,6 +262,16 @@ def explore(
     typer.echo(json.dumps(summary))
 
 
+def _with_variance_target(stop, value: float):
+    """``stop`` with the target of ``--max-variance`` (``StopCriteria`` validates it)."""
+    from dataclasses import replace
+
+    try:
+        return replace(stop, variance_target=value)
+    except ValueError as err:
+        raise ValueError(f"--max-variance: {err}") from None
+
+
 def _write_report(folder: Path) -> None:
     try:
         from gpatlas.report import write_run_report
@@ -275,7 +284,8 @@ def _write_report(folder: Path) -> None:
 @handles_bad_input
 def plan(
     cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
-    max_variance: Annotated[float, typer.Option(help="Variance target V_max.")] = 0.1,
+    max_variance: Annotated[float | None, typer.Option(
+        help="Variance target V_max (default: the preset's).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
@@ -285,8 +295,6 @@ def plan(
     The path is in the cloud's frame and units, root first; normals point out of the object
     (approach along the negative normal).
     """
-    from dataclasses import replace
-
     import numpy as np
 
     from gpatlas.atlas.planner import AtlasRRT
@@ -294,14 +302,12 @@ def plan(
     from gpatlas.perception.io import check_cloud_units, read_cloud
     from gpatlas.presets import get_preset
 
-    if not max_variance > 0:
-        raise ValueError(f"--max-variance must be > 0, got {max_variance!r}")
     p = get_preset(preset)
+    stop = p.stop if max_variance is None else _with_variance_target(p.stop, max_variance)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(p.gp).fit(points)
-    result = AtlasRRT(replace(p.atlas, variance_target=max_variance)).solve(
-        model, np.random.default_rng(seed))
+    result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.variance_target)
     data = result.to_dict()
     if as_json:
         data.pop("charts")

@@ -65,7 +65,7 @@ def _default() -> Preset:
         gp=GPParams(noise_camera=0.01, noise_touch=0.005, frame_scale_factor=1.3),
         # New trees where the predicted surface is uncovered: "converged" then holds for the
         # whole predicted surface, not only for the first tree's reach.
-        atlas=AtlasParams.paper().with_(max_trees=8),
+        atlas=AtlasParams.paper().with_(**{"limits.max_trees": 8}),
         # V_max = 0.1 as in the paper. (0.05 was chosen while a single exhausted tree still
         # counted as convergence; with new trees, 0.1 gives fewer touches and lower error than
         # the paper preset: docs/BENCHMARKS.md.) No schedule.

@@ -19,7 +19,7 @@ from gpatlas.atlas.chart import (
     tangent_basis,
     value_and_gradient,
 )
-from gpatlas.atlas.planner import AtlasParams
+from gpatlas.atlas.params import AtlasParams, Projection, RadiusRule
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import ShapeModel
 
@@ -59,17 +59,17 @@ def test_tangent_basis_single_normal_and_errors():
 
 
 # --------------------------------------------------------------------------- radius rule
-def _radius_reference(v: float, p: AtlasParams) -> float:
+def _radius_reference(v: float, p: RadiusRule) -> float:
     """Scalar twin of the code's rule, written as the original if/else chain."""
-    if v > p.radius_high_variance_threshold:
-        return p.radius_min
+    if v > p.high_variance_threshold:
+        return p.min
     if v < 0:
-        return p.radius_max
-    return min(max(p.radius_intercept - p.radius_slope * v, p.radius_min), p.radius_max)
+        return p.max
+    return min(max(p.intercept - p.slope * v, p.min), p.max)
 
 
 def test_chart_radius_paper_values_and_clamps():
-    p = AtlasParams.paper()
+    p = AtlasParams.paper().radius
     v = np.array([-0.1, 0.0, 0.1, 0.3, 0.5, 0.5001, 2.0])
     expected = [0.3, 0.2, 0.17, 0.11, 0.05, 0.01, 0.01]
     np.testing.assert_allclose(chart_radius(v, p), expected, atol=1e-12)
@@ -78,8 +78,7 @@ def test_chart_radius_paper_values_and_clamps():
 
 
 def test_chart_radius_matches_scalar_reference_for_other_parameters():
-    p = AtlasParams(radius_intercept=0.5, radius_slope=2.0, radius_min=0.02, radius_max=0.25,
-                    radius_high_variance_threshold=0.3)
+    p = RadiusRule(intercept=0.5, slope=2.0, min=0.02, max=0.25, high_variance_threshold=0.3)
     v = np.linspace(-0.5, 1.0, 301)
     np.testing.assert_allclose(chart_radius(v, p), [_radius_reference(x, p) for x in v])
     assert chart_radius(0.0, p) == 0.25  # linear value 0.5 clipped to radius_max
@@ -99,14 +98,14 @@ def _tangent_samples(n: int, offset: float) -> tuple[np.ndarray, np.ndarray]:
 
 def test_projection_lands_on_surface_and_stays_on_the_line(sphere):
     gp = sphere.gp_
-    params = AtlasParams()
+    params = Projection()
     s, d = _tangent_samples(60, 0.25)
     s = np.vstack([s, 0.85 * d[:10], 1.15 * d[10:20]])  # also start inside and outside
     d = np.vstack([d, d[:10], d[10:20]])
     res = project_to_surface(gp, s, d, params)
     assert np.all(res.status == CONVERGED)
     f = gp.predict(res.points, return_variance=False)
-    assert np.max(np.abs(f)) < params.projection_tol
+    assert np.max(np.abs(f)) < params.tol
     np.testing.assert_allclose(res.values, f, atol=1e-12)
     np.testing.assert_allclose(res.gradients, gp.gradient(res.points), rtol=1e-10)
     move = res.points - s
@@ -122,7 +121,7 @@ def test_projection_lands_on_surface_and_stays_on_the_line(sphere):
 
 
 def test_projection_batch_equals_one_by_one(sphere):
-    params = AtlasParams(projection_max_distance=0.2)
+    params = Projection(max_distance=0.2)
     s, d = _tangent_samples(12, 0.3)
     s[3] = 1.5 * d[3]  # will leave the allowed distance
     batch = project_to_surface(sphere.gp_, s, d, params)
@@ -138,40 +137,39 @@ def test_projection_failure_status_codes(sphere):
     gp = sphere.gp_
     n = np.array([[0.0, 0.0, 1.0]])
     # The surface is 0.5 away along the line but only 0.2 is allowed.
-    res = project_to_surface(gp, 1.5 * n, n, AtlasParams(projection_max_distance=0.2))
+    res = project_to_surface(gp, 1.5 * n, n, Projection(max_distance=0.2))
     assert res.status[0] == LEFT_DOMAIN and np.isnan(res.values[0])
     # Start inside; the root at |x| ~ 1 is outside the allowed ball of radius 0.95.
-    res = project_to_surface(gp, 0.9 * n, n, AtlasParams(domain_radius=0.95))
+    res = project_to_surface(gp, 0.9 * n, n, Projection(domain_radius=0.95))
     assert res.status[0] == LEFT_DOMAIN
     # One Newton step (clipped to 0.1) cannot cover 0.5.
-    res = project_to_surface(gp, 1.5 * n, n, AtlasParams(projection_max_iterations=1))
+    res = project_to_surface(gp, 1.5 * n, n, Projection(max_iterations=1))
     assert res.status[0] == MAX_ITERATIONS and res.iterations[0] == 1
     # A line perpendicular to the gradient: no Newton step is defined.
     start = np.array([[0.1, 0.2, 1.5]])
     g = gp.gradient(start)
     d = tangent_basis(g)[0]
-    res = project_to_surface(gp, start, d, AtlasParams())
+    res = project_to_surface(gp, start, d, Projection())
     assert res.status[0] == DEGENERATE and res.iterations[0] == 0
     # A line that misses the sphere (passes 1.5 from the centre) never converges.
-    res = project_to_surface(gp, [[0.3, 0.0, 1.5]], [1.0, 0.0, 0.0], AtlasParams())
+    res = project_to_surface(gp, [[0.3, 0.0, 1.5]], [1.0, 0.0, 0.0], Projection())
     assert res.status[0] != CONVERGED
     assert not res.converged[0]
     # Passing 1.3 from the centre, Newton bounces around the minimum of f on the line: the
     # stall rule stops it early instead of spending the whole iteration budget.
     miss = [[0.05, 0.0, 1.3]]
-    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0], AtlasParams())
+    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0], Projection())
     assert res.status[0] == STALLED and res.iterations[0] <= 5
-    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0],
-                             AtlasParams(projection_stall_iterations=1000))
+    res = project_to_surface(gp, miss, [1.0, 0.0, 0.0], Projection(stall_iterations=1000))
     assert res.status[0] == MAX_ITERATIONS and res.iterations[0] == 30
 
 
 def test_projection_validates_inputs(sphere):
     with pytest.raises(ValueError, match="zero vector"):
-        project_to_surface(sphere.gp_, np.ones((2, 3)), np.zeros((2, 3)), AtlasParams())
+        project_to_surface(sphere.gp_, np.ones((2, 3)), np.zeros((2, 3)), Projection())
     with pytest.raises(ValueError, match="NaN"):
-        project_to_surface(sphere.gp_, [[np.nan, 0, 0]], [1.0, 0, 0], AtlasParams())
-    empty = project_to_surface(sphere.gp_, np.zeros((0, 3)), [1.0, 0, 0], AtlasParams())
+        project_to_surface(sphere.gp_, [[np.nan, 0, 0]], [1.0, 0, 0], Projection())
+    empty = project_to_surface(sphere.gp_, np.zeros((0, 3)), [1.0, 0, 0], Projection())
     assert empty.points.shape == (0, 3) and empty.status.shape == (0,)
 
 
@@ -194,15 +192,15 @@ def test_value_and_gradient_fast_path_matches_separate_calls(sphere):
 def test_make_chart_on_the_sphere(sphere):
     params = AtlasParams()
     n = np.array([0.6, 0.0, 0.8])
-    res = project_to_surface(sphere.gp_, n[None], n, params)
+    res = project_to_surface(sphere.gp_, n[None], n, params.projection)
     chart, status = make_chart(sphere.gp_, res.points[0], 4, 2, params)
     assert status == "ok" and isinstance(chart, Chart)
     assert (chart.index, chart.parent) == (4, 2)
     np.testing.assert_allclose(chart.normal, n, atol=0.02)  # radial on a sphere
-    assert chart.f_value < params.projection_tol
+    assert chart.f_value < params.projection.tol
     _, var = sphere.gp_.predict(res.points)
     assert chart.variance == pytest.approx(var[0])
-    assert chart.radius == pytest.approx(chart_radius(var[0], params))
+    assert chart.radius == pytest.approx(chart_radius(var[0], params.radius))
     for a, b in [(chart.t1, chart.normal), (chart.t2, chart.normal), (chart.t1, chart.t2)]:
         assert abs(a @ b) < 1e-12
     with pytest.raises(ValueError):
@@ -211,7 +209,7 @@ def test_make_chart_on_the_sphere(sphere):
 
 
 def test_make_chart_degenerate_normal(sphere):
-    params = AtlasParams(min_gradient_norm=1e3)
+    params = AtlasParams(projection=Projection(min_gradient_norm=1e3))
     chart, status = make_chart(sphere.gp_, [0.0, 0.0, 1.0], 0, -1, params)
     assert chart is None and status == "degenerate_normal"
     with pytest.raises(ValueError, match="single point"):

@@ -12,6 +12,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from gpatlas.atlas.chart import Chart
+from gpatlas.atlas.params import VARIANCE_TARGET, Sampling
 from gpatlas.atlas.planner import (
     AtlasParams,
     AtlasRRT,
@@ -21,6 +22,7 @@ from gpatlas.atlas.planner import (
     plan_next_touch,
 )
 from gpatlas.atlas.sanity import sanity_check
+from gpatlas.explore.loop import StopCriteria
 from gpatlas.geometry import ellipsoid_view, fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
@@ -29,6 +31,8 @@ from gpatlas.presets import get_preset
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
 SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"
+PROJECTED = AtlasParams(sampling=Sampling(sample_variance="projected"))
+TARGET = 0.1
 
 
 @pytest.fixture(scope="module")
@@ -45,39 +49,52 @@ def half_sphere():
 
 @pytest.fixture(scope="module")
 def full_plan(full_sphere):
-    return plan_next_touch(full_sphere, np.random.default_rng(0))
+    return plan_next_touch(full_sphere, np.random.default_rng(0), TARGET, PROJECTED)
 
 
 
 # --------------------------------------------------------------------------- parameters
+def _flat(params: AtlasParams) -> dict:
+    return {f"{group}.{k}": v for group, values in params.to_dict().items()
+            for k, v in values.items()}
+
+
 def test_params_presets_and_validation():
     paper, default = AtlasParams.paper(), AtlasParams()
-    assert paper.sample_variance == "tangent" and default.sample_variance == "projected"
-    changed = {k for k, v in paper.to_dict().items() if default.to_dict()[k] != v}
-    assert changed == {"sample_variance", "max_trees"} and paper.max_trees == 1
+    assert paper.sampling.sample_variance == "tangent"
+    assert default.sampling.sample_variance == "projected"
+    changed = {k for k, v in _flat(paper).items() if _flat(default)[k] != v}
+    assert changed == {"sampling.sample_variance", "limits.max_trees"}
+    assert paper.limits.max_trees == 1
     # the run presets: the original's single tree, and the default's forest
     assert get_preset("paper").atlas == paper
-    assert get_preset("default").atlas == paper.with_(max_trees=8)
-    assert paper.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
-    assert (paper.samples_per_radius, paper.expansion_bias, paper.max_charts,
-            paper.variance_target) == (200, 0.4, 300, 0.1)
-    assert AtlasParams.preset("paper") == paper and AtlasParams.preset("default") == default
+    assert get_preset("default").atlas == paper.with_(**{"limits.max_trees": 8})
+    assert paper.sampling.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
+    assert (paper.sampling.samples_per_radius, paper.sampling.expansion_bias,
+            paper.limits.max_charts, get_preset("paper").stop.variance_target
+            ) == (200, 0.4, 300, 0.1)
+    assert not hasattr(AtlasParams, "preset")  # one registry: gpatlas.presets
+    assert "variance_target" not in _flat(default) and "variance_target" not in default.to_dict()
     assert AtlasParams(**json.loads(json.dumps(default.to_dict()))) == default
     with pytest.raises(ValueError, match="preset"):
-        AtlasParams.preset("fast")
-    for bad, match in [({"expansion_bias": 1.5}, "expansion_bias"),
-                       ({"max_charts": 0}, "max_charts"),
-                       ({"max_charts": 2.5}, "max_charts"),
-                       ({"sample_variance": "both"}, "sample_variance"),
-                       ({"root": "centroid"}, "root"),
-                       ({"annulus_inner_fraction": 1.0}, "annulus_inner_fraction"),
-                       ({"radius_min": 0.5}, "radius_max"),
-                       ({"projection_tol": 0}, "projection_tol"),
-                       ({"max_iterations": 10}, "max_iterations"),
-                       ({"max_trees": 0}, "max_trees"),
-                       ({"coverage_resolution": 4}, "coverage_resolution")]:
+        get_preset("fast")
+    for bad, match in [({"sampling": {"expansion_bias": 1.5}}, r"Sampling\.expansion_bias"),
+                       ({"limits": {"max_charts": 0}}, r"Limits\.max_charts"),
+                       ({"limits": {"max_charts": 2.5}}, r"Limits\.max_charts"),
+                       ({"sampling": {"sample_variance": "both"}}, "sample_variance"),
+                       ({"roots": {"rule": "centroid"}}, r"Roots\.rule"),
+                       ({"sampling": {"annulus_inner_fraction": 1.0}},
+                        "annulus_inner_fraction"),
+                       ({"radius": {"min": 0.5}}, r"RadiusRule needs min <= max"),
+                       ({"projection": {"tol": 0}}, r"Projection\.tol"),
+                       ({"limits": {"max_iterations": 10}},
+                        r"Limits needs max_charts <= max_iterations"),
+                       ({"limits": {"max_trees": 0}}, r"Limits\.max_trees"),
+                       ({"roots": {"coverage_resolution": 4}}, r"Roots\.coverage_resolution")]:
         with pytest.raises(ValueError, match=match):
             AtlasParams(**bad)
+    with pytest.raises(TypeError, match="variance_target"):
+        AtlasParams(variance_target=0.1)  # the goal belongs to the problem: solve(...)
 
 
 # --------------------------------------------------------------------------- pieces
@@ -123,7 +140,8 @@ def test_expansion_samples_lie_on_the_annulus(half_sphere):
     # Area-uniform: r² is uniform on [0.8, 1] ρ², so half the samples have r² below 0.9 ρ².
     assert np.mean(r**2 < 0.9 * 0.04) == pytest.approx(0.5, abs=0.02)
     # After two failed expansions with failure_radius_shrink 0.5 the annulus is ρ/4 wide.
-    shrinking = AtlasRRT(params.with_(failure_radius_shrink=0.5)).setup(half_sphere)
+    shrinking = AtlasRRT(params.with_(**{"sampling.failure_radius_shrink": 0.5})
+                         ).setup(half_sphere)
     atlas.failures[0] = 2
     r = np.linalg.norm(shrinking._samples(atlas, 0, np.random.default_rng(0)) - chart.centre,
                        axis=1)
@@ -138,8 +156,9 @@ def test_full_sphere_converges_and_covers_the_surface(full_sphere, full_plan):
     assert plan.status == "converged", plan.message
     assert len(plan.path_indices) == 0 and plan.leaf is None
     var = np.array([c.variance for c in plan.charts])
-    assert np.all(var <= plan.params.variance_target)
-    assert 50 < plan.n_charts < plan.params.max_charts
+    assert plan.variance_target == TARGET
+    assert np.all(var <= plan.variance_target)
+    assert 50 < plan.n_charts < plan.params.limits.max_charts
     assert sanity_check(full_sphere, plan) == []
     # Converged means the atlas covers the sphere: every surface direction lies within some
     # chart's radius (plus the sag of the sphere below the tangent disc).
@@ -152,34 +171,33 @@ def test_full_sphere_converges_and_covers_the_surface(full_sphere, full_plan):
 
 
 def test_half_sphere_solution_on_the_unobserved_side(half_sphere):
-    for preset in ("default", "paper"):
-        params = AtlasParams.preset(preset)
+    for params in (PROJECTED, AtlasParams.paper()):
         for seed in range(3):
-            plan = plan_next_touch(half_sphere, np.random.default_rng(seed), params)
+            plan = plan_next_touch(half_sphere, np.random.default_rng(seed), TARGET, params)
             assert plan.status == "solution", plan.message
-            assert plan.leaf.variance > params.variance_target
+            assert plan.leaf.variance > TARGET
             assert plan.path_variances[-1] == plan.leaf.variance
             assert plan.path_points[-1, 2] - CENTRE_M[2] < 0.0  # below the observed cap
             assert plan.path_indices[0] == 0 and plan.charts[0].parent == -1
-            assert np.all(plan.path_variances[:-1] <= params.variance_target)
+            assert np.all(plan.path_variances[:-1] <= TARGET)
             assert sanity_check(half_sphere, plan) == []
 
 
 def test_partial_view_statistics_over_20_seeds():
     """Acceptance: solution in >= 95 % of partial views, leaves above the target and farther
     from the data than the typical point of the predicted surface."""
-    params = AtlasParams()
+    params = PROJECTED
     solutions, leaf_d, median_d = 0, [], []
     for seed in range(20):
         rng = np.random.default_rng(seed)
         pts = ellipsoid_view(rng, 200, max_offset=0.5)
         model = ShapeModel().fit(pts)
-        plan = plan_next_touch(model, rng, params)
+        plan = plan_next_touch(model, rng, TARGET, params)
         assert sanity_check(model, plan) == []
         if plan.status != "solution":
             continue
         solutions += 1
-        assert plan.leaf.variance > params.variance_target
+        assert plan.leaf.variance > TARGET
         tree = cKDTree(pts)
         surface = extract_surface(model, SurfaceParams(resolution=24)).vertices
         leaf_d.append(tree.query(plan.path_points[-1])[0])
@@ -190,36 +208,38 @@ def test_partial_view_statistics_over_20_seeds():
 
 
 def test_determinism(half_sphere, full_sphere, full_plan):
-    a = plan_next_touch(half_sphere, np.random.default_rng(5))
-    b = plan_next_touch(half_sphere, np.random.default_rng(5))
+    a = plan_next_touch(half_sphere, np.random.default_rng(5), TARGET, PROJECTED)
+    b = plan_next_touch(half_sphere, np.random.default_rng(5), TARGET, PROJECTED)
     assert a.status == b.status and a.n_charts == b.n_charts
     np.testing.assert_array_equal(a.path_indices, b.path_indices)
     np.testing.assert_array_equal(a.path_points, b.path_points)
     np.testing.assert_array_equal([c.centre for c in a.charts], [c.centre for c in b.charts])
-    again = plan_next_touch(full_sphere, np.random.default_rng(0))
+    again = plan_next_touch(full_sphere, np.random.default_rng(0), TARGET, PROJECTED)
     np.testing.assert_array_equal([c.centre for c in again.charts],
                                   [c.centre for c in full_plan.charts])
-    others = [plan_next_touch(half_sphere, np.random.default_rng(s)) for s in (6, 7)]
+    others = [plan_next_touch(half_sphere, np.random.default_rng(s), TARGET, PROJECTED)
+              for s in (6, 7)]
     assert any(o.n_charts != a.n_charts or not np.array_equal(o.path_points[0], a.path_points[0])
                for o in others)
 
 
 def test_budget_status_is_not_converged(full_sphere):
-    params = AtlasParams(max_charts=5, variance_target=1e9)
-    plan = plan_next_touch(full_sphere, np.random.default_rng(0), params)
+    params = PROJECTED.with_(**{"limits.max_charts": 5})
+    plan = plan_next_touch(full_sphere, np.random.default_rng(0), 1e9, params)
     assert plan.status == "budget" and plan.n_charts == 5
     assert "max_charts" in plan.message
     best = int(np.argmax([c.variance for c in plan.charts]))
     assert plan.path_indices[-1] == best  # best-effort path to the highest variance
     assert sanity_check(full_sphere, plan) == []
-    tight = AtlasParams(max_charts=40, max_iterations=40, variance_target=1e9)
-    plan = plan_next_touch(full_sphere, np.random.default_rng(0), tight)
+    tight = PROJECTED.with_(**{"limits.max_charts": 40, "limits.max_iterations": 40})
+    plan = plan_next_touch(full_sphere, np.random.default_rng(0), 1e9, tight)
     assert plan.status == "budget" and plan.n_charts <= 40
 
 
 def test_root_above_target_is_an_immediate_solution(half_sphere):
-    plan = plan_next_touch(half_sphere, np.random.default_rng(0),
-                           AtlasParams(variance_target=0.0))
+    # the smallest target there is (0 itself is refused: a target is > 0, as StopCriteria's)
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0), np.finfo(float).tiny,
+                           PROJECTED)
     assert plan.status == "solution" and plan.n_charts == 1
     np.testing.assert_array_equal(plan.path_indices, [0])
     assert sanity_check(half_sphere, plan) == []
@@ -228,7 +248,8 @@ def test_root_above_target_is_an_immediate_solution(half_sphere):
 def test_start_point_is_projected_onto_the_surface(half_sphere):
     direction = np.array([0.0, 0.6, 0.8])
     start = CENTRE_M + 1.3 * RADIUS_M * direction  # outside the sphere, metres
-    plan = plan_next_touch(half_sphere, np.random.default_rng(0), start=start)
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0), TARGET, PROJECTED,
+                           start=start)
     root = plan.path_points[0]
     assert np.linalg.norm(root - CENTRE_M) == pytest.approx(RADIUS_M, rel=0.01)
     line = half_sphere.normal(start)[0][0]  # projected along the gradient line at the start
@@ -237,7 +258,7 @@ def test_start_point_is_projected_onto_the_surface(half_sphere):
     assert abs(half_sphere.value(root)[0]) < 1e-3
     assert sanity_check(half_sphere, plan) == []
     with pytest.raises(ValueError, match="single point"):
-        plan_next_touch(half_sphere, np.random.default_rng(0), start=np.ones((2, 3)))
+        plan_next_touch(half_sphere, np.random.default_rng(0), TARGET, start=np.ones((2, 3)))
 
 
 @pytest.fixture(scope="module")
@@ -253,12 +274,12 @@ def two_blobs():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_new_trees_find_what_one_exhausted_tree_cannot_reach(two_blobs, seed):
     start = [-0.15, 0.0, 0.0]  # on the well-seen sphere
-    params = AtlasParams(variance_target=0.05)
-    single = AtlasRRT(params.with_(max_trees=1)).solve(two_blobs, np.random.default_rng(seed),
-                                                       start=start)
+    params = PROJECTED
+    single = AtlasRRT(params.with_(**{"limits.max_trees": 1})).solve(
+        two_blobs, np.random.default_rng(seed), 0.05, start=start)
     assert single.status == "converged"  # the original's blind spot
     assert all(single.frame.to_metres(c.centre)[0] < 0 for c in single.charts)
-    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(seed), start=start)
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(seed), 0.05, start=start)
     assert plan.status == "solution" and plan.stats["trees"] == 2
     assert np.sum(plan.parents == -1) == 2
     leaf = plan.path_points[-1]
@@ -267,28 +288,31 @@ def test_new_trees_find_what_one_exhausted_tree_cannot_reach(two_blobs, seed):
 
 
 def test_converged_means_no_uncovered_surface_point_above_the_target(two_blobs):
-    params = AtlasParams(variance_target=0.2)  # above every variance of this model
-    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), start=[-0.15, 0, 0])
+    params, target = PROJECTED, 0.2  # above every variance of this model
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), target,
+                                  start=[-0.15, 0, 0])
     assert plan.status == "converged" and "uncovered" in plan.message
-    surface = extract_surface(two_blobs, SurfaceParams(resolution=params.coverage_resolution))
+    surface = extract_surface(two_blobs,
+                              SurfaceParams(resolution=params.roots.coverage_resolution))
     assert surface.vertex_attributes["variance"].max() <= 0.2
 
 
 def test_the_number_of_trees_is_bounded(two_blobs, monkeypatch):
     # every new root lands on the well-seen sphere, so every tree is exhausted at once
     monkeypatch.setattr(AtlasRRT, "_uncovered_above_target",
-                        lambda self, model, atlas: two_blobs.frame_.to_normalised(
+                        lambda self, model, atlas, target: two_blobs.frame_.to_normalised(
                             np.array([[-0.1, 0.0, 0.05]])))
-    params = AtlasParams(variance_target=0.05, max_trees=3)
-    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), start=[-0.15, 0, 0])
+    params = PROJECTED.with_(**{"limits.max_trees": 3})
+    plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), 0.05,
+                                  start=[-0.15, 0, 0])
     assert plan.status == "budget" and plan.stats["trees"] == 3
     assert "max_trees = 3" in plan.message and np.sum(plan.parents == -1) <= 3
     assert sanity_check(two_blobs, plan) == []
 
 
 def test_failed_when_no_root_chart_can_be_made(half_sphere):
-    plan = plan_next_touch(half_sphere, np.random.default_rng(0),
-                           AtlasParams(min_gradient_norm=1e3))
+    plan = plan_next_touch(half_sphere, np.random.default_rng(0), TARGET,
+                           PROJECTED.with_(**{"projection.min_gradient_norm": 1e3}))
     assert plan.status == "failed" and plan.n_charts == 0 and plan.leaf is None
     assert "degenerate" in plan.message
     assert plan.to_dict()["path"]["points"] == []
@@ -297,8 +321,8 @@ def test_failed_when_no_root_chart_can_be_made(half_sphere):
 def test_bias_one_with_a_single_expandable_chart_terminates(half_sphere):
     # With bias 1 the "older chart" branch is taken whenever possible; with one expandable
     # chart it must fall back on that chart instead of retrying forever.
-    params = AtlasParams(expansion_bias=1.0, max_charts=40, variance_target=1e9)
-    plan = plan_next_touch(half_sphere, np.random.default_rng(3), params)
+    params = PROJECTED.with_(**{"sampling.expansion_bias": 1.0, "limits.max_charts": 40})
+    plan = plan_next_touch(half_sphere, np.random.default_rng(3), 1e9, params)
     assert plan.status in ("budget", "converged") and plan.n_charts > 2
     assert sanity_check(half_sphere, plan) == []
     # Bias 1 always grows from an older chart, so chart 1 and chart 2 share the root.
@@ -306,7 +330,7 @@ def test_bias_one_with_a_single_expandable_chart_terminates(half_sphere):
 
 
 def test_plan_to_dict_is_json_in_metres(half_sphere):
-    plan = plan_next_touch(half_sphere, np.random.default_rng(1))
+    plan = plan_next_touch(half_sphere, np.random.default_rng(1), TARGET, PROJECTED)
     d = json.loads(json.dumps(plan.to_dict()))
     assert set(d) == {"status", "message", "path", "n_charts", "time_s", "charts"}
     assert set(d["path"]) == {"points", "normals", "variances", "radii"}
@@ -320,7 +344,7 @@ def test_plan_to_dict_is_json_in_metres(half_sphere):
 
 
 def test_sanity_check_catches_corrupted_plans(half_sphere):
-    plan = plan_next_touch(half_sphere, np.random.default_rng(2))
+    plan = plan_next_touch(half_sphere, np.random.default_rng(2), TARGET, PROJECTED)
     assert plan.n_charts >= 3 and sanity_check(half_sphere, plan) == []
     charts = list(plan.charts)
     c = charts[1]
@@ -354,14 +378,38 @@ def test_sanity_check_catches_corrupted_plans(half_sphere):
 
 def test_solve_validates_inputs(half_sphere):
     with pytest.raises(TypeError, match="Generator"):
-        plan_next_touch(half_sphere, 0)
+        plan_next_touch(half_sphere, 0, TARGET)
     with pytest.raises(RuntimeError, match="not fitted"):
         AtlasRRT().setup(ShapeModel())
     with pytest.raises(ValueError, match="status"):
-        dataclasses.replace(plan_next_touch(half_sphere, np.random.default_rng(0)),
+        dataclasses.replace(plan_next_touch(half_sphere, np.random.default_rng(0), TARGET),
                             status="maybe")
     assert isinstance(AtlasRRT().setup(half_sphere).solve(half_sphere,
-                                                          np.random.default_rng(0)), Plan)
+                                                          np.random.default_rng(0), TARGET),
+                      Plan)
+    for bad in (0, 0.0, -0.1, float("nan"), float("inf"), "0.1", None, True):
+        with pytest.raises(ValueError, match=r"^variance_target must be > 0, got ") as info:
+            plan_next_touch(half_sphere, np.random.default_rng(0), bad)
+        assert repr(bad) in str(info.value)
+
+
+@pytest.mark.parametrize("value", [0.1, 1, 1e-300, 1e9, 0, -0.1, float("nan"), float("inf"),
+                                   "0.1", None, True])
+def test_the_planner_and_the_stop_rule_accept_the_same_targets(value):
+    """One constraint for V_max: what StopCriteria (where a run's target is validated)
+    accepts is what the planner accepts."""
+    def accepted(make) -> bool:
+        try:
+            make()
+        except ValueError:
+            return False
+        return True
+
+    assert accepted(lambda: StopCriteria(variance_target=value)) == \
+        accepted(lambda: VARIANCE_TARGET.check(value, "variance_target"))
+    declared = next(f for f in dataclasses.fields(StopCriteria)
+                    if f.name == "variance_target").metadata.get("constraint")
+    assert declared in (None, VARIANCE_TARGET)  # once declared, it is the same one
 
 
 @pytest.mark.skipif(not (SCANNED / "container_with_handle.stl").exists(),
@@ -376,6 +424,6 @@ def test_partial_view_of_a_scanned_mesh():
     model = ShapeModel().fit(visible[np.random.default_rng(0).choice(len(visible), 400,
                                                                      replace=False)])
     for seed in range(3):
-        plan = plan_next_touch(model, np.random.default_rng(seed))
+        plan = plan_next_touch(model, np.random.default_rng(seed), TARGET, PROJECTED)
         assert plan.status == "solution", plan.message
         assert sanity_check(model, plan) == []

@@ -178,7 +178,8 @@ def test_a_single_planar_patch_gives_a_valid_model():
                 status="no_contact")
 
     for strategy in (MaxVariance(resolution=24),
-                     AtlasPoke(AtlasParams(max_charts=40, max_iterations=200))):
+                     AtlasPoke(AtlasParams(limits={"max_charts": 40, "max_iterations": 200},
+                                           sampling={"sample_variance": "projected"}))):
         explorer = Explorer(strategy, stop=StopCriteria(max_touches=3), rng=0).start(plane)
         f, v = explorer.model_.value_and_variance(plane)
         assert np.all(np.isfinite(f)) and np.all(np.isfinite(v))
@@ -292,9 +293,10 @@ def test_timeout_probe_passes_exceptions_to_the_loop():
 # ------------------------------------------------------------------ planner trouble
 def test_non_converging_projection_is_a_planner_status():
     model = ShapeModel().fit(cap())
-    stuck = AtlasParams(projection_max_iterations=1, projection_tol=1e-300, max_charts=10,
-                        max_iterations=10)
-    plan = AtlasRRT(stuck).solve(model, np.random.default_rng(0))
+    stuck = AtlasParams(projection={"max_iterations": 1, "tol": 1e-300},
+                        limits={"max_charts": 10, "max_iterations": 10},
+                        sampling={"sample_variance": "projected"})  # the old class default
+    plan = AtlasRRT(stuck).solve(model, np.random.default_rng(0), 0.1)
     assert plan.status == "failed" and plan.n_charts == 0 and len(plan.path_points) == 0
     proposal = AtlasPoke(atlas_params=stuck).propose(model, np.random.default_rng(0), 0.1)
     assert proposal.action is None and proposal.status == "failed" and not proposal.converged
@@ -392,8 +394,9 @@ def test_planner_fuzz_returns_a_status_and_finite_paths(pts, seed, target):
         except ValueError as err:
             _assert_refusal_is_justified(err, pts * 0.1, GPParams())
             return
-        params = AtlasParams(max_charts=25, max_iterations=100, variance_target=target)
-        plan = AtlasRRT(params).solve(model, np.random.default_rng(seed))
+        params = AtlasParams(limits={"max_charts": 25, "max_iterations": 100},
+                             sampling={"sample_variance": "projected"})  # the old default
+        plan = AtlasRRT(params).solve(model, np.random.default_rng(seed), target)
     assert plan.status in STATUSES
     for arr in (plan.path_points, plan.path_normals, plan.path_radii, plan.path_variances):
         assert np.all(np.isfinite(arr))

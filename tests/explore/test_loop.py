@@ -243,8 +243,9 @@ def test_planner_failure_is_retried_then_stops():
 
 def test_non_converging_projection_gives_a_status_not_an_exception():
     # one Newton step with an impossible tolerance: no root chart can be projected
-    params = AtlasParams(projection_max_iterations=1, projection_tol=1e-300, max_charts=20,
-                         max_iterations=20)
+    params = AtlasParams(projection={"max_iterations": 1, "tol": 1e-300},
+                         limits={"max_charts": 20, "max_iterations": 20},
+                         sampling={"sample_variance": "projected"})  # the old class default
     explorer = Explorer(AtlasPoke(params), params=ExplorerParams(planner_retries=1),
                         rng=0).start(cap_cloud())
     assert explorer.propose() is None

@@ -314,13 +314,15 @@ def test_replaying_a_finished_log_gives_the_same_model(uninterrupted):
 
 def test_resume_rebuilds_a_registered_strategy_from_the_log(tmp_path):
     path = tmp_path / FILENAME
-    explorer = Explorer(AtlasPoke(AtlasParams(max_charts=40, max_iterations=200)),
-                        stop=StopCriteria(max_touches=2), rng=0).start(cap_cloud(), log=path)
+    atlas = AtlasParams(limits={"max_charts": 40, "max_iterations": 200},
+                        sampling={"sample_variance": "projected"})  # the old class default
+    explorer = Explorer(AtlasPoke(atlas), stop=StopCriteria(max_touches=2),
+                        rng=0).start(cap_cloud(), log=path)
     explorer.run(FreeSpaceSphere())
     explorer.close()
     back = Explorer.resume(path)
     assert back.strategy.name == "atlas-poke"
-    assert back.strategy.atlas_params == AtlasParams(max_charts=40, max_iterations=200)
+    assert back.strategy.atlas_params == atlas
     assert back.params_dict() == explorer.params_dict()
     back.close()
 
@@ -380,7 +382,8 @@ def test_simulated_run_with_probe_noise_resumes_exactly(tmp_path):
 
     p = get_preset("default")
     p = p.with_(stop=replace(p.stop, max_touches=4), history_resolution=0,
-                surface=SurfaceParams(resolution=16), atlas=replace(p.atlas, max_charts=80),
+                surface=SurfaceParams(resolution=16),
+                atlas=p.atlas.with_(**{"limits.max_charts": 80}),
                 probe=replace(p.probe, contact_noise_std=1e-3))
     spec = RunSpec("mug", "atlas-poke", p, seed=4)
     mesh = make_object("mug")

@@ -18,6 +18,7 @@ from enum import IntEnum
 import numpy as np
 
 from gpatlas._validate import as_points
+from gpatlas.atlas.params import AtlasParams, Projection, RadiusRule
 from gpatlas.geometry import unit_rows
 
 __all__ = [
@@ -41,9 +42,9 @@ __all__ = [
 class ProjectionStatus(IntEnum):
     """Outcome of projecting one sample onto f = 0."""
 
-    CONVERGED = 0  #: |f| < projection_tol
+    CONVERGED = 0  #: |f| < Projection.tol
     MAX_ITERATIONS = 1  #: iteration bound reached without convergence
-    LEFT_DOMAIN = 2  #: |t| > projection_max_distance or outside the ball of domain_radius
+    LEFT_DOMAIN = 2  #: |t| > Projection.max_distance or outside the ball of domain_radius
     DEGENERATE = 3  #: |∇f · d| < min_gradient_norm: the line is (nearly) tangent to a level set
     STALLED = 4  #: |f| stopped decreasing: the line (probably) misses the surface
 
@@ -94,18 +95,18 @@ def _tangent_basis_unit(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, t2
 
 
-def chart_radius(variance, params) -> np.ndarray | float:
+def chart_radius(variance, rule: RadiusRule) -> np.ndarray | float:
     """Chart radius from the variance at its centre (the original code's rule, vectorised).
 
-    ρ = ``radius_intercept`` − ``radius_slope`` · V, clipped to [``radius_min``,
-    ``radius_max``]; ρ = ``radius_min`` if V > ``radius_high_variance_threshold`` and
-    ρ = ``radius_max`` if V < 0. The paper's values: ρ = 0.2 − 0.3 V, 0.01 above 0.5, 0.3 below 0
-    (normalised units).
+    ρ = ``rule.intercept`` − ``rule.slope`` · V, clipped to [``rule.min``, ``rule.max``];
+    ρ = ``rule.min`` if V > ``rule.high_variance_threshold`` and ρ = ``rule.max`` if V < 0.
+    The paper's values: ρ = 0.2 − 0.3 V, 0.01 above 0.5, 0.3 below 0 (normalised units).
 
     Parameters
     ----------
     variance : float or (m,) float
-    params : AtlasParams (or anything with the five ``radius_*`` fields)
+    rule : RadiusRule
+        ``AtlasParams.radius``.
 
     Returns
     -------
@@ -114,10 +115,9 @@ def chart_radius(variance, params) -> np.ndarray | float:
     v = np.asarray(variance, dtype=float)
     if not np.all(np.isfinite(v)):
         raise ValueError("variance contains NaN or inf")
-    rho = np.clip(params.radius_intercept - params.radius_slope * v,
-                  params.radius_min, params.radius_max)
-    rho = np.where(v > params.radius_high_variance_threshold, params.radius_min, rho)
-    rho = np.where(v < 0.0, params.radius_max, rho)
+    rho = np.clip(rule.intercept - rule.slope * v, rule.min, rule.max)
+    rho = np.where(v > rule.high_variance_threshold, rule.min, rho)
+    rho = np.where(v < 0.0, rule.max, rho)
     return float(rho) if rho.ndim == 0 else rho
 
 
@@ -174,28 +174,29 @@ class Chart:
 
 
 def chart_from_values(index: int, parent: int, centre, f_value: float, gradient,
-                      variance: float, params) -> tuple[Chart | None, str]:
+                      variance: float, params: AtlasParams) -> tuple[Chart | None, str]:
     """Build a chart from GP values already computed at its centre.
 
     Returns
     -------
     chart : Chart or None
     status : str
-        ``"ok"`` or ``"degenerate_normal"`` (‖∇f‖ < ``params.min_gradient_norm``).
+        ``"ok"`` or ``"degenerate_normal"`` (‖∇f‖ < ``params.projection.min_gradient_norm``).
     """
     g = np.asarray(gradient, dtype=float).reshape(3)
     norm = float(np.linalg.norm(g))
-    if not np.isfinite(norm) or norm < params.min_gradient_norm:
+    if not np.isfinite(norm) or norm < params.projection.min_gradient_norm:
         return None, "degenerate_normal"
     normal = g / norm
     t1, t2 = _tangent_basis_unit(normal[None, :])
     chart = Chart(index=index, parent=parent, centre=centre, normal=normal, t1=t1[0], t2=t2[0],
-                  radius=chart_radius(variance, params), variance=variance,
+                  radius=chart_radius(variance, params.radius), variance=variance,
                   f_value=abs(float(f_value)))
     return chart, "ok"
 
 
-def make_chart(model_gp, point_u, index: int, parent: int, params) -> tuple[Chart | None, str]:
+def make_chart(model_gp, point_u, index: int, parent: int,
+               params: AtlasParams) -> tuple[Chart | None, str]:
     """Chart at a point of the normalised frame (the point is not projected here).
 
     Parameters
@@ -260,17 +261,18 @@ class ProjectionResult:
         return self.status == CONVERGED
 
 
-def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResult:
+def project_to_surface(gp, samples_u, line_directions,
+                       params: Projection) -> ProjectionResult:
     """Project samples onto f = 0 along lines, with a guarded Newton iteration.
 
     Each sample s moves on the line x = s + t·d only: t ← t − f(x) / (∇f(x) · d), the step
-    clipped to ±``projection_max_step``, until |f| < ``projection_tol``. A row fails with
+    clipped to ±``params.max_step``, until |f| < ``params.tol``. A row fails with
     ``DEGENERATE`` when |∇f · d| < ``min_gradient_norm``, ``LEFT_DOMAIN`` when |t| exceeds
-    ``projection_max_distance`` or ‖x‖ exceeds ``domain_radius``, ``STALLED`` when the best |f|
-    of the row has not dropped by 1 % for ``projection_stall_iterations`` consecutive steps (a
-    line that misses the surface makes Newton bounce around a positive minimum of |f|), and
-    ``MAX_ITERATIONS`` after ``projection_max_iterations`` steps. All rows are iterated
-    together (one GP call per iteration on the still-active rows).
+    ``max_distance`` or ‖x‖ exceeds ``domain_radius``, ``STALLED`` when the best |f| of the row
+    has not dropped by 1 % for ``stall_iterations`` consecutive steps (a line that misses the
+    surface makes Newton bounce around a positive minimum of |f|), and ``MAX_ITERATIONS``
+    after ``max_iterations`` steps. All rows are iterated together (one GP call per iteration
+    on the still-active rows).
 
     Parameters
     ----------
@@ -280,7 +282,8 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
         Starting points (normalised frame).
     line_directions : (k, 3) or (3,) float
         Line directions (normalised internally), e.g. the chart normal.
-    params : AtlasParams
+    params : Projection
+        ``AtlasParams.projection``.
 
     Returns
     -------
@@ -304,24 +307,24 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
     best = np.full(k, np.inf)  # smallest |f| seen per row
     stall = np.zeros(k, dtype=np.int32)  # consecutive steps without 1 % progress on it
     active = np.arange(k)
-    for it in range(params.projection_max_iterations + 1):
+    for it in range(params.max_iterations + 1):
         if active.size == 0:
             break
         f, g = value_and_gradient(gp, x[active])
         values[active] = f
-        done = np.abs(f) < params.projection_tol
+        done = np.abs(f) < params.tol
         if np.any(done):
             idx = active[done]
             status[idx] = CONVERGED
             grads[idx] = g[done]
             active, f, g = active[~done], f[~done], g[~done]
-        if it == params.projection_max_iterations or active.size == 0:
+        if it == params.max_iterations or active.size == 0:
             break
         af = np.abs(f)
         progress = af < 0.99 * best[active]
         best[active] = np.minimum(best[active], af)
         stall[active] = np.where(progress, 0, stall[active] + 1)
-        stalled = stall[active] >= params.projection_stall_iterations
+        stalled = stall[active] >= params.stall_iterations
         if np.any(stalled):
             status[active[stalled]] = STALLED
             active, f, g = active[~stalled], f[~stalled], g[~stalled]
@@ -330,11 +333,11 @@ def project_to_surface(gp, samples_u, line_directions, params) -> ProjectionResu
         if np.any(degenerate):
             status[active[degenerate]] = DEGENERATE
             active, f, gd = active[~degenerate], f[~degenerate], gd[~degenerate]
-        dt = np.clip(-f / gd, -params.projection_max_step, params.projection_max_step)
+        dt = np.clip(-f / gd, -params.max_step, params.max_step)
         t[active] += dt
         x[active] = s[active] + t[active, None] * d[active]
         iterations[active] += 1
-        left = (np.abs(t[active]) > params.projection_max_distance) | \
+        left = (np.abs(t[active]) > params.max_distance) | \
                (np.einsum("ij,ij->i", x[active], x[active]) > params.domain_radius**2)
         if np.any(left):
             status[active[left]] = LEFT_DOMAIN

@@ -2,14 +2,17 @@
 
 An atlas of charts is grown over the GP's predicted surface f = 0 as an RRT-like tree: the
 root chart sits on a training surface point (or a given start), each iteration picks a chart to
-expand (the newest expandable one, or with probability ``expansion_bias`` a uniformly random
-older one), samples its tangent annulus, keeps the highest-variance sample that lies outside
-every other chart's ball, projects it onto f = 0 along the chart normal and makes it a child
-chart. The first chart whose variance exceeds ``variance_target`` is the solution: the path of
-charts from the root to it is the next tactile action (a slide along the path, or a poke at
-its leaf). When every chart is exhausted first, the original stops ("converged"); with
-``max_trees`` > 1 a new tree is rooted where the predicted surface is uncovered and above the
-target, so that "converged" holds for the whole predicted surface.
+expand (the newest expandable one, or with probability ``sampling.expansion_bias`` a uniformly
+random older one), samples its tangent annulus, keeps the highest-variance sample that lies
+outside every other chart's ball, projects it onto f = 0 along the chart normal and makes it a
+child chart. The first chart whose variance exceeds the variance target is the solution: the
+path of charts from the root to it is the next tactile action (a slide along the path, or a
+poke at its leaf). When every chart is exhausted first, the original stops ("converged"); with
+``limits.max_trees`` > 1 a new tree is rooted where the predicted surface is uncovered and
+above the target, so that "converged" holds for the whole predicted surface.
+
+As in OMPL, the goal belongs to the problem, not to the planner: the variance target is an
+argument of :meth:`AtlasRRT.solve`, not a field of :class:`AtlasParams`.
 
 The planner works in the shape model's normalised frame (the radius rule is in normalised
 units) and reports the path in metres.
@@ -19,201 +22,23 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from gpatlas._validate import as_points, integer_at_least, positive
+from gpatlas._validate import as_points
 from gpatlas.atlas.chart import (
     Chart,
     chart_from_values,
     project_to_surface,
 )
+from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
 from gpatlas.geometry import unit_rows
 from gpatlas.gp.surface import SurfaceParams, mean_level_set
 
 __all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch"]
 
 STATUSES = ("solution", "converged", "budget", "failed")
-_SAMPLE_VARIANCE = ("tangent", "projected")
-_ROOTS = ("random_surface_point",)
-
-
-@dataclass(frozen=True)
-class AtlasParams:
-    """Parameters of GPAtlasRRT. Lengths are in the shape model's normalised frame.
-
-    Parameters
-    ----------
-    radius_intercept, radius_slope : float
-        Chart radius ρ = ``radius_intercept`` − ``radius_slope`` · V (the code: 0.2, 0.3).
-    radius_high_variance_threshold : float
-        Above this variance ρ = ``radius_min`` (the code: 0.5).
-    radius_min, radius_max : float
-        Clamps of ρ; ``radius_max`` is also used for V < 0 (the code: 0.01, 0.3).
-    samples_per_radius : float
-        Expansion samples per unit radius: ceil(``samples_per_radius`` · ρ) (the code: 200).
-    min_samples : int
-        Lower bound on the number of expansion samples (1: no bound beyond the code's).
-    annulus_inner_fraction : float
-        Samples are area-uniform on the annulus [fraction·ρ, ρ] of the tangent disc (the code:
-        √0.8; the paper writes 0.8).
-    expansion_bias : float
-        Probability to expand a uniformly random *older* expandable chart instead of the newest
-        expandable one (the code: 0.4).
-    max_charts : int
-        Atlas size limit (300). Reaching it without a solution gives status ``"budget"``.
-    max_iterations : int
-        Hard limit on expansion attempts (>= ``max_charts``); also gives ``"budget"``.
-    variance_target : float
-        V_max: the first chart whose centre variance exceeds it is the solution (0.1).
-    sample_variance : str
-        Where the variance that ranks the samples is evaluated: ``"tangent"`` (on the tangent
-        plane before projection, as the original code) or ``"projected"`` (at the projected
-        point, as the paper writes).
-    projection_candidates : int
-        In ``"tangent"`` mode, how many of the best free samples are projected (together, in one
-        vectorised Newton run) so that a failed projection falls back on the next best one.
-    max_expansion_failures : int
-        A chart that had free samples but produced no child this many times is marked
-        non-expandable (a chart without any free sample is marked at once, as in the paper).
-    failure_radius_shrink : float
-        After each such failure the chart's next samples are drawn on its annulus scaled by
-        this factor (1: never, as the original; < 1 helps on thin parts and sharp rims, where
-        samples near ρ have no surface under them along the normal).
-    projection_tol : float
-        Newton stops when |f| < this (f is unitless; ‖∇f‖ ≈ 0.1–0.7 per normalised unit).
-    projection_max_iterations : int
-        Newton iteration bound.
-    projection_stall_iterations : int
-        A projection whose best |f| has not dropped by 1 % for this many consecutive Newton
-        steps stops as ``STALLED`` (its line misses the surface).
-    projection_max_step : float
-        Largest Newton step along the line (normalised).
-    projection_max_distance : float
-        A projection that moves farther than this along its line has left the chart
-        (``LEFT_DOMAIN``).
-    domain_radius : float
-        A projection that leaves the ball of this radius around the frame origin has failed
-        (the prior sphere is at 2).
-    min_gradient_norm : float
-        ‖∇f‖ (and |∇f · d| in the projection) below this is a degenerate normal.
-    root : str
-        ``"random_surface_point"``: the root chart grows from a random training surface point
-        of the model (camera or touch data, never ground truth), projected onto f = 0.
-    root_attempts : int
-        Random surface points tried for the root (all projected in one batch).
-    max_trees : int
-        When every chart is exhausted without a solution, a new tree is rooted at a random
-        vertex of the predicted surface (marching cubes of the GP mean at
-        ``coverage_resolution``) that no chart covers and whose variance exceeds the target,
-        up to this many trees in all. ``"converged"`` then means that no chart *and no
-        uncovered point of the predicted surface* exceeds the target. 1 is the original: a
-        single tree, whose exhaustion (often after a few failed projections at a rim or a
-        thin part) is reported as convergence although most of the surface was never seen.
-    coverage_resolution : int
-        Marching-cubes grid of that coverage check (points per axis).
-    """
-
-    radius_intercept: float = 0.2
-    radius_slope: float = 0.3
-    radius_high_variance_threshold: float = 0.5
-    radius_min: float = 0.01
-    radius_max: float = 0.3
-    samples_per_radius: float = 200.0
-    min_samples: int = 1
-    annulus_inner_fraction: float = math.sqrt(0.8)
-    expansion_bias: float = 0.4
-    max_charts: int = 300
-    max_iterations: int = 3000
-    variance_target: float = 0.1
-    sample_variance: str = "projected"
-    projection_candidates: int = 3
-    max_expansion_failures: int = 3
-    failure_radius_shrink: float = 1.0
-    projection_tol: float = 1e-4
-    projection_max_iterations: int = 30
-    projection_stall_iterations: int = 4
-    projection_max_step: float = 0.1
-    projection_max_distance: float = 0.3
-    domain_radius: float = 1.9
-    min_gradient_norm: float = 1e-3
-    root: str = "random_surface_point"
-    root_attempts: int = 10
-    max_trees: int = 8
-    coverage_resolution: int = 32
-
-    def __post_init__(self):
-        for name in ("radius_intercept", "radius_min", "radius_max", "samples_per_radius",
-                     "projection_tol", "projection_max_step", "projection_max_distance",
-                     "domain_radius", "min_gradient_norm"):
-            positive(getattr(self, name), f"AtlasParams.{name}")
-        for name in ("radius_slope", "variance_target"):
-            positive(getattr(self, name), f"AtlasParams.{name}", allow_zero=True)
-        if not math.isfinite(self.radius_high_variance_threshold):
-            raise ValueError(f"AtlasParams.radius_high_variance_threshold must be finite, "
-                             f"got {self.radius_high_variance_threshold!r}")
-        if self.radius_max < self.radius_min:
-            raise ValueError(f"AtlasParams.radius_max ({self.radius_max!r}) must be >= "
-                             f"radius_min ({self.radius_min!r})")
-        if not 0.0 <= self.annulus_inner_fraction < 1.0:
-            raise ValueError(f"AtlasParams.annulus_inner_fraction must be in [0, 1), "
-                             f"got {self.annulus_inner_fraction!r}")
-        if not 0.0 < self.failure_radius_shrink <= 1.0:
-            raise ValueError(f"AtlasParams.failure_radius_shrink must be in (0, 1], "
-                             f"got {self.failure_radius_shrink!r}")
-        if not 0.0 <= self.expansion_bias <= 1.0:
-            raise ValueError(f"AtlasParams.expansion_bias must be in [0, 1], "
-                             f"got {self.expansion_bias!r}")
-        ints = {"min_samples": 1, "max_charts": 1, "max_iterations": 1,
-                "projection_candidates": 1, "max_expansion_failures": 1,
-                "projection_max_iterations": 1, "projection_stall_iterations": 1,
-                "root_attempts": 1, "max_trees": 1, "coverage_resolution": 8}
-        for name, low in ints.items():
-            object.__setattr__(self, name, integer_at_least(getattr(self, name),
-                                                            f"AtlasParams.{name}", low))
-        if self.max_iterations < self.max_charts:
-            raise ValueError(f"AtlasParams.max_iterations ({self.max_iterations}) must be >= "
-                             f"max_charts ({self.max_charts})")
-        if self.sample_variance not in _SAMPLE_VARIANCE:
-            raise ValueError(f"AtlasParams.sample_variance must be one of {_SAMPLE_VARIANCE}, "
-                             f"got {self.sample_variance!r}")
-        if self.root not in _ROOTS:
-            raise ValueError(f"AtlasParams.root must be one of {_ROOTS}, got {self.root!r}")
-        for name in ("radius_intercept", "radius_slope", "radius_high_variance_threshold",
-                     "radius_min", "radius_max", "samples_per_radius", "annulus_inner_fraction",
-                     "expansion_bias", "failure_radius_shrink", "variance_target",
-                     "projection_tol", "projection_max_step", "projection_max_distance",
-                     "domain_radius", "min_gradient_norm"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-
-    @classmethod
-    def paper(cls) -> AtlasParams:
-        """The original code's behaviour (ALGORITHM.md §3–4): variance ranked on the tangent
-        plane, ρ = 0.2 − 0.3 V clamped, ceil(200 ρ) samples on the √0.8ρ..ρ annulus, bias 0.4,
-        300 charts, V_max = 0.1 (with a Newton projection instead of the original's stalled
-        gradient descent). The values are spelled out so that a change of the defaults
-        never changes this preset."""
-        return cls(radius_intercept=0.2, radius_slope=0.3, radius_high_variance_threshold=0.5,
-                   radius_min=0.01, radius_max=0.3, samples_per_radius=200.0, min_samples=1,
-                   annulus_inner_fraction=math.sqrt(0.8), expansion_bias=0.4, max_charts=300,
-                   variance_target=0.1, sample_variance="tangent", failure_radius_shrink=1.0,
-                   root="random_surface_point", max_trees=1)
-
-    @classmethod
-    def preset(cls, name: str) -> AtlasParams:
-        """``"paper"`` or ``"default"``."""
-        if name == "paper":
-            return cls.paper()
-        if name == "default":
-            return cls()
-        raise ValueError(f"unknown AtlasParams preset {name!r}; choose 'paper' or 'default'")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def with_(self, **changes) -> AtlasParams:
-        return replace(self, **changes)
 
 
 # --------------------------------------------------------------------------- plan
@@ -226,7 +51,7 @@ class Plan:
     status : str
         ``"solution"`` (a chart above the variance target was found; the path leads to it),
         ``"converged"`` (nothing left to expand and no chart above the target; empty path),
-        ``"budget"`` (``max_charts`` or ``max_iterations`` reached without a solution; the path
+        ``"budget"`` (a limit of ``params.limits`` reached without a solution; the path
         leads to the highest-variance chart found, as a best-effort suggestion) or
         ``"failed"`` (no root chart could be made; empty path).
     message : str
@@ -235,7 +60,7 @@ class Plan:
         The whole atlas, normalised frame, in creation order.
     parents : (n,) int
         Parent index of every chart (-1 for a root: chart 0, and the roots of later trees
-        when ``params.max_trees`` > 1).
+        when ``params.limits.max_trees`` > 1).
     path_indices : (k,) int
         Chart indices from the root to the leaf.
     path_points : (k, 3) float
@@ -251,6 +76,8 @@ class Plan:
         Wall time of ``solve``.
     time_variance_s : float
         Part of ``time_s`` spent in GP variance evaluation.
+    variance_target : float
+        The target V_max this plan was solved for.
     frame : Frame
         The model's frame at planning time (normalised ↔ metres).
     params : AtlasParams
@@ -270,6 +97,7 @@ class Plan:
     n_charts: int
     time_s: float
     time_variance_s: float
+    variance_target: float
     frame: object = None
     params: AtlasParams = field(default_factory=AtlasParams)
     stats: dict = field(default_factory=dict)
@@ -359,11 +187,13 @@ class _Atlas:
 
 
 class AtlasRRT:
-    """GPAtlasRRT planner (OMPL-style: ``setup`` then ``solve``).
+    """GPAtlasRRT planner (OMPL-style: a named, validated parameter set; ``setup`` then
+    ``solve(model, rng, variance_target)``, whose :class:`Plan` carries a status).
 
     Parameters
     ----------
     params : AtlasParams, optional
+        None: ``AtlasParams()`` (the default preset's).
 
     Attributes
     ----------
@@ -402,21 +232,28 @@ class AtlasRRT:
             self.setup(model)
 
     # ------------------------------------------------------------------ solve
-    def solve(self, model, rng: np.random.Generator, start=None) -> Plan:
-        """Grow the atlas until a chart exceeds the variance target (or a stop rule fires).
+    def solve(self, model, rng: np.random.Generator, variance_target: float,
+              start=None) -> Plan:
+        """Grow the atlas until a chart exceeds ``variance_target`` (or a stop rule fires).
 
         Parameters
         ----------
         model : ShapeModel (fitted)
         rng : numpy.random.Generator
+        variance_target : float
+            V_max, the goal of this problem: the first chart whose centre variance exceeds it
+            is the solution. A finite number > 0 (:data:`~gpatlas.atlas.params.VARIANCE_TARGET`,
+            the constraint of ``StopCriteria.variance_target``).
         start : (3,) float, metres, optional
             Root point (projected onto f = 0 along ∇f); default: a random training surface
-            point (``params.root``).
+            point (``params.roots.rule``).
 
         Returns
         -------
         Plan
+            With ``variance_target`` recorded.
         """
+        target = VARIANCE_TARGET.check(variance_target, "variance_target")
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         t0 = time.perf_counter()
@@ -427,7 +264,11 @@ class AtlasRRT:
                  "samples_rejected_by_charts": 0, "projection_failures": 0,
                  "projected_inside_other_chart": 0, "degenerate_normals": 0,
                  "charts_exhausted_by_failures": 0}
-        atlas = _Atlas(p.max_charts)
+        limits = p.limits
+        atlas = _Atlas(limits.max_charts)
+
+        def done(status: str, message: str, leaf: int | None) -> Plan:
+            return self._plan(status, message, atlas, leaf, frame, target, t0, stats)
 
         if start is not None:
             pool = frame.to_normalised(as_points(start, "start", allow_empty=False))
@@ -437,28 +278,27 @@ class AtlasRRT:
             pool = self.surface_u_
         root, why = self._root(gp, atlas, pool, rng, stats)
         if root is None:
-            return self._plan("failed", f"no root chart: {why}", atlas, None, frame, t0, stats)
+            return done("failed", f"no root chart: {why}", None)
         atlas.add(root)
-        if root.variance > p.variance_target:
-            return self._plan("solution", "the root chart already exceeds the variance target",
-                              atlas, 0, frame, t0, stats)
+        if root.variance > target:
+            return done("solution", "the root chart already exceeds the variance target", 0)
 
         status, solution, trees = None, None, 1
         while status is None:
-            if atlas.n >= p.max_charts:
+            if atlas.n >= limits.max_charts:
                 status = "budget"
                 break
-            if stats["iterations"] >= p.max_iterations:
+            if stats["iterations"] >= limits.max_iterations:
                 status = "budget"
                 stats["iteration_limit"] = True
                 break
             expandable = np.flatnonzero(atlas.expandable[: atlas.n])
             if expandable.size == 0:
-                uncovered = self._uncovered_above_target(model, atlas) if p.max_trees > 1 \
-                    else np.zeros((0, 3))
+                uncovered = self._uncovered_above_target(model, atlas, target) \
+                    if limits.max_trees > 1 else np.zeros((0, 3))
                 if uncovered.shape[0] == 0:
                     status = "converged"
-                elif trees >= p.max_trees:
+                elif trees >= limits.max_trees:
                     status = "budget"
                     stats["tree_limit"] = uncovered.shape[0]
                 else:
@@ -467,38 +307,37 @@ class AtlasRRT:
                     root, _why = self._root(gp, atlas, uncovered, rng, stats)
                     if root is not None:
                         atlas.add(root)
-                        if root.variance > p.variance_target:
+                        if root.variance > target:
                             status, solution = "solution", root.index
                 continue
             stats["iterations"] += 1
-            j = _choose_chart(expandable, rng, p.expansion_bias)
+            j = _choose_chart(expandable, rng, p.sampling.expansion_bias)
             child = self._expand(gp, atlas, j, rng, stats)
             if child is None:
                 continue
             atlas.add(child)
-            if child.variance > p.variance_target:
+            if child.variance > target:
                 status, solution = "solution", child.index
 
         if status == "solution":
-            msg = f"chart {solution} exceeds the variance target {p.variance_target:g}"
-            return self._plan(status, msg, atlas, solution, frame, t0, stats)
+            return done(status, f"chart {solution} exceeds the variance target {target:g}",
+                        solution)
         if status == "converged":
-            msg = (f"no expandable chart left and none above the variance target "
-                   f"{p.variance_target:g}")
-            if p.max_trees > 1:
+            msg = f"no expandable chart left and none above the variance target {target:g}"
+            if limits.max_trees > 1:
                 msg += ", nor any uncovered point of the predicted surface"
-            return self._plan(status, msg, atlas, None, frame, t0, stats)
+            return done(status, msg, None)
         best = int(np.argmax([c.variance for c in atlas.charts]))
         if "tree_limit" in stats:
-            limit = (f"max_trees = {p.max_trees} reached with {stats['tree_limit']} uncovered "
-                     f"points of the predicted surface above the target")
+            limit = (f"max_trees = {limits.max_trees} reached with {stats['tree_limit']} "
+                     f"uncovered points of the predicted surface above the target")
         elif stats.get("iteration_limit"):
-            limit = f"max_iterations = {p.max_iterations}"
+            limit = f"max_iterations = {limits.max_iterations}"
         else:
-            limit = f"max_charts = {p.max_charts}"
-        msg = (f"{limit} reached without a chart above the variance target "
-               f"{p.variance_target:g}; the path leads to the highest-variance chart {best}")
-        return self._plan(status, msg, atlas, best, frame, t0, stats)
+            limit = f"max_charts = {limits.max_charts}"
+        msg = (f"{limit} reached without a chart above the variance target {target:g}; the "
+               f"path leads to the highest-variance chart {best}")
+        return done(status, msg, best)
 
     # ---------------------------------------------------------------- pieces
     @staticmethod
@@ -509,21 +348,21 @@ class AtlasRRT:
         return f, v
 
     def _root(self, gp, atlas: _Atlas, pool, rng, stats) -> tuple[Chart | None, str]:
-        """A new root chart (index ``atlas.n``, no parent) from up to ``root_attempts``
+        """A new root chart (index ``atlas.n``, no parent) from up to ``roots.attempts``
         random points of ``pool`` (normalised), projected onto f = 0 along ∇f."""
         p = self.params_
         if pool.shape[0] == 1:
             cand = pool
         else:
-            pick = rng.choice(pool.shape[0], size=min(p.root_attempts, pool.shape[0]),
+            pick = rng.choice(pool.shape[0], size=min(p.roots.attempts, pool.shape[0]),
                               replace=False)
             cand = pool[pick]
         directions, norms = unit_rows(gp.gradient(cand))
-        usable = norms >= p.min_gradient_norm
+        usable = norms >= p.projection.min_gradient_norm
         stats["degenerate_normals"] += int(np.sum(~usable))
         if not np.any(usable):
             return None, "degenerate normal at every root candidate"
-        proj = project_to_surface(gp, cand[usable], directions[usable], p)
+        proj = project_to_surface(gp, cand[usable], directions[usable], p.projection)
         for i in np.flatnonzero(proj.converged):
             centre = proj.points[i]
             _, var = self._variance(gp, atlas, centre[None, :])
@@ -535,18 +374,18 @@ class AtlasRRT:
         stats["projection_failures"] += int(np.sum(~proj.converged))
         return None, "the projection of every root candidate onto f = 0 failed"
 
-    def _uncovered_above_target(self, model, atlas: _Atlas) -> np.ndarray:
+    def _uncovered_above_target(self, model, atlas: _Atlas, target: float) -> np.ndarray:
         """(k, 3) normalised vertices of the predicted surface outside every chart's ball
-        whose variance exceeds the target: where a new tree must grow (``max_trees``)."""
-        p = self.params_
-        vertices, _ = mean_level_set(model, SurfaceParams(resolution=p.coverage_resolution))
+        whose variance exceeds ``target``: where a new tree must grow (``limits.max_trees``)."""
+        resolution = self.params_.roots.coverage_resolution
+        vertices, _ = mean_level_set(model, SurfaceParams(resolution=resolution))
         vertices = vertices[~atlas.inside_others(vertices, exclude=None)]
         # the variance only where no chart covers (the costly part: O(N²) per vertex)
         _, v = self._variance(model.gp_, atlas, vertices)
-        return vertices[v > p.variance_target]
+        return vertices[v > target]
 
     def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
-        p = self.params_
+        p = self.params_.sampling
         c = atlas.charts[j]
         k = max(p.min_samples, math.ceil(p.samples_per_radius * c.radius - 1e-9))
         rho = c.radius * p.failure_radius_shrink ** int(atlas.failures[j])
@@ -558,6 +397,7 @@ class AtlasRRT:
     def _expand(self, gp, atlas: _Atlas, j: int, rng, stats) -> Chart | None:
         """Try to grow one child of chart ``j``; update expandability on failure."""
         p = self.params_
+        sampling = p.sampling
         parent = atlas.charts[j]
         samples = self._samples(atlas, j, rng)
         free = ~atlas.inside_others(samples, exclude=j)
@@ -568,11 +408,11 @@ class AtlasRRT:
             return None
         samples = samples[free]
         cand_var = None  # variances at the projected candidates ("projected" mode)
-        if p.sample_variance == "tangent":
+        if sampling.sample_variance == "tangent":
             # Rank on the tangent plane, project only the best few (in one Newton batch).
             _, v = self._variance(gp, atlas, samples)
-            samples = samples[np.argsort(-v, kind="stable")[: p.projection_candidates]]
-        proj = project_to_surface(gp, samples, parent.normal, p)
+            samples = samples[np.argsort(-v, kind="stable")[: sampling.projection_candidates]]
+        proj = project_to_surface(gp, samples, parent.normal, p.projection)
         candidates = np.arange(samples.shape[0])
         ok = proj.converged[candidates]
         stats["projection_failures"] += int(np.sum(~ok))
@@ -581,7 +421,7 @@ class AtlasRRT:
             inside = atlas.inside_others(proj.points[candidates], exclude=j)
             stats["projected_inside_other_chart"] += int(np.sum(inside))
             candidates = candidates[~inside]
-        if candidates.size and p.sample_variance == "projected":
+        if candidates.size and sampling.sample_variance == "projected":
             _, cand_var = self._variance(gp, atlas, proj.points[candidates])
             rank = np.argsort(-cand_var, kind="stable")
             candidates, cand_var = candidates[rank], cand_var[rank]
@@ -598,12 +438,12 @@ class AtlasRRT:
                 return chart
             stats["degenerate_normals"] += 1
         atlas.failures[j] += 1
-        if atlas.failures[j] >= p.max_expansion_failures:
+        if atlas.failures[j] >= sampling.max_expansion_failures:
             atlas.expandable[j] = False
             stats["charts_exhausted_by_failures"] += 1
         return None
 
-    def _plan(self, status, message, atlas: _Atlas, leaf, frame, t0, stats) -> Plan:
+    def _plan(self, status, message, atlas: _Atlas, leaf, frame, target, t0, stats) -> Plan:
         charts = tuple(atlas.charts)
         parents = np.array([c.parent for c in charts], dtype=np.int64)
         path = []
@@ -624,10 +464,11 @@ class AtlasRRT:
                     path_indices=path, path_points=points, path_normals=normals,
                     path_radii=radii, path_variances=variances, n_charts=len(charts),
                     time_s=time.perf_counter() - t0, time_variance_s=atlas.time_variance,
-                    frame=frame, params=self.params_, stats=dict(stats))
+                    variance_target=target, frame=frame, params=self.params_,
+                    stats=dict(stats))
 
 
-def plan_next_touch(model, rng: np.random.Generator, params: AtlasParams | None = None,
-                    start=None) -> Plan:
-    """One GPAtlasRRT solve: ``AtlasRRT(params).solve(model, rng, start)``."""
-    return AtlasRRT(params).solve(model, rng, start=start)
+def plan_next_touch(model, rng: np.random.Generator, variance_target: float,
+                    params: AtlasParams | None = None, start=None) -> Plan:
+    """One GPAtlasRRT solve: ``AtlasRRT(params).solve(model, rng, variance_target, start)``."""
+    return AtlasRRT(params).solve(model, rng, variance_target, start=start)

@@ -27,14 +27,15 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     Checks: tree structure; chart centres on f = 0 (|f| ≤ ``tol``); stored variances and
     normals equal the GP's at the centres; orthonormal tangent bases ⟂ the normal; the radius
     rule; every child within its parent's tangent radius (and within
-    ``projection_max_distance`` of its tangent plane); the metres outputs; the status.
+    ``projection.max_distance`` of its tangent plane); the metres outputs; the status against
+    the plan's ``variance_target``.
 
     Parameters
     ----------
     model : ShapeModel (fitted)
     plan : Plan
     tol : float
-        Allowed |f| at chart centres (the projection stops at ``projection_tol``).
+        Allowed |f| at chart centres (the projection stops at ``projection.tol``).
     normal_tol, basis_tol : float
 
     Returns
@@ -67,9 +68,9 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
         problems.append("parents do not form trees in creation order rooted at chart 0 "
                         "(and at later roots with parent -1)")
         return problems
-    if np.sum(par == -1) > plan.params.max_trees:
+    if np.sum(par == -1) > plan.params.limits.max_trees:
         problems.append(f"{int(np.sum(par == -1))} trees, more than max_trees = "
-                        f"{plan.params.max_trees}")
+                        f"{plan.params.limits.max_trees}")
     C = np.array([c.centre for c in charts])
     N = np.array([c.normal for c in charts])
     T1 = np.array([c.t1 for c in charts])
@@ -95,7 +96,7 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     if np.any(bad):
         problems.append(f"tangent basis not orthonormal or not perpendicular to the normal at "
                         f"charts {_first(bad)}")
-    bad = ~np.isclose(rho, chart_radius(var, plan.params), rtol=1e-12, atol=1e-12)
+    bad = ~np.isclose(rho, chart_radius(var, plan.params.radius), rtol=1e-12, atol=1e-12)
     if np.any(bad):
         problems.append(f"radius does not follow the radius rule at charts {_first(bad)}")
     child = np.flatnonzero(par >= 0)
@@ -108,9 +109,9 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
         if np.any(bad):
             problems.append(f"charts outside their parent's radius: "
                             f"{', '.join(str(int(i)) for i in child[bad][:5])}")
-        bad = np.abs(normal_part) > plan.params.projection_max_distance + tol
+        bad = np.abs(normal_part) > plan.params.projection.max_distance + tol
         if np.any(bad):
-            problems.append(f"charts farther than projection_max_distance from their parent's "
+            problems.append(f"charts farther than projection.max_distance from their parent's "
                             f"tangent plane: {', '.join(str(int(i)) for i in child[bad][:5])}")
     path = np.asarray(plan.path_indices, dtype=np.int64)
     if path.size:
@@ -134,7 +135,7 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
         if plan.path_variances.shape != var[path].shape or \
                 not np.allclose(plan.path_variances, var[path]):
             problems.append("path_variances differ from the chart variances")
-    target = plan.params.variance_target
+    target = plan.variance_target
     if plan.status == "solution":
         if not path.size or var[path[-1]] <= target:
             problems.append(f"status 'solution' but the leaf variance does not exceed "

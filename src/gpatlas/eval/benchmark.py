@@ -23,7 +23,6 @@ import contextlib
 import csv
 import io
 import json
-import math
 import os
 import shutil
 import traceback
@@ -211,7 +210,8 @@ class CampaignSpec:
         ``"paper"``, ``"default"``, or a :class:`~gpatlas.presets.Preset` (its ``name`` goes
         into the run ids).
     max_variance : float or None
-        Overrides the preset's variance target (``StopCriteria.variance_target``).
+        Overrides the preset's variance target V_max (``StopCriteria.variance_target``, which
+        validates it).
     max_touches : int or None
         Overrides the preset's touch budget (``StopCriteria.max_touches``).
     probe : {"ray", "sphere"}
@@ -255,11 +255,7 @@ class CampaignSpec:
         preset = self.preset if isinstance(self.preset, Preset) else get_preset(self.preset)
         stop = preset.stop
         if self.max_variance is not None:
-            if not (isinstance(self.max_variance, int | float) and self.max_variance > 0
-                    and math.isfinite(self.max_variance)):
-                raise ValueError(f"max_variance must be a finite number > 0, "
-                                 f"got {self.max_variance!r}")
-            stop = replace(stop, variance_target=float(self.max_variance))
+            stop = replace(stop, variance_target=self.max_variance)
         if self.max_touches is not None:
             if isinstance(self.max_touches, bool) or int(self.max_touches) != self.max_touches \
                     or self.max_touches < 0:

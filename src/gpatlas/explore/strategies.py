@@ -8,7 +8,7 @@ Strategies see only the model (never the object).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -135,10 +135,7 @@ class _AtlasStrategy:
 
     def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
         t0 = time.perf_counter()
-        params = self.atlas_params or AtlasParams()
-        if params.variance_target != variance_target:
-            params = replace(params, variance_target=variance_target)
-        plan = AtlasRRT(params).solve(model, rng)
+        plan = AtlasRRT(self.atlas_params).solve(model, rng, variance_target)
         vmax = float(np.max([c.variance for c in plan.charts])) if plan.charts else float("nan")
         elapsed = time.perf_counter() - t0
         if plan.status == "solution":
