@@ -52,7 +52,7 @@ def campaign(touches: int) -> CampaignSpec:
     preset = get_preset("default").with_(history_resolution=HISTORY_RESOLUTION,
                                          surface=SurfaceParams(resolution=SURFACE_RESOLUTION))
     return CampaignSpec(builtin_campaign_objects(OBJECTS), STRATEGIES, SEEDS, preset,
-                        max_touches=touches, max_variance=VARIANCE_TARGET)
+                        max_touches=touches, variance_target=VARIANCE_TARGET)
 
 
 def comparable(rows):

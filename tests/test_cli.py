@@ -120,3 +120,34 @@ def test_plan_json_contract(tmp_path):
 def test_plan_rejects_non_positive_target(tmp_path):
     cloud = _sphere_cloud(tmp_path / "s.xyz")
     _bad(["plan", "--cloud", str(cloud), "--max-variance", "0"])
+
+
+@pytest.mark.parametrize("command", ["plan", "explore", "benchmark"])
+def test_the_variance_target_option_keeps_its_old_name_as_an_alias(tmp_path, command):
+    result = runner.invoke(app, [command, "--help"], terminal_width=200)
+    assert result.exit_code == 0
+    assert "--variance-target" in result.output and "--max-variance" in result.output
+    cloud = _sphere_cloud(tmp_path / "s.xyz")
+    args = {"plan": ["--cloud", str(cloud)],
+            "explore": ["--object", "mug", "--out", str(tmp_path / "r")],
+            "benchmark": ["--objects", "mug", "--out", str(tmp_path / "c")]}[command]
+    line = _bad([command, *args, "--variance-target", "-0.5"])
+    assert "StopCriteria.variance_target must be > 0, got -0.5" in line  # one validator
+    assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
+
+
+def test_plan_solves_for_the_variance_target_under_either_name(tmp_path):
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cloud = tmp_path / "half.xyz"
+    write_cloud(cloud, 0.05 * d[d[:, 0] > 0] + [0.4, 0.0, 0.1])
+    plans = {}
+    for flag in ("--variance-target", "--max-variance"):
+        result = runner.invoke(app, ["plan", "--cloud", str(cloud), "--json", "--seed", "2",
+                                     flag, "0.3"])
+        assert result.exit_code == 0, result.output
+        plans[flag] = json.loads(result.output)
+        plans[flag].pop("time_s")
+    assert plans["--variance-target"] == plans["--max-variance"]
+    assert "variance target 0.3" in plans["--variance-target"]["message"]

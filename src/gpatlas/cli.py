@@ -136,8 +136,10 @@ def explore(
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    max_variance: Annotated[float | None, typer.Option(
-        help="Variance target V_max (default: the preset's).")] = None,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     max_touches: Annotated[int | None, typer.Option(help="Touch budget.")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
@@ -173,12 +175,12 @@ def explore(
 
     flags = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
              "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
-             "max_variance": "--max-variance", "max_touches": "--max-touches",
+             "variance_target": "--variance-target", "max_touches": "--max-touches",
              "probe": "--probe", "seed": "--seed", "history_resolution": "--history-resolution",
              "resolution": "--resolution", "scene": "--scene"}
     given_values = {"object_name": object_name, "mesh": mesh, "units": units,
                     "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
-                    "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
+                    "variance_target": variance_target, "max_touches": max_touches, "probe": probe,
                     "seed": seed, "history_resolution": history_resolution,
                     "resolution": resolution, "scene": scene}
     options = {k: str(v.resolve()) if isinstance(v, Path) else v
@@ -208,8 +210,8 @@ def explore(
     if options["units"] not in ("m", "mm"):
         raise ValueError(f"--units must be m or mm, got {options['units']!r}")
     stop = p.stop
-    if options["max_variance"] is not None:
-        stop = _with_variance_target(stop, options["max_variance"])
+    if options["variance_target"] is not None:
+        stop = _with_variance_target(stop, options["variance_target"])
     if options["max_touches"] is not None:
         if options["max_touches"] < 0:
             raise ValueError(f"--max-touches must be >= 0, got {options['max_touches']!r}")
@@ -263,13 +265,13 @@ def explore(
 
 
 def _with_variance_target(stop, value: float):
-    """``stop`` with the target of ``--max-variance`` (``StopCriteria`` validates it)."""
+    """``stop`` with the target of ``--variance-target`` (``StopCriteria`` validates it)."""
     from dataclasses import replace
 
     try:
         return replace(stop, variance_target=value)
     except ValueError as err:
-        raise ValueError(f"--max-variance: {err}") from None
+        raise ValueError(f"--variance-target (--max-variance): {err}") from None
 
 
 def _write_report(folder: Path) -> None:
@@ -284,8 +286,10 @@ def _write_report(folder: Path) -> None:
 @handles_bad_input
 def plan(
     cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
-    max_variance: Annotated[float | None, typer.Option(
-        help="Variance target V_max (default: the preset's).")] = None,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
@@ -303,7 +307,7 @@ def plan(
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
-    stop = p.stop if max_variance is None else _with_variance_target(p.stop, max_variance)
+    stop = p.stop if variance_target is None else _with_variance_target(p.stop, variance_target)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(p.gp).fit(points)
@@ -382,8 +386,10 @@ def benchmark(
                           ] = "atlas-slide,atlas-poke,random,max-variance",
     seeds: Annotated[str, typer.Option(help="Comma-separated seeds.")] = "0,1,2",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    max_variance: Annotated[float | None, typer.Option(
-        help="Variance target V_max (default: the preset's).")] = None,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     max_touches: Annotated[int | None, typer.Option(
         help="Touch budget (default: the preset's).")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
@@ -439,14 +445,14 @@ def benchmark(
                              f"got {history_resolution!r}")
         preset_arg = get_preset(preset).with_(history_resolution=history_resolution)
     spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
-                        tuple(_parse_seeds(seeds)), preset_arg, max_variance, max_touches,
+                        tuple(_parse_seeds(seeds)), preset_arg, variance_target, max_touches,
                         probe)
     command = _benchmark_command({
         "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
         "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
         "units": units if mesh_dir is not None else None,
         "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
-        "preset": preset, "max-variance": max_variance, "max-touches": max_touches,
+        "preset": preset, "variance-target": variance_target, "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution,
         "dask-scheduler": dask_scheduler, "out": out})

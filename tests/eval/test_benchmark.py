@@ -100,7 +100,7 @@ def test_plan_runs_ids_are_stable_sorted_and_complete():
 
 
 def test_campaign_spec_applies_overrides_and_validates(tiny_objects):
-    spec = tiny_spec(tiny_objects, max_variance=0.05, max_touches=7)
+    spec = tiny_spec(tiny_objects, variance_target=0.05, max_touches=7)
     assert spec.resolved_preset.stop.variance_target == 0.05
     assert spec.resolved_preset.stop.max_touches == 7
     assert all(t.preset.stop.max_touches == 7 for t in plan_runs(spec))
@@ -111,7 +111,7 @@ def test_campaign_spec_applies_overrides_and_validates(tiny_objects):
         builtin_campaign_objects(["mug", "nosuch"])
     bad = [dict(strategies=("random", "teleport")), dict(seeds=(0, 0)), dict(seeds=(-1,)),
            dict(seeds=()), dict(objects=[]), dict(preset="fancy"), dict(max_touches=-1),
-           dict(max_variance=0.0), dict(probe="laser"),
+           dict(variance_target=0.0), dict(probe="laser"),
            dict(objects=builtin_campaign_objects(["mug", "mug"]))]
     for changes in bad:
         with pytest.raises(ValueError):

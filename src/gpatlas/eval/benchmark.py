@@ -209,7 +209,7 @@ class CampaignSpec:
     preset : str or Preset
         ``"paper"``, ``"default"``, or a :class:`~gpatlas.presets.Preset` (its ``name`` goes
         into the run ids).
-    max_variance : float or None
+    variance_target : float or None
         Overrides the preset's variance target V_max (``StopCriteria.variance_target``, which
         validates it).
     max_touches : int or None
@@ -221,7 +221,7 @@ class CampaignSpec:
     strategies: tuple[str, ...] = tuple(STRATEGIES)
     seeds: tuple[int, ...] = (0, 1, 2)
     preset: str | Preset = "default"
-    max_variance: float | None = None
+    variance_target: float | None = None
     max_touches: int | None = None
     probe: str = "ray"
     _resolved: Preset = field(init=False, repr=False, compare=False)
@@ -254,8 +254,8 @@ class CampaignSpec:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {', '.join(PROBES)}")
         preset = self.preset if isinstance(self.preset, Preset) else get_preset(self.preset)
         stop = preset.stop
-        if self.max_variance is not None:
-            stop = replace(stop, variance_target=self.max_variance)
+        if self.variance_target is not None:
+            stop = replace(stop, variance_target=self.variance_target)
         if self.max_touches is not None:
             if isinstance(self.max_touches, bool) or int(self.max_touches) != self.max_touches \
                     or self.max_touches < 0:
@@ -269,7 +269,7 @@ class CampaignSpec:
 
     @property
     def resolved_preset(self) -> Preset:
-        """The preset with the ``max_variance`` / ``max_touches`` overrides applied."""
+        """The preset with the ``variance_target`` / ``max_touches`` overrides applied."""
         return self._resolved
 
     def to_dict(self) -> dict:
@@ -277,7 +277,7 @@ class CampaignSpec:
         return _clean({
             "objects": [asdict(o) for o in self.objects],
             "strategies": list(self.strategies), "seeds": list(self.seeds),
-            "preset": self._resolved.name, "max_variance": self.max_variance,
+            "preset": self._resolved.name, "variance_target": self.variance_target,
             "max_touches": self.max_touches, "probe": self.probe,
             "preset_params": self._resolved.to_dict(),
         })
