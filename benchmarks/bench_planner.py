@@ -17,9 +17,9 @@ first time is slow here):
   timed with no chart at all (the worst case: every vertex needs its variance).
 
 Three atlas parameter sets are measured: ``paper`` (``AtlasParams.paper()``: variance ranked
-on the tangent plane, one tree), ``forest`` (the default exploration preset's: ``paper`` with
-``limits.max_trees`` = 8, i.e. an exhausted atlas is checked against the predicted surface and
-new trees are rooted where it is uncovered) and ``projected`` (``forest`` with
+on the tangent plane, one tree), ``forest`` (``AtlasParams()``, the default preset's: ``paper``
+with ``limits.max_trees`` = 8, i.e. an exhausted atlas is checked against the predicted surface
+and new trees are rooted where it is uncovered) and ``projected`` (``forest`` with
 ``sampling.sample_variance = "projected"``: ranked at the projected point). When threadpoolctl
 is importable the whole run is repeated with BLAS limited to one thread: the GP's many small
 triangular solves suffer from thread hand-off on this 2-core machine, especially when other

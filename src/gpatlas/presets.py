@@ -1,11 +1,13 @@
-"""Named parameter sets for a whole exploration: ``paper`` (the original's values, for
-reproduction) and ``default`` (ours; docs/BENCHMARKS.md shows how it compares)."""
+"""Named parameter sets for a whole exploration, in one registry (:func:`get_preset`):
+``default`` (ours, the benchmarked one: every stage's class defaults; docs/BENCHMARKS.md shows
+how it compares) and ``paper`` (the original's values, for reproduction)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 
-from gpatlas.atlas.planner import AtlasParams
+from gpatlas._params import Integer, Nested, Params, Text, param
+from gpatlas.atlas.params import AtlasParams
 from gpatlas.explore.loop import ExplorerParams, StopCriteria
 from gpatlas.gp.shape import GPParams
 from gpatlas.gp.surface import SurfaceParams
@@ -16,28 +18,36 @@ __all__ = ["PRESETS", "Preset", "get_preset"]
 
 
 @dataclass(frozen=True)
-class Preset:
-    """Every stage's parameters for one simulated exploration."""
+class Preset(Params):
+    """Every stage's parameters for one simulated exploration. ``Preset()`` is the ``default``
+    preset; ``to_dict``/``from_dict`` round-trip a whole preset through JSON.
 
-    name: str
-    gp: GPParams
-    atlas: AtlasParams
-    stop: StopCriteria
-    explorer: ExplorerParams
-    probe: ProbeParams
-    camera: CameraParams
-    surface: SurfaceParams
-    #: Marching-cubes resolution of the per-touch history (0: no per-touch metrics).
-    history_resolution: int = 40
+    Parameters
+    ----------
+    name : str
+        Goes into run ids and folder names (letters, digits, ``_``, ``.``, ``-``).
+    gp : GPParams
+    atlas : AtlasParams
+    stop : StopCriteria
+        When exploration stops, with the variance target V_max.
+    explorer : ExplorerParams
+    probe : ProbeParams
+    camera : CameraParams
+    surface : SurfaceParams
+        The final reconstructed surface.
+    history_resolution : int
+        Marching-cubes resolution of the per-touch history (0: no per-touch metrics).
+    """
 
-    def with_(self, **changes) -> Preset:
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "gp": self.gp.to_dict(), "atlas": self.atlas.to_dict(),
-                "stop": asdict(self.stop), "explorer": asdict(self.explorer),
-                "probe": asdict(self.probe), "camera": asdict(self.camera),
-                "surface": asdict(self.surface), "history_resolution": self.history_resolution}
+    name: str = param("default", Text(pattern=r"[A-Za-z0-9][A-Za-z0-9_.-]*"))
+    gp: GPParams = param(constraint=Nested(GPParams))
+    atlas: AtlasParams = param(constraint=Nested(AtlasParams))
+    stop: StopCriteria = param(constraint=Nested(StopCriteria))
+    explorer: ExplorerParams = param(constraint=Nested(ExplorerParams))
+    probe: ProbeParams = param(constraint=Nested(ProbeParams))
+    camera: CameraParams = param(constraint=Nested(CameraParams))
+    surface: SurfaceParams = param(constraint=Nested(SurfaceParams))
+    history_resolution: int = param(40, Integer(low=0))
 
 
 def _paper() -> Preset:
@@ -56,20 +66,21 @@ def _paper() -> Preset:
 
 def _default() -> Preset:
     # Tuned on 8 objects × 2 seeds (docs/BENCHMARKS.md, "Tuning the default preset") and
-    # evaluated on all 18 objects × 3 seeds.
+    # evaluated on all 18 objects × 3 seeds. Its values are the class defaults of every stage,
+    # so that "default" means one thing (the choices are documented there):
+    # - GP: noise per source as on the real robot ("10 mm visual, 5 mm tactile"), and a frame
+    #   1.3× the first cloud's radius (a partial view under-estimates the object, and the
+    #   unseen side should not crowd the prior sphere);
+    # - atlas: the original's values with new trees where the predicted surface is uncovered,
+    #   so that "converged" holds for the whole predicted surface, not only the first tree's;
+    # - stop: V_max = 0.1 as in the paper, no schedule. (0.05 was chosen while a single
+    #   exhausted tree still counted as convergence; with new trees, 0.1 gives fewer touches
+    #   and lower error than the paper preset: docs/BENCHMARKS.md.)
     return Preset(
         name="default",
-        # Noise per source as on the real robot ("10 mm visual, 5 mm tactile"), and a frame
-        # 1.3× the first cloud's radius: a partial view under-estimates the object, and the
-        # unseen side should not crowd the prior sphere.
-        gp=GPParams(noise_camera=0.01, noise_touch=0.005, frame_scale_factor=1.3),
-        # New trees where the predicted surface is uncovered: "converged" then holds for the
-        # whole predicted surface, not only for the first tree's reach.
-        atlas=AtlasParams.paper().with_(**{"limits.max_trees": 8}),
-        # V_max = 0.1 as in the paper. (0.05 was chosen while a single exhausted tree still
-        # counted as convergence; with new trees, 0.1 gives fewer touches and lower error than
-        # the paper preset: docs/BENCHMARKS.md.) No schedule.
-        stop=StopCriteria(variance_target=0.1),
+        gp=GPParams(),
+        atlas=AtlasParams(),
+        stop=StopCriteria(),
         explorer=ExplorerParams(),
         probe=ProbeParams(),
         camera=CameraParams(),

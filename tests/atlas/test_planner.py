@@ -31,6 +31,8 @@ from gpatlas.presets import get_preset
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
 SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"
+#: AtlasParams' class default before it became the default preset's (the tests written for it
+#: keep it): samples ranked at the projected point.
 PROJECTED = AtlasParams(sampling=Sampling(sample_variance="projected"))
 TARGET = 0.1
 
@@ -62,13 +64,12 @@ def _flat(params: AtlasParams) -> dict:
 def test_params_presets_and_validation():
     paper, default = AtlasParams.paper(), AtlasParams()
     assert paper.sampling.sample_variance == "tangent"
-    assert default.sampling.sample_variance == "projected"
+    assert default.sampling.sample_variance == "tangent"  # the default preset's
     changed = {k for k, v in _flat(paper).items() if _flat(default)[k] != v}
-    assert changed == {"sampling.sample_variance", "limits.max_trees"}
-    assert paper.limits.max_trees == 1
+    assert changed == {"limits.max_trees"} and paper.limits.max_trees == 1
     # the run presets: the original's single tree, and the default's forest
     assert get_preset("paper").atlas == paper
-    assert get_preset("default").atlas == paper.with_(**{"limits.max_trees": 8})
+    assert get_preset("default").atlas == paper.with_(**{"limits.max_trees": 8}) == default
     assert paper.sampling.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
     assert (paper.sampling.samples_per_radius, paper.sampling.expansion_bias,
             paper.limits.max_charts, get_preset("paper").stop.variance_target
@@ -171,7 +172,8 @@ def test_full_sphere_converges_and_covers_the_surface(full_sphere, full_plan):
 
 
 def test_half_sphere_solution_on_the_unobserved_side(half_sphere):
-    for params in (PROJECTED, AtlasParams.paper()):
+    # the two presets' planners before the default became the preset's, and the default now
+    for params in (PROJECTED, AtlasParams.paper(), AtlasParams()):
         for seed in range(3):
             plan = plan_next_touch(half_sphere, np.random.default_rng(seed), TARGET, params)
             assert plan.status == "solution", plan.message

@@ -89,7 +89,7 @@ class Sampling(Params):
     min_samples: int = param(1, Integer(low=1))
     annulus_inner_fraction: float = param(math.sqrt(0.8), Real(0, 1, closed="left"))
     expansion_bias: float = param(0.4, Real(0, 1))
-    sample_variance: str = param("projected", Options("tangent", "projected"))
+    sample_variance: str = param("tangent", Options("tangent", "projected"))
     projection_candidates: int = param(3, Integer(low=1))
     max_expansion_failures: int = param(3, Integer(low=1))
     failure_radius_shrink: float = param(1.0, Real(0, 1, closed="right"))
@@ -181,9 +181,9 @@ class Roots(Params):
 
 @dataclass(frozen=True)
 class AtlasParams(Params):
-    """Parameters of GPAtlasRRT, in groups: the original's values with the samples ranked at
-    the projected point and a forest of up to 8 trees; :meth:`paper` is the original's single
-    tree, ranked on the tangent plane.
+    """Parameters of GPAtlasRRT, in groups. The defaults are the ``default`` preset's (the
+    benchmarked one, docs/BENCHMARKS.md): the original's values with a forest of up to 8
+    trees; :meth:`paper` is the original's single tree.
 
     Change one value with a dotted name: ``params.with_(**{"limits.max_charts": 40})``.
 
