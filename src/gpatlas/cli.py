@@ -68,11 +68,12 @@ def fit(
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface."""
-    from gpatlas.gp.shape import GPParams, ShapeModel
+    from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import SurfaceParams, extract_surface
     from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
+    from gpatlas.presets import get_preset
 
-    params = GPParams.preset(preset)
+    params = get_preset(preset).gp
     surface_params = SurfaceParams(resolution=resolution)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
@@ -117,8 +118,10 @@ def explore(
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    max_variance: Annotated[float | None, typer.Option(
-        help="Variance target V_max (default: the preset's).")] = None,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     max_touches: Annotated[int | None, typer.Option(help="Touch budget.")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
@@ -145,8 +148,8 @@ def explore(
 
     values = {"object_name": object_name, "mesh": mesh, "units": units,
               "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
-              "max_variance": max_variance, "max_touches": max_touches, "probe": probe,
-              "seed": seed, "history_resolution": history_resolution,
+              "variance_target": variance_target, "max_touches": max_touches,
+              "probe": probe, "seed": seed, "history_resolution": history_resolution,
               "resolution": resolution, "scene": scene}
     folder = explore_folder(out, resume)
     if resume is None:
@@ -195,7 +198,10 @@ def _touch_progress(description: str, total: int):
 @handles_bad_input
 def plan(
     cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
-    max_variance: Annotated[float, typer.Option(help="Variance target V_max.")] = 0.1,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
@@ -205,8 +211,6 @@ def plan(
     The path is in the cloud's frame and units, root first; normals point out of the object
     (approach along the negative normal).
     """
-    from dataclasses import replace
-
     import numpy as np
 
     from gpatlas.atlas.planner import AtlasRRT
@@ -214,14 +218,12 @@ def plan(
     from gpatlas.perception.io import check_cloud_units, read_cloud
     from gpatlas.presets import get_preset
 
-    if not max_variance > 0:
-        raise ValueError(f"--max-variance must be > 0, got {max_variance!r}")
     p = get_preset(preset)
+    stop = p.stop if variance_target is None else _with_variance_target(p.stop, variance_target)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(p.gp).fit(points)
-    result = AtlasRRT(replace(p.atlas, variance_target=max_variance)).solve(
-        model, np.random.default_rng(seed))
+    result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.variance_target)
     data = result.to_dict()
     if as_json:
         data.pop("charts")
@@ -292,8 +294,10 @@ def benchmark(
                           ] = "atlas-slide,atlas-poke,random,max-variance",
     seeds: Annotated[str, typer.Option(help="Comma-separated seeds.")] = "0,1,2",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    max_variance: Annotated[float | None, typer.Option(
-        help="Variance target V_max (default: the preset's).")] = None,
+    variance_target: Annotated[float | None, typer.Option(
+        "--variance-target", "--max-variance",
+        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+    ] = None,
     max_touches: Annotated[int | None, typer.Option(
         help="Touch budget (default: the preset's).")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
@@ -335,14 +339,14 @@ def benchmark(
                              f"got {history_resolution!r}")
         preset_arg = get_preset(preset).with_(history_resolution=history_resolution)
     spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
-                        tuple(_parse_seeds(seeds)), preset_arg, max_variance, max_touches,
+                        tuple(_parse_seeds(seeds)), preset_arg, variance_target, max_touches,
                         probe)
     command = _benchmark_command({
         "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
         "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
         "units": units if mesh_dir is not None else None,
         "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
-        "preset": preset, "max-variance": max_variance, "max-touches": max_touches,
+        "preset": preset, "variance-target": variance_target, "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution,
         "dask-scheduler": dask_scheduler, "out": out})

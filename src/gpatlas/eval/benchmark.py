@@ -20,7 +20,6 @@ A run that raises is a row with ``status = "error"`` and the message (and
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import shutil
 import traceback
@@ -216,8 +215,9 @@ class CampaignSpec:
     preset : str or Preset
         ``"paper"``, ``"default"``, or a :class:`~gpatlas.presets.Preset` (its ``name`` goes
         into the run ids).
-    max_variance : float or None
-        Overrides the preset's variance target (``StopCriteria.variance_target``).
+    variance_target : float or None
+        Overrides the preset's variance target V_max (``StopCriteria.variance_target``, which
+        validates it).
     max_touches : int or None
         Overrides the preset's touch budget (``StopCriteria.max_touches``).
     probe : {"ray", "sphere"}
@@ -227,7 +227,7 @@ class CampaignSpec:
     strategies: tuple[str, ...] = tuple(STRATEGIES)
     seeds: tuple[int, ...] = (0, 1, 2)
     preset: str | Preset = "default"
-    max_variance: float | None = None
+    variance_target: float | None = None
     max_touches: int | None = None
     probe: str = "ray"
     _resolved: Preset = field(init=False, repr=False, compare=False)
@@ -260,12 +260,8 @@ class CampaignSpec:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {', '.join(PROBES)}")
         preset = self.preset if isinstance(self.preset, Preset) else get_preset(self.preset)
         stop = preset.stop
-        if self.max_variance is not None:
-            if not (isinstance(self.max_variance, int | float) and self.max_variance > 0
-                    and math.isfinite(self.max_variance)):
-                raise ValueError(f"max_variance must be a finite number > 0, "
-                                 f"got {self.max_variance!r}")
-            stop = replace(stop, variance_target=float(self.max_variance))
+        if self.variance_target is not None:
+            stop = replace(stop, variance_target=self.variance_target)
         if self.max_touches is not None:
             if isinstance(self.max_touches, bool) or int(self.max_touches) != self.max_touches \
                     or self.max_touches < 0:
@@ -279,7 +275,7 @@ class CampaignSpec:
 
     @property
     def resolved_preset(self) -> Preset:
-        """The preset with the ``max_variance`` / ``max_touches`` overrides applied."""
+        """The preset with the ``variance_target`` / ``max_touches`` overrides applied."""
         return self._resolved
 
     def to_dict(self) -> dict:
@@ -287,7 +283,7 @@ class CampaignSpec:
         return jsonable({
             "objects": [asdict(o) for o in self.objects],
             "strategies": list(self.strategies), "seeds": list(self.seeds),
-            "preset": self._resolved.name, "max_variance": self.max_variance,
+            "preset": self._resolved.name, "variance_target": self.variance_target,
             "max_touches": self.max_touches, "probe": self.probe,
             "preset_params": self._resolved.to_dict(),
         })

@@ -28,7 +28,8 @@ __all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_tar
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
 FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
-         "max_variance": "--max-variance", "max_touches": "--max-touches", "probe": "--probe",
+         "variance_target": "--variance-target", "max_touches": "--max-touches",
+         "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
          "resolution": "--resolution", "scene": "--scene"}
 _FILE_OPTIONS = ("mesh", "initial_cloud")
@@ -53,7 +54,7 @@ class ExploreOptions:
         The initial partial cloud (else a simulated depth camera view), cleaned first.
     strategy, preset, probe, scene : str
         See :class:`gpatlas.eval.run.RunSpec` and :func:`gpatlas.presets.get_preset`.
-    max_variance : float, optional
+    variance_target : float, optional
         Overrides the preset's variance target (> 0).
     max_touches : int, optional
         Overrides the preset's touch budget (>= 0).
@@ -70,7 +71,7 @@ class ExploreOptions:
     initial_cloud: str | None = None
     strategy: str = "atlas-slide"
     preset: str = "default"
-    max_variance: float | None = None
+    variance_target: float | None = None
     max_touches: int | None = None
     probe: str = "ray"
     seed: int = 0
@@ -84,8 +85,7 @@ class ExploreOptions:
         get_preset(self.preset)  # validates the name
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
-        if self.max_variance is not None and not self.max_variance > 0:
-            raise ValueError(f"--max-variance must be > 0, got {self.max_variance!r}")
+        self._stop()  # validates the overrides of the stop criteria
         if self.max_touches is not None and self.max_touches < 0:
             raise ValueError(f"--max-touches must be >= 0, got {self.max_touches!r}")
         if self.history_resolution is not None:
@@ -130,15 +130,22 @@ class ExploreOptions:
         """The object's name in the run: the built-in name, or the mesh file's stem."""
         return self.object_name if self.mesh is None else Path(self.mesh).stem
 
-    def run_spec(self) -> RunSpec:
-        """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
-        p = get_preset(self.preset)
-        stop = p.stop
-        if self.max_variance is not None:
-            stop = replace(stop, variance_target=self.max_variance)
+    def _stop(self):
+        """The preset's stop criteria with the options' overrides (``StopCriteria`` checks
+        them; the message names the option)."""
+        stop = get_preset(self.preset).stop
+        if self.variance_target is not None:
+            try:
+                stop = replace(stop, variance_target=self.variance_target)
+            except ValueError as err:
+                raise ValueError(f"--variance-target (--max-variance): {err}") from None
         if self.max_touches is not None:
             stop = replace(stop, max_touches=self.max_touches)
-        p = p.with_(stop=stop)
+        return stop
+
+    def run_spec(self) -> RunSpec:
+        """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
+        p = get_preset(self.preset).with_(stop=self._stop())
         if self.history_resolution is not None:
             p = p.with_(history_resolution=self.history_resolution)
         if self.resolution is not None:
