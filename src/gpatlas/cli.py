@@ -214,12 +214,13 @@ def plan(
     import numpy as np
 
     from gpatlas.atlas.planner import AtlasRRT
+    from gpatlas.eval.options import stop_with
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.perception.io import check_cloud_units, read_cloud
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
-    stop = p.stop if variance_target is None else _with_variance_target(p.stop, variance_target)
+    stop = stop_with(p.stop, variance_target)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(p.gp).fit(points)

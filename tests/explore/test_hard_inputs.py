@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 import tempfile
@@ -346,12 +345,17 @@ _coords = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
 
 
 def _assert_refusal_is_justified(err: ValueError, pts: np.ndarray, params: GPParams) -> None:
-    """A fuzzed cloud may be refused only for having fewer than 3 distinct locations: check
-    that independently (points closer than the merge distance joined into groups; every group
-    keeps at least one point, so a refusal needs at most 2 groups)."""
-    assert re.search(r"all identical|fewer than 3 distinct", str(err)), str(err)
-    scale = np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1)) * params.frame_scale_factor
-    pairs = cKDTree(pts).query_pairs(params.merge_distance * scale, output_type="ndarray")
+    """A fuzzed cloud may be refused only for having no extent or fewer than 3 distinct
+    locations: check that independently."""
+    extent = np.max(np.linalg.norm(pts - pts.mean(axis=0), axis=1))
+    if "all identical" in str(err):  # the frame needs a radius above 1e-9 (Frame.from_points)
+        assert extent <= 1e-9, extent
+        return
+    assert "fewer than 3 distinct" in str(err), str(err)
+    # points closer than the merge distance joined into groups; every group keeps at least
+    # one point, so a refusal needs at most 2 groups
+    pairs = cKDTree(pts).query_pairs(params.merge_distance * extent * params.frame_scale_factor,
+                                     output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
                        shape=(len(pts), len(pts))) if len(pairs) else coo_matrix((len(pts),) * 2)
     assert connected_components(graph, directed=False)[0] <= 2

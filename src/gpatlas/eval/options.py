@@ -131,17 +131,8 @@ class ExploreOptions:
         return self.object_name if self.mesh is None else Path(self.mesh).stem
 
     def _stop(self):
-        """The preset's stop criteria with the options' overrides (``StopCriteria`` checks
-        them; the message names the option)."""
-        stop = get_preset(self.preset).stop
-        if self.variance_target is not None:
-            try:
-                stop = replace(stop, variance_target=self.variance_target)
-            except ValueError as err:
-                raise ValueError(f"--variance-target (--max-variance): {err}") from None
-        if self.max_touches is not None:
-            stop = replace(stop, max_touches=self.max_touches)
-        return stop
+        """The preset's stop criteria with the options' overrides."""
+        return stop_with(get_preset(self.preset).stop, self.variance_target, self.max_touches)
 
     def run_spec(self) -> RunSpec:
         """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
@@ -151,6 +142,19 @@ class ExploreOptions:
         if self.resolution is not None:
             p = p.with_(surface=replace(p.surface, resolution=self.resolution))
         return RunSpec(self.object_label, self.strategy, p, self.seed, self.probe, self.scene)
+
+
+def stop_with(stop, variance_target: float | None = None, max_touches: int | None = None):
+    """``stop`` (a ``StopCriteria``) with the command line's overrides; ``StopCriteria``
+    checks them, and the message names the option."""
+    if variance_target is not None:
+        try:
+            stop = replace(stop, variance_target=variance_target)
+        except ValueError as err:
+            raise ValueError(f"--variance-target (--max-variance): {err}") from None
+    if max_touches is not None:
+        stop = replace(stop, max_touches=max_touches)
+    return stop
 
 
 def _absolute_paths(options: dict) -> dict:
