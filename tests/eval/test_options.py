@@ -40,7 +40,8 @@ def logged_folder(tmp_path_factory, cup_mesh):
 
 @pytest.mark.parametrize(("changes", "message"), [
     ({"units": "cm"}, "--units must be m or mm, got 'cm'"),
-    ({"max_variance": 0.0}, "--max-variance must be > 0, got 0.0"),
+    ({"variance_target": 0.0},
+     r"--variance-target \(--max-variance\): StopCriteria.variance_target must be > 0, got 0.0"),
     ({"max_touches": -1}, "--max-touches must be >= 0, got -1"),
     ({"history_resolution": -2}, "--history-resolution must be >= 0, got -2"),
     ({"preset": "fastest"}, "unknown preset 'fastest'"),
@@ -57,7 +58,7 @@ def test_every_option_has_a_flag():
 
 
 def test_run_spec_applies_the_overrides():
-    spec = ExploreOptions(object_name="mug", preset="paper", max_variance=0.3, max_touches=5,
+    spec = ExploreOptions(object_name="mug", preset="paper", variance_target=0.3, max_touches=5,
                           history_resolution=0, resolution=20, seed=4, probe="sphere").run_spec()
     paper = get_preset("paper")
     assert (spec.object_name, spec.seed, spec.probe, spec.strategy) == \

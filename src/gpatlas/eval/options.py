@@ -85,9 +85,9 @@ class ExploreOptions:
         get_preset(self.preset)  # validates the name
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
-        self._stop()  # validates the overrides of the stop criteria
         if self.max_touches is not None and self.max_touches < 0:
             raise ValueError(f"--max-touches must be >= 0, got {self.max_touches!r}")
+        self._stop()  # validates the overrides of the stop criteria
         if self.history_resolution is not None:
             if self.history_resolution < 0:
                 raise ValueError(f"--history-resolution must be >= 0, "
