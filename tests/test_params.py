@@ -11,7 +11,18 @@ from dataclasses import FrozenInstanceError, dataclass, fields
 import pytest
 
 import gpatlas
-from gpatlas._params import Integer, Nested, Ordered, Params, Real, Rule, param
+from gpatlas._params import (
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    Integer,
+    Nested,
+    Ordered,
+    Params,
+    Real,
+    Rule,
+    param,
+)
 
 for _module in pkgutil.walk_packages(gpatlas.__path__, "gpatlas."):
     importlib.import_module(_module.name)
@@ -80,6 +91,17 @@ def test_coercion_relations_nested_and_dotted_names():
     with pytest.raises(ValueError, match="low is not a parameter group"):
         p.with_(**{"low.x": 1})
     assert _Outer.from_dict(json.loads(json.dumps(q.to_dict()))) == q
+
+
+def test_the_shared_constraints():
+    assert POSITIVE.check(1e-300, "x") == 1e-300 and NON_NEGATIVE.check(0, "x") == 0.0
+    assert FRACTION.check(0, "x") == 0.0 and FRACTION.check(1, "x") == 1.0
+    with pytest.raises(ValueError, match=r"^x must be > 0, got 0$"):
+        POSITIVE.check(0, "x")
+    with pytest.raises(ValueError, match=r"^x must be >= 0, got -1e-09$"):
+        NON_NEGATIVE.check(-1e-9, "x")
+    with pytest.raises(ValueError, match=r"^x must be in \[0, 1\], got 1.5$"):
+        FRACTION.check(1.5, "x")
 
 
 def test_a_field_without_a_constraint_is_a_programming_error():

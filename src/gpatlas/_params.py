@@ -26,8 +26,9 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from itertools import pairwise
 from typing import Any, ClassVar
 
-__all__ = ["Boolean", "Integer", "Nested", "Options", "Ordered", "Params", "Real", "Rule",
-           "Sequence", "maybe", "param", "validate_params"]
+__all__ = ["FRACTION", "NON_NEGATIVE", "POSITIVE", "Boolean", "Constraint", "Integer", "Nested",
+           "Options", "Ordered", "Params", "Real", "Rule", "Sequence", "maybe", "param",
+           "validate_params"]
 
 
 # --------------------------------------------------------------------------- constraints
@@ -100,6 +101,12 @@ class Real(Constraint):
         if self.high is not None:
             bad.append(self.high if self.closed in ("left", "neither") else self.high + 1.0)
         return bad
+
+
+#: The constraints most fields share, declared once: > 0, >= 0 and [0, 1].
+POSITIVE = Real(low=0, closed="neither")
+NON_NEGATIVE = Real(low=0)
+FRACTION = Real(0, 1)
 
 
 @dataclass(frozen=True)

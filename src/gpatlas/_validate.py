@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpatlas._params import Integer, Real
+from gpatlas._params import NON_NEGATIVE, POSITIVE, Integer
 
 __all__ = ["NumericalWarning", "as_points", "integer_at_least", "positive"]
 
@@ -32,7 +32,7 @@ def as_points(values, name: str, *, allow_empty: bool = True, min_points: int = 
 def positive(value, name: str, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a float, raising ``ValueError`` unless it is finite and > 0
     (>= 0 with ``allow_zero``)."""
-    return Real(low=0, closed="both" if allow_zero else "neither").check(value, name)
+    return (NON_NEGATIVE if allow_zero else POSITIVE).check(value, name)
 
 
 def integer_at_least(value, name: str, low: int) -> int:
