@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpatlas._params import POSITIVE, Params, param
+
 __all__ = [
     "KERNELS",
     "Kernel",
@@ -83,7 +85,7 @@ class Kernel:
 
 
 @dataclass(frozen=True)
-class ThinPlate(Kernel):
+class ThinPlate(Kernel, Params):
     """Thin-plate covariance of Williams & Fitzgibbon (2007): κ(r) = 2r³ − 3Rr² + R³.
 
     Parameters
@@ -101,12 +103,8 @@ class ThinPlate(Kernel):
     The default shape-model preset chooses R large enough that no training distance exceeds it.
     """
 
-    R: float = 2.0
+    R: float = param(2.0, POSITIVE)
     name = "thin_plate"
-
-    def __post_init__(self):
-        if not np.isfinite(self.R) or self.R <= 0:
-            raise ValueError(f"ThinPlate.R must be > 0, got {self.R!r}")
 
     def value(self, r, out=None):
         R = self.R
@@ -128,7 +126,7 @@ class ThinPlate(Kernel):
 
 
 @dataclass(frozen=True)
-class SquaredExponential(Kernel):
+class SquaredExponential(Kernel, Params):
     """κ(r) = σ² exp(−r² / (2ℓ²)).
 
     Parameters
@@ -139,15 +137,9 @@ class SquaredExponential(Kernel):
         σ², the prior variance.
     """
 
-    length_scale: float = 0.5
-    variance: float = 1.0
+    length_scale: float = param(0.5, POSITIVE)
+    variance: float = param(1.0, POSITIVE)
     name = "squared_exponential"
-
-    def __post_init__(self):
-        for field_name in ("length_scale", "variance"):
-            v = getattr(self, field_name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"SquaredExponential.{field_name} must be > 0, got {v!r}")
 
     def value(self, r, out=None):
         out = np.divide(r, self.length_scale, out=out)  # σ² exp(−(r/ℓ)²/2), in place
@@ -167,7 +159,7 @@ class SquaredExponential(Kernel):
 
 
 @dataclass(frozen=True)
-class Matern52(Kernel):
+class Matern52(Kernel, Params):
     """Matérn ν = 5/2: κ(r) = σ² (1 + √5 r/ℓ + 5r²/(3ℓ²)) exp(−√5 r/ℓ).
 
     Parameters
@@ -176,15 +168,9 @@ class Matern52(Kernel):
     variance : float
     """
 
-    length_scale: float = 0.5
-    variance: float = 1.0
+    length_scale: float = param(0.5, POSITIVE)
+    variance: float = param(1.0, POSITIVE)
     name = "matern52"
-
-    def __post_init__(self):
-        for field_name in ("length_scale", "variance"):
-            v = getattr(self, field_name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"Matern52.{field_name} must be > 0, got {v!r}")
 
     def value(self, r, out=None):
         s = np.sqrt(5.0) * r / self.length_scale

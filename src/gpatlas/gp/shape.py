@@ -20,11 +20,23 @@ and variance are unitless, the gradient is per metre.
 from __future__ import annotations
 
 import warnings
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from gpatlas._params import (
+    NON_NEGATIVE,
+    POSITIVE,
+    Boolean,
+    Integer,
+    Options,
+    Params,
+    Real,
+    Sequence,
+    maybe,
+    param,
+)
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
@@ -36,8 +48,16 @@ SOURCES = ("camera", "touch", "free", "prior")
 _SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
 
 
+#: Heights of the original's three prior rings, as fractions of the prior radius
+#: (z = -4/3, 0, 4/3 at radius 2).
+_ORIGINAL_RING_Z = (-2.0 / 3.0, 0.0, 2.0 / 3.0)
+#: Fewest training points the cap may allow, and the largest exact factorisation allowed
+#: (OpenBLAS crashed at 16,000 points on the development machine).
+_MIN_POINTS, _MAX_EXACT_POINTS = 10, 15000
+
+
 @dataclass(frozen=True)
-class GPParams:
+class GPParams(Params):
     """Parameters of the shape model (Algorithm 2). Lengths are in the normalised frame
     unless the name ends in ``_m``.
 
@@ -97,8 +117,9 @@ class GPParams:
         New points closer than this (normalised) to an existing training point are dropped
         (with a warning): duplicates add nothing and would make the factorisation fail.
     max_points : int
-        Cap on training points handed to the exact factorisation (OpenBLAS crashed at 16,000
-        on this machine). A larger initial cloud is voxel-downsampled with a warning.
+        Cap on training points handed to the exact factorisation, in [10, 15000] (OpenBLAS
+        crashed at 16,000 on this machine). A larger initial cloud is voxel-downsampled with a
+        warning.
     frame_scale_factor : float
         The normalised unit is this many times the first cloud's largest centroid distance.
         A partial view under-estimates the object's size; a factor above 1 keeps the unseen
@@ -107,60 +128,31 @@ class GPParams:
         Warn when data land farther than this from the frame origin (normalised).
     """
 
-    kernel: str = "thin_plate"
-    R: float = 2.0
-    R_at_least_span: bool = True
-    R_span_factor: float = 1.0
-    length_scale: float = 0.5
-    kernel_variance: float = 1.0
-    prior_radius: float = 2.0
-    prior_ring_z: tuple[float, ...] = (-2.0 / 3.0, 0.0, 2.0 / 3.0)
-    prior_azimuths: int = 5
-    prior_count: int | None = None
-    prior_label: float = 1.0
-    centroid_prior: bool = False
-    centroid_label: float = -1.0
-    noise_camera: float = 0.05
-    noise_touch: float = 0.05
-    noise_free: float = 0.05
-    noise_prior: float = 0.05
-    free_space_label: str = "clearance"
-    free_space_fixed_m: float = 0.03
-    free_space_cap: float = 0.2
-    free_space_max_radius: float = 1.5
-    merge_distance: float = 1e-4
-    max_points: int = 12000
-    frame_scale_factor: float = 1.0
-    far_warning_radius: float = 1.9
-
-    def __post_init__(self):
-        if self.kernel not in KERNELS:
-            raise ValueError(f"GPParams.kernel must be one of {sorted(KERNELS)}, "
-                             f"got {self.kernel!r}")
-        for name in ("R", "R_span_factor", "length_scale", "kernel_variance", "prior_radius",
-                     "free_space_fixed_m", "free_space_cap", "free_space_max_radius",
-                     "far_warning_radius", "frame_scale_factor"):
-            positive(getattr(self, name), f"GPParams.{name}")
-        for name in ("noise_camera", "noise_touch", "noise_free", "noise_prior"):
-            positive(getattr(self, name), f"GPParams.{name}")
-        positive(self.merge_distance, "GPParams.merge_distance", allow_zero=True)
-        if self.prior_azimuths < 0 or int(self.prior_azimuths) != self.prior_azimuths:
-            raise ValueError(f"GPParams.prior_azimuths must be an integer >= 0, "
-                             f"got {self.prior_azimuths!r}")
-        if self.prior_count is not None and (int(self.prior_count) != self.prior_count
-                                             or self.prior_count < 1):
-            raise ValueError(f"GPParams.prior_count must be None or an integer >= 1, "
-                             f"got {self.prior_count!r}")
-        if any(abs(z) > 1 for z in self.prior_ring_z):
-            raise ValueError(f"GPParams.prior_ring_z must lie in [-1, 1], "
-                             f"got {self.prior_ring_z!r}")
-        if self.free_space_label not in ("clearance", "fixed"):
-            raise ValueError(f"GPParams.free_space_label must be 'clearance' or 'fixed', "
-                             f"got {self.free_space_label!r}")
-        if self.max_points < 10 or self.max_points > 15000:
-            raise ValueError(f"GPParams.max_points must be in [10, 15000], "
-                             f"got {self.max_points!r}")
-        object.__setattr__(self, "prior_ring_z", tuple(float(z) for z in self.prior_ring_z))
+    kernel: str = param("thin_plate", Options(*KERNELS))
+    R: float = param(2.0, POSITIVE)
+    R_at_least_span: bool = param(True, Boolean())
+    R_span_factor: float = param(1.0, POSITIVE)
+    length_scale: float = param(0.5, POSITIVE)
+    kernel_variance: float = param(1.0, POSITIVE)
+    prior_radius: float = param(2.0, POSITIVE)
+    prior_ring_z: tuple[float, ...] = param(_ORIGINAL_RING_Z, Sequence(Real(-1, 1)))
+    prior_azimuths: int = param(5, Integer(low=0))
+    prior_count: int | None = param(None, maybe(Integer(low=1)))
+    prior_label: float = param(1.0, Real())
+    centroid_prior: bool = param(False, Boolean())
+    centroid_label: float = param(-1.0, Real())
+    noise_camera: float = param(0.05, POSITIVE)
+    noise_touch: float = param(0.05, POSITIVE)
+    noise_free: float = param(0.05, POSITIVE)
+    noise_prior: float = param(0.05, POSITIVE)
+    free_space_label: str = param("clearance", Options("clearance", "fixed"))
+    free_space_fixed_m: float = param(0.03, POSITIVE)
+    free_space_cap: float = param(0.2, POSITIVE)
+    free_space_max_radius: float = param(1.5, POSITIVE)
+    merge_distance: float = param(1e-4, NON_NEGATIVE)
+    max_points: int = param(12000, Integer(_MIN_POINTS, _MAX_EXACT_POINTS))
+    frame_scale_factor: float = param(1.0, POSITIVE)
+    far_warning_radius: float = param(1.9, POSITIVE)
 
     @classmethod
     def paper(cls) -> GPParams:
@@ -185,14 +177,6 @@ class GPParams:
 
     def noise_for(self, source: str) -> float:
         return float(getattr(self, f"noise_{source}"))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["prior_ring_z"] = list(self.prior_ring_z)
-        return d
-
-    def with_(self, **changes) -> GPParams:
-        return replace(self, **changes)
 
 
 @dataclass(frozen=True)

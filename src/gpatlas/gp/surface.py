@@ -9,13 +9,14 @@ import numpy as np
 import trimesh
 from skimage.measure import marching_cubes
 
+from gpatlas._params import NON_NEGATIVE, POSITIVE, Integer, Params, param
 from gpatlas._validate import NumericalWarning, positive
 
 __all__ = ["SurfaceParams", "extract_surface", "grid_values", "zero_level_points"]
 
 
 @dataclass(frozen=True)
-class SurfaceParams:
+class SurfaceParams(Params):
     """Grid used to extract the zero level set.
 
     Parameters
@@ -30,16 +31,9 @@ class SurfaceParams:
         at 2 in the ``paper`` preset).
     """
 
-    resolution: int = 64
-    margin: float = 0.25
-    max_half_width: float = 1.9
-
-    def __post_init__(self):
-        if int(self.resolution) != self.resolution or not 8 <= self.resolution <= 512:
-            raise ValueError(f"SurfaceParams.resolution must be an integer in [8, 512], "
-                             f"got {self.resolution!r}")
-        positive(self.margin, "SurfaceParams.margin", allow_zero=True)
-        positive(self.max_half_width, "SurfaceParams.max_half_width")
+    resolution: int = param(64, Integer(8, 512))
+    margin: float = param(0.25, NON_NEGATIVE)
+    max_half_width: float = param(1.9, POSITIVE)
 
 
 def _grid_axes(model, params: SurfaceParams) -> list[np.ndarray]:
