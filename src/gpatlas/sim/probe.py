@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from gpatlas._validate import positive
+from gpatlas._params import NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, maybe, param
 from gpatlas.actions import Observation, Poke, Probe, Slide  # Probe: re-export
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.sim.raycast import RayCaster, as_caster
@@ -59,7 +59,7 @@ _SWEEP_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
-class ProbeParams:
+class ProbeParams(Params):
     """Parameters of the simulated probes (metres).
 
     Parameters
@@ -84,27 +84,14 @@ class ProbeParams:
         sphere), as a force/torque sensor would.
     """
 
-    approach_distance: float = 0.05
-    max_travel: float = 0.15
-    free_space_spacing: float = 0.01
-    contact_noise_std: float = 0.0
-    tip_radius: float = 0.02
-    slide_spacing: float = 0.005
-    slide_paper_interpolation: int | None = None
-    report_normals: bool = False
-
-    def __post_init__(self):
-        positive(self.approach_distance, "ProbeParams.approach_distance")
-        positive(self.max_travel, "ProbeParams.max_travel", allow_zero=True)
-        positive(self.free_space_spacing, "ProbeParams.free_space_spacing")
-        positive(self.contact_noise_std, "ProbeParams.contact_noise_std", allow_zero=True)
-        positive(self.tip_radius, "ProbeParams.tip_radius")
-        positive(self.slide_spacing, "ProbeParams.slide_spacing")
-        k = self.slide_paper_interpolation
-        if k is not None and (not isinstance(k, (int, np.integer)) or isinstance(k, bool)
-                              or k < 0):
-            raise ValueError(
-                f"ProbeParams.slide_paper_interpolation must be None or an integer >= 0, got {k!r}")
+    approach_distance: float = param(0.05, POSITIVE)
+    max_travel: float = param(0.15, NON_NEGATIVE)
+    free_space_spacing: float = param(0.01, POSITIVE)
+    contact_noise_std: float = param(0.0, NON_NEGATIVE)
+    tip_radius: float = param(0.02, POSITIVE)
+    slide_spacing: float = param(0.005, POSITIVE)
+    slide_paper_interpolation: int | None = param(None, maybe(Integer(low=0)))
+    report_normals: bool = param(False, Boolean())
 
     @classmethod
     def paper(cls, **overrides) -> ProbeParams:

@@ -23,12 +23,21 @@ from __future__ import annotations
 
 import functools
 import warnings
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
-from gpatlas._validate import integer_at_least, positive
+from gpatlas._params import (
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    Integer,
+    Ordered,
+    Params,
+    Real,
+    param,
+)
 from gpatlas.geometry import OrientedBox
 from gpatlas.sim.camera import CameraParams, DepthCamera
 from gpatlas.sim.raycast import RayCaster
@@ -54,7 +63,7 @@ _SPHERE_SUBDIVISIONS = 2
 
 
 @dataclass(frozen=True)
-class SceneParams:
+class SceneParams(Params):
     """Parameters of the simulated in-hand scene (metres, degrees).
 
     Parameters
@@ -114,72 +123,41 @@ class SceneParams:
         Standard deviation of the depth noise along each ray.
     """
 
-    grasp_azimuth_deg: float = 90.0
-    grasp_height_fraction: float = 0.5
-    finger_length: float = 0.08
-    finger_thickness: float = 0.03
-    finger_width: float = 0.03
-    finger_penetration: float = 0.002
-    palm_thickness: float = 0.05
-    palm_height: float = 0.06
-    palm_gap: float = 0.01
-    grasp_rays: int = 16
-    table_gap: float = 0.07
-    table_half_extent: float = 0.4
-    table_thickness: float = 0.02
-    n_clutter: int = 3
-    clutter_size_min: float = 0.02
-    clutter_size_max: float = 0.05
-    clutter_gap: float = 0.02
-    clutter_azimuth_spread_deg: float = 40.0
-    workspace_margin: float = 0.02
-    camera_distance: float = 0.6
-    camera_elevation_deg: float = 35.0
-    camera_azimuth_spread_deg: float = 60.0
-    image_width: int = 160
-    image_height: int = 120
-    fov_deg: float = 40.0
-    depth_noise_std: float = 0.001
+    grasp_azimuth_deg: float = param(90.0, Real())
+    grasp_height_fraction: float = param(0.5, FRACTION)
+    finger_length: float = param(0.08, POSITIVE)
+    finger_thickness: float = param(0.03, POSITIVE)
+    finger_width: float = param(0.03, POSITIVE)
+    finger_penetration: float = param(0.002, NON_NEGATIVE)
+    palm_thickness: float = param(0.05, POSITIVE)
+    palm_height: float = param(0.06, POSITIVE)
+    palm_gap: float = param(0.01, NON_NEGATIVE)
+    grasp_rays: int = param(16, Integer(low=2))
+    table_gap: float = param(0.07, POSITIVE)
+    table_half_extent: float = param(0.4, POSITIVE)
+    table_thickness: float = param(0.02, POSITIVE)
+    n_clutter: int = param(3, Integer(low=0))
+    clutter_size_min: float = param(0.02, POSITIVE)
+    clutter_size_max: float = param(0.05, POSITIVE)
+    clutter_gap: float = param(0.02, NON_NEGATIVE)
+    clutter_azimuth_spread_deg: float = param(40.0, Real())
+    workspace_margin: float = param(0.02, NON_NEGATIVE)
+    camera_distance: float = param(0.6, POSITIVE)
+    camera_elevation_deg: float = param(35.0, Real(-90, 90, closed="neither"))
+    camera_azimuth_spread_deg: float = param(60.0, Real())
+    image_width: int = param(160, Integer(low=1))
+    image_height: int = param(120, Integer(low=1))
+    fov_deg: float = param(40.0, Real(0, 180, closed="neither"))
+    depth_noise_std: float = param(0.001, NON_NEGATIVE)
 
-    def __post_init__(self):
-        for name in ("grasp_azimuth_deg", "camera_elevation_deg", "camera_azimuth_spread_deg",
-                     "clutter_azimuth_spread_deg"):
-            if not np.isfinite(float(getattr(self, name))):
-                raise ValueError(f"SceneParams.{name} must be finite, got {getattr(self, name)!r}")
-        if not 0.0 <= float(self.grasp_height_fraction) <= 1.0:
-            raise ValueError("SceneParams.grasp_height_fraction must be in [0, 1], got "
-                             f"{self.grasp_height_fraction!r}")
-        for name in ("finger_length", "finger_thickness", "finger_width", "palm_thickness",
-                     "palm_height", "table_gap", "table_half_extent", "table_thickness",
-                     "clutter_size_min", "clutter_size_max", "camera_distance"):
-            positive(getattr(self, name), f"SceneParams.{name}")
-        for name in ("finger_penetration", "palm_gap", "clutter_gap", "workspace_margin",
-                     "depth_noise_std"):
-            positive(getattr(self, name), f"SceneParams.{name}", allow_zero=True)
-        if self.finger_penetration >= self.finger_thickness:
-            raise ValueError(f"SceneParams.finger_penetration ({self.finger_penetration}) must "
-                             f"be < finger_thickness ({self.finger_thickness})")
-        if self.clutter_size_min > self.clutter_size_max:
-            raise ValueError(f"SceneParams.clutter_size_min ({self.clutter_size_min}) must be "
-                             f"<= clutter_size_max ({self.clutter_size_max})")
-        if not -90.0 < float(self.camera_elevation_deg) < 90.0:
-            raise ValueError("SceneParams.camera_elevation_deg must be in (-90, 90), got "
-                             f"{self.camera_elevation_deg!r}")
-        for name, low in (("grasp_rays", 2), ("n_clutter", 0), ("image_width", 1),
-                          ("image_height", 1)):
-            object.__setattr__(self, name, integer_at_least(getattr(self, name),
-                                                            f"SceneParams.{name}", low))
-        if not 0.0 < float(self.fov_deg) < 180.0:
-            raise ValueError(f"SceneParams.fov_deg must be in (0, 180), got {self.fov_deg!r}")
+    _relations = (Ordered("finger_penetration", "finger_thickness", strict=True),
+                  Ordered("clutter_size_min", "clutter_size_max"))
 
     def camera_params(self) -> CameraParams:
         """The :class:`~gpatlas.sim.camera.CameraParams` of the scene camera."""
         return CameraParams(width=self.image_width, height=self.image_height,
                             fov_deg=self.fov_deg, depth_noise_std=self.depth_noise_std,
                             distance=self.camera_distance)
-
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True, eq=False)
