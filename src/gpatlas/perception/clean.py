@@ -38,7 +38,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from gpatlas._validate import integer_at_least, positive
+from gpatlas._params import FRACTION, NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, param
 from gpatlas.geometry import voxel_downsample
 
 __all__ = ["CleanParams", "CleanReport", "clean_cloud"]
@@ -51,7 +51,7 @@ _VOXEL_ROUNDS = 60
 
 
 @dataclass(frozen=True)
-class CleanParams:
+class CleanParams(Params):
     """Parameters of :func:`clean_cloud` (metres).
 
     Parameters
@@ -81,28 +81,16 @@ class CleanParams:
         Larger clouds are voxel-downsampled to at most this many points.
     """
 
-    drop_nonfinite: bool = True
-    duplicate_distance_m: float = 1e-6
-    outlier_k: int = 4
-    outlier_mad: float = 8.0
-    outlier_ratio: float = 10.0
-    far_gap_ratio: float = 1.0
-    max_outlier_fraction: float = 0.1
-    min_points_for_outliers: int = 20
-    max_extent_m: float = 5.0
-    max_points: int = 3000
-
-    def __post_init__(self):
-        positive(self.duplicate_distance_m, "CleanParams.duplicate_distance_m", allow_zero=True)
-        for name in ("outlier_mad", "outlier_ratio", "max_extent_m"):
-            positive(getattr(self, name), f"CleanParams.{name}")
-        positive(self.far_gap_ratio, "CleanParams.far_gap_ratio", allow_zero=True)
-        if not 0.0 <= self.max_outlier_fraction <= 1.0:
-            raise ValueError(f"CleanParams.max_outlier_fraction must be in [0, 1], "
-                             f"got {self.max_outlier_fraction!r}")
-        for name, low in (("outlier_k", 0), ("min_points_for_outliers", 2), ("max_points", 3)):
-            object.__setattr__(self, name, integer_at_least(getattr(self, name),
-                                                            f"CleanParams.{name}", low))
+    drop_nonfinite: bool = param(True, Boolean())
+    duplicate_distance_m: float = param(1e-6, NON_NEGATIVE)
+    outlier_k: int = param(4, Integer(low=0))
+    outlier_mad: float = param(8.0, POSITIVE)
+    outlier_ratio: float = param(10.0, POSITIVE)
+    far_gap_ratio: float = param(1.0, NON_NEGATIVE)
+    max_outlier_fraction: float = param(0.1, FRACTION)
+    min_points_for_outliers: int = param(20, Integer(low=2))
+    max_extent_m: float = param(5.0, POSITIVE)
+    max_points: int = param(3000, Integer(low=3))
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from gpatlas._params import POSITIVE, Boolean, Integer, Params, Real, Rule, maybe, param
+from gpatlas._params import Sequence as SequenceOf
 from gpatlas._validate import as_points, integer_at_least, positive
 from gpatlas.geometry import OrientedBox, as_array, unit_rows, voxel_downsample
 
@@ -70,7 +72,7 @@ def read_boxes(path) -> list[OrientedBox]:
 
 
 @dataclass(frozen=True)
-class SegmentParams:
+class SegmentParams(Params):
     """Parameters of the segmentation stages.
 
     Parameters
@@ -93,33 +95,19 @@ class SegmentParams:
         Fewest object points (after downsampling) accepted; fewer raise ``ValueError``.
     """
 
-    inflate: float = 1.1
-    voxel_size: float = 0.005
-    remove_plane: bool = False
-    plane_distance: float = 0.005
-    plane_iterations: int = 200
-    workspace_center: tuple[float, float, float] | None = None
-    workspace_radius: float | None = None
-    min_points: int = 10
+    inflate: float = param(1.1, Real(low=1))
+    voxel_size: float = param(0.005, POSITIVE)
+    remove_plane: bool = param(False, Boolean())
+    plane_distance: float = param(0.005, POSITIVE)
+    plane_iterations: int = param(200, Integer(low=1))
+    workspace_center: tuple[float, float, float] | None = param(
+        None, maybe(SequenceOf(Real(), length=3)))
+    workspace_radius: float | None = param(None, maybe(POSITIVE))
+    min_points: int = param(10, Integer(low=1))
 
-    def __post_init__(self):
-        if not np.isfinite(float(self.inflate)) or self.inflate < 1:
-            raise ValueError(f"inflate (κ) must be >= 1 (boxes are grown), got {self.inflate!r}")
-        positive(self.voxel_size, "voxel_size")
-        positive(self.plane_distance, "plane_distance")
-        if not isinstance(self.remove_plane, bool | np.bool_):
-            raise ValueError(f"remove_plane must be a bool, got {self.remove_plane!r}")
-        for name in ("plane_iterations", "min_points"):
-            object.__setattr__(self, name, integer_at_least(getattr(self, name), name, 1))
-        if (self.workspace_center is None) != (self.workspace_radius is None):
-            raise ValueError(
-                "workspace_center and workspace_radius must be given together, got "
-                f"center={self.workspace_center!r}, radius={self.workspace_radius!r}"
-            )
-        if self.workspace_center is not None:
-            center = as_array(self.workspace_center, "workspace_center", (3,))
-            object.__setattr__(self, "workspace_center", tuple(center.tolist()))
-            positive(self.workspace_radius, "workspace_radius")
+    _relations = (Rule(lambda p: (p.workspace_center is None) == (p.workspace_radius is None),
+                       "workspace_center and workspace_radius must be given together, got "
+                       "center={workspace_center!r}, radius={workspace_radius!r}"),)
 
 
 @dataclass(frozen=True, eq=False)

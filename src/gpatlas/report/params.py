@@ -4,28 +4,36 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gpatlas._validate import integer_at_least
+from gpatlas._params import FRACTION, Boolean, Constraint, Integer, Params, param
 
 __all__ = ["ReportParams"]
 
 
-def _fraction(value, name: str) -> None:
-    if not 0.0 <= float(value) <= 1.0:
-        raise ValueError(f"ReportParams.{name} must be in [0, 1], got {value!r}")
+@dataclass(frozen=True)
+class ColourScale(Constraint):
+    """The name of a colour scale that plotly and matplotlib both know (any case)."""
+
+    def accepts(self, value):
+        import matplotlib
+        from plotly.colors import named_colorscales
+
+        known = isinstance(value, str) and value.lower() in named_colorscales() \
+            and value.lower() in matplotlib.colormaps
+        return known, value
+
+    def describe(self) -> str:
+        return "the name of a colour scale known to plotly and matplotlib (e.g. 'Viridis')"
+
+    def invalid_examples(self) -> list:
+        return ["no-such-colour-scale", 3, None]
 
 
-def _colorscale(name) -> None:
-    import matplotlib
-    from plotly.colors import named_colorscales
-
-    if not isinstance(name, str) or name.lower() not in named_colorscales() \
-            or name.lower() not in matplotlib.colormaps:
-        raise ValueError(f"ReportParams.colorscale must name a colour scale known to plotly and "
-                         f"matplotlib (e.g. 'Viridis'), got {name!r}")
+#: Plot heights below this many pixels are refused.
+_MIN_HEIGHT_PX = 100
 
 
 @dataclass(frozen=True)
-class ReportParams:
+class ReportParams(Params):
     """How run and campaign reports are drawn and how much data they embed.
 
     Parameters
@@ -61,31 +69,17 @@ class ReportParams:
         faces, else the last (coarser) history frame.
     """
 
-    coordinate_decimals: int = 4
-    max_frames: int = 61
-    max_cloud_points: int = 5000
-    max_ground_truth_faces: int = 20000
-    ground_truth_opacity: float = 0.25
-    ground_truth_visible: bool = False
-    disc_segments: int = 16
-    disc_opacity: float = 0.55
-    colorscale: str = "Viridis"
-    view_height_px: int = 720
-    convergence_height_px: int = 520
-    campaign_height_px: int = 620
-    png_dpi: int = 110
-    png_max_faces: int = 30000
-
-    def __post_init__(self):
-        integer_at_least(self.coordinate_decimals, "ReportParams.coordinate_decimals", 1)
-        integer_at_least(self.max_frames, "ReportParams.max_frames", 2)
-        integer_at_least(self.max_cloud_points, "ReportParams.max_cloud_points", 1)
-        integer_at_least(self.max_ground_truth_faces, "ReportParams.max_ground_truth_faces", 100)
-        integer_at_least(self.disc_segments, "ReportParams.disc_segments", 3)
-        for name in ("view_height_px", "convergence_height_px", "campaign_height_px"):
-            integer_at_least(getattr(self, name), f"ReportParams.{name}", 100)
-        integer_at_least(self.png_dpi, "ReportParams.png_dpi", 20)
-        integer_at_least(self.png_max_faces, "ReportParams.png_max_faces", 1)
-        _fraction(self.ground_truth_opacity, "ground_truth_opacity")
-        _fraction(self.disc_opacity, "disc_opacity")
-        _colorscale(self.colorscale)
+    coordinate_decimals: int = param(4, Integer(low=1))
+    max_frames: int = param(61, Integer(low=2))
+    max_cloud_points: int = param(5000, Integer(low=1))
+    max_ground_truth_faces: int = param(20000, Integer(low=100))
+    ground_truth_opacity: float = param(0.25, FRACTION)
+    ground_truth_visible: bool = param(False, Boolean())
+    disc_segments: int = param(16, Integer(low=3))
+    disc_opacity: float = param(0.55, FRACTION)
+    colorscale: str = param("Viridis", ColourScale())
+    view_height_px: int = param(720, Integer(low=_MIN_HEIGHT_PX))
+    convergence_height_px: int = param(520, Integer(low=_MIN_HEIGHT_PX))
+    campaign_height_px: int = param(620, Integer(low=_MIN_HEIGHT_PX))
+    png_dpi: int = param(110, Integer(low=20))
+    png_max_faces: int = param(30000, Integer(low=1))
