@@ -19,12 +19,13 @@ from __future__ import annotations
 import threading
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
 import gpatlas
-from gpatlas._validate import NumericalWarning, as_points, integer_at_least, positive
+from gpatlas._params import POSITIVE, Boolean, Integer, Params, maybe, param
+from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.explore.session import LogEntry, SessionLog, differences
 from gpatlas.geometry import fibonacci_sphere
@@ -35,10 +36,12 @@ __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "T
 
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
+#: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
+_MIN_FIT_POINTS = 3
 
 
 @dataclass(frozen=True)
-class StopCriteria:
+class StopCriteria(Params):
     """When exploration stops (Algorithm 4, line 5, plus the robot's safety rules).
 
     Parameters
@@ -58,19 +61,11 @@ class StopCriteria:
     schedule_step : float
     """
 
-    variance_target: float = 0.1
-    max_touches: int = 100
-    max_consecutive_failures: int = 8
-    schedule_start: float | None = None
-    schedule_step: float = 0.1
-
-    def __post_init__(self):
-        positive(self.variance_target, "StopCriteria.variance_target")
-        positive(self.schedule_step, "StopCriteria.schedule_step")
-        if self.schedule_start is not None:
-            positive(self.schedule_start, "StopCriteria.schedule_start")
-        for name in ("max_touches", "max_consecutive_failures"):
-            integer_at_least(getattr(self, name), f"StopCriteria.{name}", 0)
+    variance_target: float = param(0.1, POSITIVE)
+    max_touches: int = param(100, Integer(low=0))
+    max_consecutive_failures: int = param(8, Integer(low=0))
+    schedule_start: float | None = param(None, maybe(POSITIVE))
+    schedule_step: float = param(0.1, POSITIVE)
 
     def targets(self) -> list[float]:
         """The sequence of variance targets, ending with ``variance_target``."""
@@ -83,7 +78,7 @@ class StopCriteria:
 
 
 @dataclass(frozen=True)
-class ExplorerParams:
+class ExplorerParams(Params):
     """How observations are turned into training data.
 
     Parameters
@@ -97,7 +92,7 @@ class ExplorerParams:
         With no initial cloud, poke towards the workspace centre from this many directions
         (Algorithm 4, line 3).
     min_initial_contacts : int
-        Contacts needed before the model can be fitted from naive probes.
+        Contacts needed before the model can be fitted from naive probes (at least 3).
     renormalise_radius : float
         If a contact lands farther than this from the frame origin (normalised units), call
         ``ShapeModel.renormalise`` (explicit and logged in the touch record).
@@ -114,23 +109,13 @@ class ExplorerParams:
         (a concavity). The flag lets the user audit or drop such touches.
     """
 
-    use_free_space: bool = False
-    free_space_per_touch: int = 2
-    naive_probe_directions: int = 14
-    min_initial_contacts: int = 3
-    renormalise_radius: float = 1.6
-    planner_retries: int = 2
-    contradiction_depth: float = 0.2
-
-    def __post_init__(self):
-        for name in ("free_space_per_touch", "naive_probe_directions", "min_initial_contacts",
-                     "planner_retries"):
-            integer_at_least(getattr(self, name), f"ExplorerParams.{name}", 0)
-        if self.min_initial_contacts < 3:
-            raise ValueError("ExplorerParams.min_initial_contacts must be >= 3, got "
-                             f"{self.min_initial_contacts!r}")
-        positive(self.renormalise_radius, "ExplorerParams.renormalise_radius")
-        positive(self.contradiction_depth, "ExplorerParams.contradiction_depth")
+    use_free_space: bool = param(False, Boolean())
+    free_space_per_touch: int = param(2, Integer(low=0))
+    naive_probe_directions: int = param(14, Integer(low=0))
+    min_initial_contacts: int = param(3, Integer(low=_MIN_FIT_POINTS))
+    renormalise_radius: float = param(1.6, POSITIVE)
+    planner_retries: int = param(2, Integer(low=0))
+    contradiction_depth: float = param(0.2, POSITIVE)
 
 
 @dataclass(frozen=True)
@@ -247,8 +232,8 @@ def _generator(state: dict) -> np.random.Generator:
 
 def _params_of(strategy, gp_params, stop, params) -> dict:
     strategy_params = getattr(strategy, "atlas_params", None)
-    return {"gp": (gp_params or GPParams()).to_dict(), "stop": asdict(stop or StopCriteria()),
-            "explorer": asdict(params or ExplorerParams()),
+    return {"gp": (gp_params or GPParams()).to_dict(), "stop": (stop or StopCriteria()).to_dict(),
+            "explorer": (params or ExplorerParams()).to_dict(),
             "strategy": getattr(strategy, "name", "custom"),
             "atlas": strategy_params.to_dict() if strategy_params is not None else None,
             "surface_resolution": getattr(strategy, "resolution", None)}
@@ -346,12 +331,12 @@ class Explorer:
         pts = as_points(cloud if cloud is not None else [], "initial cloud")
         start_args = {"workspace_center": None, "workspace_radius": float(workspace_radius),
                       "source": source}
-        if len(pts) >= 3:
+        if len(pts) >= _MIN_FIT_POINTS:
             self.model_.fit(pts, source=source)
         else:
             if workspace_center is None:
-                raise ValueError("an initial cloud of at least 3 points or a workspace_center "
-                                 "for naive probing is needed")
+                raise ValueError(f"an initial cloud of at least {_MIN_FIT_POINTS} points or a "
+                                 "workspace_center for naive probing is needed")
             centre = as_points(workspace_center, "workspace_center")[0]
             radius = positive(workspace_radius, "workspace_radius")
             dirs = fibonacci_sphere(self.params_.naive_probe_directions)
