@@ -7,8 +7,9 @@ warm-up call, because memory touched for the first time is slow here).
 
 Setup (ShapeModel-like): N points on a noisy sphere, normalised as ``ShapeModel`` does
 (centroid at the origin, largest centroid distance 1), plus the 15 prior points on the
-radius-2 sphere; thin-plate kernel with R = the span of the training set (``GPParams``
-default), noise variance 0.05; 10,000 query points uniform in the cube [−1.2, 1.2]³.
+radius-2 sphere; thin-plate kernel with R = the span of the training set, noise variance 0.05
+(the original's values, ``GPParams.paper()``); 10,000 query points uniform in the cube
+[−1.2, 1.2]³.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ def training_set(rng: np.random.Generator, n: int):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     centre, radius = np.array([0.3, -0.1, 0.2]), 0.05
     cloud = centre + radius * (d + SPHERE_NOISE * rng.normal(size=d.shape))
-    model = ShapeModel(GPParams(max_points=15000)).fit(cloud, "camera")
+    model = ShapeModel(GPParams.paper().with_(max_points=15000)).fit(cloud, "camera")
     gp = model.gp_
     return gp.X_.copy(), gp.y_.copy(), gp.noise_.copy(), gp.kernel_
 
@@ -128,7 +129,7 @@ def main() -> None:
         f"All times: best of {REPEATS} warm repeats (one untimed warm-up call first), "
         "one run of this script.",
         f"Setup: N noisy-sphere points normalised as ShapeModel does + 15 prior points, "
-        "thin-plate R from the GPParams defaults (column R), noise 0.05; "
+        "thin-plate R and noise 0.05 from GPParams.paper() (column R); "
         f"predict = mean + variance at {N_QUERIES:,} queries.",
         "",
         f"Machine dgemm (numpy matmul {DGEMM_N}×{DGEMM_N}, same run): **{gemm:.1f} GFLOP/s**",

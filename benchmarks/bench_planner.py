@@ -5,9 +5,9 @@ and writes ``benchmarks/results/bench_planner.md``.
 
 Setup: partial views of a sphere-ish ellipsoid (semi-axes 10, 9, 8 cm; random pose, the half
 facing a random camera, 0.5 mm noise), N training points in total (N − 15 surface points + the
-15 prior points of ``GPParams``), ``ShapeModel`` defaults. For every N, ``V`` views × ``R`` planner
-seeds are timed (after one untimed warm-up solve per view, because memory touched for the
-first time is slow here):
+15 prior points of ``GPParams``), a ``ShapeModel`` with the original's values
+(``GPParams.paper()``). For every N, ``V`` views × ``R`` planner seeds are timed (after one
+untimed warm-up solve per view, because memory touched for the first time is slow here):
 
 - "solve": a normal next-touch plan (variance target 0.1, stops at the first solution);
 - "full atlas": variance target 1e9, so no chart is a solution and the atlas grows to
@@ -37,7 +37,7 @@ import numpy as np
 
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT, _Atlas
 from gpatlas.geometry import ellipsoid_view
-from gpatlas.gp.shape import ShapeModel
+from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.presets import get_preset
 
 SIZES = (250, 700, 2000)
@@ -82,7 +82,8 @@ def measure(repeats: int, views: int, label: str) -> tuple[list[str], dict]:
     rows, headline = [], {}
     for n in SIZES:
         rng = np.random.default_rng(SEED + n)
-        models = [ShapeModel().fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M)) for _ in range(views)]
+        models = [ShapeModel(GPParams.paper()).fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M))
+                  for _ in range(views)]
         assert all(m.gp_.n_ == n for m in models)
         for preset, base in ATLAS_PARAMS.items():
             for mode, params in (("solve", base), ("full atlas", base.with_(variance_target=1e9))):

@@ -67,11 +67,12 @@ def fit(
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface."""
-    from gpatlas.gp.shape import GPParams, ShapeModel
+    from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import SurfaceParams, extract_surface
     from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
+    from gpatlas.presets import get_preset
 
-    params = GPParams.preset(preset)
+    params = get_preset(preset).gp
     surface_params = SurfaceParams(resolution=resolution)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))

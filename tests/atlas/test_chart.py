@@ -21,7 +21,7 @@ from gpatlas.atlas.chart import (
 )
 from gpatlas.atlas.planner import AtlasParams
 from gpatlas.geometry import fibonacci_sphere
-from gpatlas.gp.shape import ShapeModel
+from gpatlas.gp.shape import GPParams, ShapeModel
 
 CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
@@ -30,7 +30,7 @@ RADIUS_M = 0.1
 @pytest.fixture(scope="module")
 def sphere():
     """Shape model of a sphere (radius 0.1 m): its normalised frame is ~ the unit sphere."""
-    return ShapeModel().fit(fibonacci_sphere(400) * RADIUS_M + CENTRE_M)
+    return ShapeModel(GPParams.paper()).fit(fibonacci_sphere(400) * RADIUS_M + CENTRE_M)
 
 
 # --------------------------------------------------------------------------- tangent basis

@@ -33,7 +33,9 @@ SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scan
 
 @pytest.fixture(scope="module")
 def full_sphere():
-    return ShapeModel().fit(fibonacci_sphere(600) * RADIUS_M + CENTRE_M)
+    """Shape model of a sphere whose normalised frame is ~ the unit sphere (the original's
+    frame of exactly the cloud's radius)."""
+    return ShapeModel(GPParams.paper()).fit(fibonacci_sphere(600) * RADIUS_M + CENTRE_M)
 
 
 @pytest.fixture(scope="module")

@@ -107,8 +107,9 @@ def test_far_outliers_are_rejected_and_reported():
     assert report.isolated + report.far == 24 and report.far >= 20
     assert "rejected" in report.messages[-1]
     # why it matters: one outlier 1 m away sets the model's frame scale
-    with_outliers = Explorer(MaxVariance()).start(cloud).model_.frame_.scale
-    cleaned = Explorer(MaxVariance()).start(out).model_.frame_.scale
+    paper = GPParams.paper()  # frame scale = the cloud's largest centroid distance
+    with_outliers = Explorer(MaxVariance(), paper).start(cloud).model_.frame_.scale
+    cleaned = Explorer(MaxVariance(), paper).start(out).model_.frame_.scale
     assert with_outliers > 1.0 and RADIUS <= cleaned < 1.2 * RADIUS
 
 

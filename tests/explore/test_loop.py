@@ -10,6 +10,7 @@ from gpatlas.atlas.planner import AtlasParams
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
 from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.shape import GPParams
 
 RADIUS = 0.05
 CENTRE = np.array([0.3, -0.1, 0.2])
@@ -179,8 +180,10 @@ def test_consecutive_failures_stop_and_reset():
 # ------------------------------------------------------------------ naive probes
 def test_naive_probes_from_an_empty_cloud():
     params = ExplorerParams(naive_probe_directions=10, min_initial_contacts=3)
-    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=5), params=params,
-                        rng=0).start(None, workspace_center=CENTRE, workspace_radius=0.15)
+    # The original's GP values: with them no later contact lands outside the initial frame.
+    explorer = Explorer(fast_strategy(), GPParams.paper(), stop=StopCriteria(max_touches=5),
+                        params=params, rng=0).start(None, workspace_center=CENTRE,
+                                                    workspace_radius=0.15)
     assert not explorer.fitted
     probe = SphereProbe()
     first = explorer.propose()

@@ -92,8 +92,8 @@ PARAMS = ExplorerParams(use_free_space=True)
 
 
 def new_explorer(seed=3, log=None):
-    return Explorer(make_strategy(), stop=STOP, params=PARAMS, rng=seed).start(
-        cap_cloud(), log=log)
+    return Explorer(make_strategy(), GPParams.paper(), stop=STOP, params=PARAMS,
+                    rng=seed).start(cap_cloud(), log=log)
 
 
 def queries():
@@ -331,7 +331,7 @@ def test_resume_refuses_different_parameters(tmp_path, uninterrupted):
                                          r"gp\.noise_touch: log 0\.05, now 0\.01|"
                                          r"gp\.noise_touch: log 0\.05, now 0\.01.*"
                                          r"stop\.max_touches: log 6, now 9"):
-        Explorer.resume(path, make_strategy(), gp_params=GPParams(noise_touch=0.01),
+        Explorer.resume(path, make_strategy(), gp_params=GPParams.paper().with_(noise_touch=0.01),
                         stop=StopCriteria(variance_target=0.05, max_touches=9,
                                           schedule_start=0.3, schedule_step=0.1))
     with pytest.raises(ValueError, match=r"strategy: log 'random', now 'atlas-slide'"):

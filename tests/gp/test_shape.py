@@ -27,7 +27,8 @@ def sphere(n=400):
 
 @pytest.fixture(scope="module")
 def sphere_model():
-    return ShapeModel().fit(sphere(), "camera")
+    # The original's values: a frame of exactly the cloud's radius, noise 0.05.
+    return ShapeModel(GPParams.paper()).fit(sphere(), "camera")
 
 
 def test_sphere_values_signs_and_normals(sphere_model):
@@ -55,7 +56,7 @@ def test_sphere_values_signs_and_normals(sphere_model):
 
 def test_fit_builds_frame_priors_and_labels(sphere_model):
     m = sphere_model
-    p = GPParams()
+    p = GPParams.paper()
     np.testing.assert_allclose(m.frame_.centre, CENTRE, atol=1e-4)
     assert m.frame_.scale == pytest.approx(RADIUS, rel=1e-3)
     assert m.counts_() == {"camera": 400, "touch": 0, "free": 0, "prior": 15}
@@ -248,13 +249,13 @@ def test_renormalise_keeps_the_surface():
 
 
 def test_far_data_warn():
-    m = ShapeModel().fit(sphere(100))
+    m = ShapeModel(GPParams.paper()).fit(sphere(100))  # frame scale = RADIUS
     with pytest.warns(NumericalWarning, match="renormalise"):
         m.add_surface(CENTRE + np.array([[1.95 * RADIUS, 0, 0]]))
 
 
 def test_update_beyond_kernel_support_refits_with_larger_R():
-    m = ShapeModel().fit(sphere(100))
+    m = ShapeModel(GPParams.paper()).fit(sphere(100))  # frame scale = RADIUS
     R0 = m.gp_.kernel_.R
     far = CENTRE + np.array([[2.5 * RADIUS, 0, 0]])  # beyond the prior sphere
     before = m.value(far)[0]
@@ -294,7 +295,8 @@ def test_gp_is_an_exact_gp_in_the_normalised_frame(sphere_model):
                    "fail; R_span_factor 1.25 or 1.5: 0/10)")
 def test_default_R_copes_with_free_space_points():
     rng = np.random.default_rng(0)
-    m = ShapeModel().fit(sphere(400))
+    # Measured with the original's values (frame = the cloud's radius, noise 0.05).
+    m = ShapeModel(GPParams.paper()).fit(sphere(400))
     dirs = rng.normal(size=(10, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     free = CENTRE + RADIUS * dirs * rng.uniform(1.1, 1.5, size=(10, 1))  # inside max radius

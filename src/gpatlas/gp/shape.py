@@ -61,6 +61,9 @@ class GPParams(Params):
     """Parameters of the shape model (Algorithm 2). Lengths are in the normalised frame
     unless the name ends in ``_m``.
 
+    The defaults are the ``default`` preset's (:func:`gpatlas.presets.get_preset`);
+    :meth:`paper` gives the original's values.
+
     Parameters
     ----------
     kernel : str
@@ -99,8 +102,9 @@ class GPParams(Params):
         that produced the tables: no).
     centroid_label : float
     noise_camera, noise_touch, noise_free, noise_prior : float
-        Noise variance per observation source (the original tables: 0.05 for all; the robot
-        used 0.01 for camera and 0.005 for touch points).
+        Noise variance per observation source. Defaults: the robot's 0.01 for camera and
+        0.005 for touch points, 0.05 for free-space and prior points (the original tables:
+        0.05 for all).
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
@@ -123,7 +127,7 @@ class GPParams(Params):
     frame_scale_factor : float
         The normalised unit is this many times the first cloud's largest centroid distance.
         A partial view under-estimates the object's size; a factor above 1 keeps the unseen
-        side of the object away from the prior sphere (the original: 1).
+        side of the object away from the prior sphere (default 1.3; the original: 1).
     far_warning_radius : float
         Warn when data land farther than this from the frame origin (normalised).
     """
@@ -141,8 +145,8 @@ class GPParams(Params):
     prior_label: float = param(1.0, Real())
     centroid_prior: bool = param(False, Boolean())
     centroid_label: float = param(-1.0, Real())
-    noise_camera: float = param(0.05, POSITIVE)
-    noise_touch: float = param(0.05, POSITIVE)
+    noise_camera: float = param(0.01, POSITIVE)
+    noise_touch: float = param(0.005, POSITIVE)
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
     free_space_label: str = param("clearance", Options("clearance", "fixed"))
@@ -151,21 +155,21 @@ class GPParams(Params):
     free_space_max_radius: float = param(1.5, POSITIVE)
     merge_distance: float = param(1e-4, NON_NEGATIVE)
     max_points: int = param(12000, Integer(_MIN_POINTS, _MAX_EXACT_POINTS))
-    frame_scale_factor: float = param(1.0, POSITIVE)
+    frame_scale_factor: float = param(1.3, POSITIVE)
     far_warning_radius: float = param(1.9, POSITIVE)
 
     @classmethod
     def paper(cls) -> GPParams:
-        """The original code's values (ALGORITHM.md §2)."""
-        return cls()
-
-    @classmethod
-    def preset(cls, name: str) -> GPParams:
-        if name == "paper":
-            return cls.paper()
-        if name == "default":
-            return cls()
-        raise ValueError(f"unknown preset {name!r}; choose 'paper' or 'default'")
+        """The original code's values (ALGORITHM.md §2), every one spelled out so that a change
+        of the defaults never changes the ``paper`` preset."""
+        return cls(kernel="thin_plate", R=2.0, R_at_least_span=True, R_span_factor=1.0,
+                   length_scale=0.5, kernel_variance=1.0, prior_radius=2.0,
+                   prior_ring_z=_ORIGINAL_RING_Z, prior_azimuths=5, prior_count=None,
+                   prior_label=1.0, centroid_prior=False, centroid_label=-1.0,
+                   noise_camera=0.05, noise_touch=0.05, noise_free=0.05, noise_prior=0.05,
+                   free_space_label="clearance", free_space_fixed_m=0.03, free_space_cap=0.2,
+                   free_space_max_radius=1.5, merge_distance=1e-4, max_points=12000,
+                   frame_scale_factor=1.0, far_warning_radius=1.9)
 
     def make_kernel(self, span: float = 0.0) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points."""
@@ -252,6 +256,7 @@ class ShapeModel:
     Parameters
     ----------
     params : GPParams, optional
+        Default ``GPParams()``: the ``default`` preset's shape model.
 
     Attributes
     ----------

@@ -95,8 +95,11 @@ class ProbeParams(Params):
 
     @classmethod
     def paper(cls, **overrides) -> ProbeParams:
-        """The paper's simulation settings: 4 interpolated pokes between slide waypoints."""
-        return cls(**{"slide_paper_interpolation": 4, **overrides})
+        """The paper's simulation settings: 4 interpolated pokes between slide waypoints
+        (every value spelled out, so that a change of the defaults never changes them)."""
+        return cls(**{"approach_distance": 0.05, "max_travel": 0.15, "free_space_spacing": 0.01,
+                      "contact_noise_std": 0.0, "tip_radius": 0.02, "slide_spacing": 0.005,
+                      "slide_paper_interpolation": 4, "report_normals": False, **overrides})
 
     @property
     def travel(self) -> float:
