@@ -11,7 +11,19 @@ from dataclasses import FrozenInstanceError, dataclass, fields
 import pytest
 
 import gpatlas
-from gpatlas._params import Integer, Nested, Ordered, Params, Real, Rule, Text, param
+from gpatlas._params import (
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    Integer,
+    Nested,
+    Ordered,
+    Params,
+    Real,
+    Rule,
+    Text,
+    param,
+)
 
 for _module in pkgutil.walk_packages(gpatlas.__path__, "gpatlas."):
     importlib.import_module(_module.name)
@@ -114,6 +126,17 @@ def test_a_plain_dataclass_group_round_trips_and_refuses_unknown_keys():
         _Holder(plain={"colour": 1})
     with pytest.raises(ValueError, match=r"_Holder.plain must be a _Plain, got 3"):
         _Holder(plain=3)
+
+
+def test_the_shared_constraints():
+    assert POSITIVE.check(1e-300, "x") == 1e-300 and NON_NEGATIVE.check(0, "x") == 0.0
+    assert FRACTION.check(0, "x") == 0.0 and FRACTION.check(1, "x") == 1.0
+    with pytest.raises(ValueError, match=r"^x must be > 0, got 0$"):
+        POSITIVE.check(0, "x")
+    with pytest.raises(ValueError, match=r"^x must be >= 0, got -1e-09$"):
+        NON_NEGATIVE.check(-1e-9, "x")
+    with pytest.raises(ValueError, match=r"^x must be in \[0, 1\], got 1.5$"):
+        FRACTION.check(1.5, "x")
 
 
 def test_a_field_without_a_constraint_is_a_programming_error():

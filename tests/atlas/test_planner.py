@@ -39,7 +39,9 @@ TARGET = 0.1
 
 @pytest.fixture(scope="module")
 def full_sphere():
-    return ShapeModel().fit(fibonacci_sphere(600) * RADIUS_M + CENTRE_M)
+    """Shape model of a sphere whose normalised frame is ~ the unit sphere (the original's
+    frame of exactly the cloud's radius)."""
+    return ShapeModel(GPParams.paper()).fit(fibonacci_sphere(600) * RADIUS_M + CENTRE_M)
 
 
 @pytest.fixture(scope="module")
