@@ -6,7 +6,6 @@ import json
 
 import pytest
 
-from gpatlas._params import Params
 from gpatlas.atlas.params import AtlasParams
 from gpatlas.explore.loop import ExplorerParams, StopCriteria
 from gpatlas.gp.shape import GPParams
@@ -27,9 +26,6 @@ def test_the_default_preset_is_every_stage_class_default():
     assert default.atlas.limits.max_trees == 8  # the forest
 
 
-@pytest.mark.xfail(not issubclass(GPParams, Params), strict=True,
-                   reason="GPParams' class defaults become the default preset's values when "
-                          "GPParams is declared (issue #11, in parallel)")
 def test_the_default_preset_keeps_its_gp_values():
     gp = get_preset("default").gp
     assert (gp.noise_camera, gp.noise_touch, gp.frame_scale_factor) == (0.01, 0.005, 1.3)

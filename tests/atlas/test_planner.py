@@ -413,7 +413,7 @@ def test_the_planner_and_the_stop_rule_accept_the_same_targets(value):
         accepted(lambda: VARIANCE_TARGET.check(value, "variance_target"))
     declared = next(f for f in dataclasses.fields(StopCriteria)
                     if f.name == "variance_target").metadata.get("constraint")
-    assert declared in (None, VARIANCE_TARGET)  # once declared, it is the same one
+    assert declared is VARIANCE_TARGET  # declared once, used by both
 
 
 @pytest.mark.skipif(not (SCANNED / "container_with_handle.stl").exists(),

@@ -27,6 +27,7 @@ import gpatlas
 from gpatlas._params import POSITIVE, Boolean, Integer, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
+from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
@@ -61,7 +62,7 @@ class StopCriteria(Params):
     schedule_step : float
     """
 
-    variance_target: float = param(0.1, POSITIVE)
+    variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
     schedule_start: float | None = param(None, maybe(POSITIVE))
