@@ -12,11 +12,16 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gpatlas.eval.metrics import (
+    PAPER_LEVEL,
+    PAPER_PITCH,
     SurfaceMetrics,
     ci95_coverage,
     ci_coverage,
     distances,
     ground_truth_points,
+    paper_reconstruction,
+    paper_reconstruction_reference,
+    paper_rmse,
     reconstruction_points,
     sample_surface,
     surface_metrics,
@@ -24,7 +29,7 @@ from gpatlas.eval.metrics import (
 )
 from gpatlas.geometry import fibonacci_sphere
 
-SYMMETRIC = ("paper_rmse_m", "rmse_m", "chamfer_m", "chamfer_l2_m2", "hausdorff_m",
+SYMMETRIC = ("mean_nn_m", "rmse_m", "chamfer_m", "chamfer_l2_m2", "hausdorff_m",
              "fscore_1mm", "fscore_5mm")
 
 
@@ -34,11 +39,12 @@ def brute_metrics(rec: np.ndarray, gt: np.ndarray, taus=(0.001, 0.005)) -> dict[
     d_ab = np.array([min(row) for row in dmat])
     d_ba = np.array([min(col) for col in dmat.T])
     out = {
-        "paper_rmse_m": 0.5 * (d_ab.mean() + d_ba.mean()),
+        "mean_nn_m": 0.5 * (d_ab.mean() + d_ba.mean()),
         "rmse_m": math.sqrt(0.5 * ((d_ab**2).mean() + (d_ba**2).mean())),
         "chamfer_m": d_ab.mean() + d_ba.mean(),
         "chamfer_l2_m2": (d_ab**2).mean() + (d_ba**2).mean(),
         "hausdorff_m": max(d_ab.max(), d_ba.max()),
+        "within_tolerance": sum(d <= 0.003 for d in d_ba) / len(d_ba),
     }
     for tau, name in zip(taus, ("1mm", "5mm"), strict=True):
         p = sum(d < tau for d in d_ab) / len(d_ab)
@@ -74,7 +80,7 @@ def test_distances_match_brute_force():
 def test_set_against_itself_is_zero():
     pts = random_cloud(np.random.default_rng(4), 200)
     m = surface_metrics(pts, pts)
-    assert m.paper_rmse_m == m.rmse_m == m.chamfer_m == m.chamfer_l2_m2 == m.hausdorff_m == 0
+    assert m.mean_nn_m == m.rmse_m == m.chamfer_m == m.chamfer_l2_m2 == m.hausdorff_m == 0
     assert m.fscore_1mm == m.fscore_5mm == 1.0
 
 
@@ -83,10 +89,10 @@ def test_concentric_spheres_give_offset():
     gt = r * fibonacci_sphere(20000)
     rec = (r + delta) * fibonacci_sphere(15000)
     m = surface_metrics(rec, gt)
-    assert delta <= m.paper_rmse_m < 1.03 * delta
+    assert delta <= m.mean_nn_m < 1.03 * delta
     assert delta <= m.rmse_m < 1.03 * delta
     assert delta <= m.hausdorff_m < 1.06 * delta
-    assert m.chamfer_m == pytest.approx(2 * m.paper_rmse_m)
+    assert m.chamfer_m == pytest.approx(2 * m.mean_nn_m)
     assert m.fscore_1mm == 0.0
     assert m.fscore_5mm == 1.0
 
@@ -99,7 +105,7 @@ def test_concentric_spheres_through_mesh_sampling():
     gt = ground_truth_points(r * fibonacci_sphere(20000))
     m = surface_metrics(rec, gt)
     # faceting (< 0.03 mm here) and random sampling holes loosen the analytic value slightly
-    assert m.paper_rmse_m == pytest.approx(delta, rel=0.06)
+    assert m.mean_nn_m == pytest.approx(delta, rel=0.06)
     assert m.fscore_1mm == 0.0 and m.fscore_5mm == 1.0
 
 
@@ -132,7 +138,7 @@ def test_extra_thresholds_and_to_dict():
     want = brute_metrics(rec, gt, taus=(0.002, 0.005))
     assert d["fscore_2mm"] == pytest.approx(want["fscore_1mm"])
     assert d["fscore_1mm"] == m.fscore_1mm and "fscores" not in d
-    assert {"paper_rmse_m", "rmse_m", "chamfer_m", "fscore_1mm", "fscore_5mm"} <= set(d)
+    assert {"mean_nn_m", "rmse_m", "chamfer_m", "fscore_1mm", "fscore_5mm"} <= set(d)
     assert isinstance(m, SurfaceMetrics)
     with pytest.raises(AttributeError):
         m.rmse_m = 0.0  # frozen
@@ -142,7 +148,7 @@ def test_empty_reconstruction_warns_and_scores_zero():
     gt = random_cloud(np.random.default_rng(8), 20)
     with pytest.warns(UserWarning, match="empty reconstruction"):
         m = surface_metrics(np.zeros((0, 3)), gt)
-    assert math.isinf(m.paper_rmse_m) and math.isinf(m.hausdorff_m) and math.isinf(m.rmse_m)
+    assert math.isinf(m.mean_nn_m) and math.isinf(m.hausdorff_m) and math.isinf(m.rmse_m)
     assert m.fscore_1mm == m.fscore_5mm == m.recall_5mm == 0.0
     assert m.n_reconstruction == 0
 
@@ -249,3 +255,56 @@ def test_reconstruction_points_empty_mesh():
     assert reconstruction_points(empty, 100, np.random.default_rng(0)).shape == (0, 3)
     with pytest.raises(ValueError, match="Trimesh"):
         reconstruction_points(np.zeros((4, 3)), 100, np.random.default_rng(0))
+
+
+# --------------------------------------------------------------------------- the paper's metric
+def _spheres(*centres_radii):
+    def value(p):
+        p = np.atleast_2d(p)
+        return np.min([np.linalg.norm(p - c, axis=1) - r for c, r in centres_radii], axis=0)
+    return value
+
+
+# Centres off the lattice, so that no lattice point lies exactly on the band's edge (where
+# the last bit of a coordinate would decide).
+_ONE = _spheres((np.array([0.0513, -0.0217, 0.0131]), 0.5))
+_TWO = _spheres((np.array([-0.5213, 0.0117, 0.0331]), 0.3),
+                (np.array([0.5417, 0.0219, -0.0113]), 0.3))
+
+
+@pytest.mark.parametrize("value", [_ONE, _TWO], ids=["one sphere", "two spheres"])
+def test_paper_reconstruction_matches_its_slow_reference_twin(value):
+    fast = paper_reconstruction(value)
+    slow = paper_reconstruction_reference(value)
+    assert len(fast) > 1000
+    assert {tuple(np.round(p, 9)) for p in fast} == {tuple(np.round(p, 9)) for p in slow}
+    assert len({tuple(np.round(p, 9)) for p in fast}) == len(fast)  # shared points kept once
+
+
+def test_paper_reconstruction_is_the_band_of_one_connected_piece():
+    pts = paper_reconstruction(_TWO)
+    assert np.all(np.abs(_TWO(pts)) <= PAPER_LEVEL)
+    # the flood fill starts at the first seed point in x-major order: the sphere at x < 0
+    assert np.all(pts[:, 0] < 0)
+    # on a lattice of pitch 0.02 the band |f| <= 0.01 of a sphere (|grad f| = 1) is dense
+    left = pts - [-0.5213, 0.0117, 0.0331]
+    area_per_point = 4 * np.pi * 0.3**2 / len(pts)
+    assert 0.5 * PAPER_PITCH**2 < area_per_point < 2 * PAPER_PITCH**2
+    assert np.all(np.abs(np.linalg.norm(left, axis=1) - 0.3) <= PAPER_LEVEL + 1e-12)
+
+
+def test_paper_reconstruction_empty_without_a_seed_point():
+    assert paper_reconstruction(lambda p: np.ones(len(np.atleast_2d(p)))).shape == (0, 3)
+
+
+def test_paper_rmse_is_the_pooled_mean_of_both_directions():
+    rng = np.random.default_rng(4)
+    rec, gt = rng.normal(size=(7, 3)), rng.normal(size=(19, 3))
+    # brute force: every pairwise distance, the nearest of each point summed over both sets
+    d = np.array([[np.linalg.norm(r - g) for g in gt] for r in rec])
+    expected = (d.min(axis=1).sum() + d.min(axis=0).sum()) / (len(rec) + len(gt))
+    assert paper_rmse(rec, gt) == pytest.approx(expected, rel=1e-12)
+    assert paper_rmse(np.zeros((0, 3)), gt) == np.inf
+    # pooled, not the symmetric mean of the two directional means
+    assert paper_rmse(rec, gt) != pytest.approx(0.5 * (d.min(axis=1).mean()
+                                                       + d.min(axis=0).mean()), rel=1e-6)

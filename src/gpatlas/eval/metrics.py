@@ -1,22 +1,28 @@
 """Surface-reconstruction metrics against a ground truth (all lengths in metres).
 
-The paper (ALGORITHM.md §6) reported as "RMSE" the mean of nearest-neighbour distances in both
-directions between the reconstruction and the ground-truth cloud. That number is
-``paper_rmse_m`` here; ``rmse_m`` is the true root-mean-square of the same distances. Chamfer,
-Hausdorff and F-scores complete the picture, and :func:`ci95_coverage` measures how well the
-GP's uncertainty is calibrated.
+The paper (ALGORITHM.md §6) reported as "RMSE" a pooled mean of unsquared nearest-neighbour
+distances between a lattice reconstruction and the ground-truth cloud: :func:`paper_rmse`
+computes it exactly as the original code did (:func:`paper_reconstruction` builds that
+reconstruction, with the slow, obviously-correct twin :func:`paper_reconstruction_reference`).
+:class:`SurfaceMetrics` compares mesh samples: ``mean_nn_m`` is the symmetric mean of the two
+directional means (≈ 1.8 mm above the paper's number for the same surface), ``rmse_m`` the true
+root-mean-square, ``within_tolerance`` the share of ground-truth points within a tolerance of
+the reconstruction. Chamfer, Hausdorff and F-scores complete the picture, and
+:func:`ci95_coverage` and :func:`z_rms` measure how well the GP's uncertainty is calibrated.
 """
 
 from __future__ import annotations
 
+import itertools
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from gpatlas._validate import as_points
+from gpatlas._validate import as_points, positive
 
 __all__ = [
     "SurfaceMetrics",
@@ -24,6 +30,9 @@ __all__ = [
     "ci_coverage",
     "distances",
     "ground_truth_points",
+    "paper_reconstruction",
+    "paper_reconstruction_reference",
+    "paper_rmse",
     "reconstruction_points",
     "sample_surface",
     "surface_metrics",
@@ -33,6 +42,8 @@ __all__ = [
 #: Thresholds (metres) of the F-scores that have named fields in :class:`SurfaceMetrics`.
 FSCORE_1MM_M = 0.001
 FSCORE_5MM_M = 0.005
+#: Tolerance of ``within_tolerance`` when the goal gives none (an implicit V_max): 3 mm.
+DEFAULT_TOLERANCE_M = 0.003
 #: Normal quantile of a two-sided 95 % interval.
 Z95 = 1.959963984540054
 
@@ -174,13 +185,13 @@ class SurfaceMetrics:
 
     Attributes
     ----------
-    paper_rmse_m : float
-        The paper's "RMSE": ``0.5 * (mean(d_RG) + mean(d_GR))``, the symmetric average of the two
-        directional means (not the mean over the concatenation of both distance sets).
+    mean_nn_m : float
+        ``0.5 * (mean(d_RG) + mean(d_GR))``, the symmetric average of the two directional means
+        over mesh samples (not the paper's number: :func:`paper_rmse` is that).
     rmse_m : float
         ``sqrt(0.5 * (mean(d_RG²) + mean(d_GR²)))``, a true root-mean-square.
     chamfer_m : float
-        Chamfer-L1: ``mean(d_RG) + mean(d_GR)`` (= 2 · paper_rmse_m), metres.
+        Chamfer-L1: ``mean(d_RG) + mean(d_GR)`` (= 2 · mean_nn_m), metres.
     chamfer_l2_m2 : float
         Chamfer-L2: ``mean(d_RG²) + mean(d_GR²)``, square metres.
     hausdorff_m : float
@@ -188,6 +199,10 @@ class SurfaceMetrics:
     precision_1mm, recall_1mm, fscore_1mm, precision_5mm, recall_5mm, fscore_5mm : float
         At threshold τ: precision = share of R with ``d_RG < τ``, recall = share of G with
         ``d_GR < τ``, F = 2PR / (P + R) (0 when P = R = 0).
+    within_tolerance : float
+        Share of G with ``d_GR <= tolerance_m``: how much of the true surface the
+        reconstruction reproduces within the tolerance.
+    tolerance_m : float
     n_reconstruction, n_ground_truth : int
         Sizes of R and G.
     fscores : tuple of (tau_m, precision, recall, fscore)
@@ -196,7 +211,7 @@ class SurfaceMetrics:
     An empty reconstruction gives inf distances and zero precision, recall and F-scores.
     """
 
-    paper_rmse_m: float
+    mean_nn_m: float
     rmse_m: float
     chamfer_m: float
     chamfer_l2_m2: float
@@ -207,6 +222,8 @@ class SurfaceMetrics:
     precision_5mm: float
     recall_5mm: float
     fscore_5mm: float
+    within_tolerance: float
+    tolerance_m: float
     n_reconstruction: int
     n_ground_truth: int
     fscores: tuple[tuple[float, float, float, float], ...] = ()
@@ -222,7 +239,8 @@ class SurfaceMetrics:
 
 
 def surface_metrics(
-    reconstruction, ground_truth, thresholds: tuple[float, ...] = (0.001, 0.005)
+    reconstruction, ground_truth, thresholds: tuple[float, ...] = (0.001, 0.005),
+    tolerance: float = DEFAULT_TOLERANCE_M,
 ) -> SurfaceMetrics:
     """Compare reconstruction points with ground-truth points; see :class:`SurfaceMetrics`.
 
@@ -235,6 +253,8 @@ def surface_metrics(
     thresholds : tuple of float
         F-score thresholds (metres, > 0) reported in ``SurfaceMetrics.fscores``; the 1 mm and
         5 mm values always fill the named fields.
+    tolerance : float
+        Of ``within_tolerance`` (metres, > 0; default 3 mm).
 
     Returns
     -------
@@ -245,6 +265,7 @@ def surface_metrics(
     taus = tuple(float(t) for t in thresholds)
     if any(not np.isfinite(t) or t <= 0 for t in taus):
         raise ValueError(f"thresholds must be positive and finite, got {thresholds!r}")
+    tolerance = positive(tolerance, "tolerance")
     d_ab, d_ba = distances(rec, gt)
     if len(rec) == 0:
         warnings.warn(
@@ -257,7 +278,7 @@ def surface_metrics(
     p1, r1, f1 = _prf(d_ab, d_ba, FSCORE_1MM_M)
     p5, r5, f5 = _prf(d_ab, d_ba, FSCORE_5MM_M)
     return SurfaceMetrics(
-        paper_rmse_m=float(0.5 * (mean_ab + mean_ba)),
+        mean_nn_m=float(0.5 * (mean_ab + mean_ba)),
         rmse_m=float(np.sqrt(0.5 * (mean_ab2 + mean_ba2))),
         chamfer_m=float(mean_ab + mean_ba),
         chamfer_l2_m2=float(mean_ab2 + mean_ba2),
@@ -268,6 +289,8 @@ def surface_metrics(
         precision_5mm=p5,
         recall_5mm=r5,
         fscore_5mm=f5,
+        within_tolerance=float(np.mean(d_ba <= tolerance)),
+        tolerance_m=tolerance,
         n_reconstruction=len(rec),
         n_ground_truth=len(gt),
         fscores=tuple((t, *_prf(d_ab, d_ba, t)) for t in taus),
@@ -343,3 +366,158 @@ def ci95_coverage(mean, std) -> float:
     See :func:`ci_coverage` (``z`` = 1.959964) for the parameters.
     """
     return ci_coverage(mean, std, Z95)
+
+
+# --------------------------------------------------------------------------- the paper's metric
+#: The original code's reconstruction (ALGORITHM.md §6), in the normalised frame: seed points
+#: on a grid of this step over [−PAPER_BOX, PAPER_BOX]³, lattice pitch, and the band |f| ≤ level.
+PAPER_SEED_STEP = 0.1
+PAPER_BOX = 1.1
+PAPER_PITCH = 0.02
+PAPER_LEVEL = 0.01
+#: Lattice points per cube edge (4 × 0.02 spans a 0.06-wide cube; neighbours share a face).
+_CUBE_POINTS = 4
+#: Cube centres step by the cube's width in lattice pitches (adjacent cubes share boundary
+#: lattice points, which the original's 0.02 voxel filter merged).
+_CUBE_STRIDE = _CUBE_POINTS - 1
+_NEIGHBOURS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)])
+#: Rounding allowance (in cube widths) when deciding whether a cube centre lies in the box.
+_BOX_SLACK = 1e-9
+
+
+def _paper_seed(value: Callable, step: float, box: float, level: float) -> np.ndarray | None:
+    """The first point (x-major, then y, then z, as the original's nested loops) of the seed
+    grid with |f| ≤ ``level``; None if there is none."""
+    axis = np.linspace(-box, box, round(2 * box / step) + 1)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    hit = np.flatnonzero(np.abs(value(grid)) <= level)
+    return grid[hit[0]] if hit.size else None
+
+
+def _cube_lattice(cubes: np.ndarray) -> np.ndarray:
+    """Integer lattice indices (k, 4³, 3) of the points of cubes with integer centres ``cubes``."""
+    m = np.stack(np.meshgrid(*[np.arange(_CUBE_POINTS)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    return _CUBE_STRIDE * cubes[:, None, :] + m[None, :, :]
+
+
+def _lattice_to_points(start, indices, pitch):
+    # cube centre c_k = start + 3·pitch·k; its points are c_k + pitch·(m − 1.5), m = 0..3
+    return start + pitch * (np.asarray(indices, dtype=float) - (_CUBE_POINTS - 1) / 2)
+
+
+def paper_reconstruction(value: Callable, *, pitch: float = PAPER_PITCH,
+                         level: float = PAPER_LEVEL, seed_step: float = PAPER_SEED_STEP,
+                         box: float = PAPER_BOX) -> np.ndarray:
+    """The original code's reconstruction of the zero level set (ALGORITHM.md §6).
+
+    From the first point of a ``seed_step`` grid over [−box, box]³ with |f| ≤ ``level``, cubes
+    of width 3·``pitch`` are flood-filled (26-neighbours): each cube is sampled on a 4×4×4
+    lattice of ``pitch``, its points with |f| ≤ ``level`` are kept, and a cube with a kept point
+    passes the fill on to its neighbours. Cube centres stay inside the box. The result is one
+    connected piece; points shared by adjacent cubes are kept once (the original's voxel
+    filter at ``pitch``). Each flood-fill front is evaluated in one call of ``value``.
+
+    Parameters
+    ----------
+    value : callable
+        ``value(points (n, 3)) -> (n,)``: the implicit function in the frame of the lattice
+        (the shape model's normalised frame).
+    pitch, level, seed_step, box : float
+        The original's 0.02, 0.01, 0.1 and 1.1.
+
+    Returns
+    -------
+    (k, 3) float
+        The kept lattice points (empty when no seed point lies in the band).
+    """
+    start = _paper_seed(value, seed_step, box, level)
+    if start is None:
+        return np.zeros((0, 3))
+    width = _CUBE_STRIDE * pitch
+    lo = np.ceil((-box - start) / width - _BOX_SLACK).astype(np.int64)  # centres in the box
+    hi = np.floor((box - start) / width + _BOX_SLACK).astype(np.int64)
+    visited = {(0, 0, 0)}
+    front = np.zeros((1, 3), dtype=np.int64)
+    kept = []
+    while front.size:
+        idx = _cube_lattice(front)  # (k, 64, 3)
+        inside = np.abs(value(_lattice_to_points(start, idx.reshape(-1, 3), pitch))) <= level
+        inside = inside.reshape(idx.shape[:2])
+        kept.append(idx[inside])
+        grown = front[inside.any(axis=1)]
+        nxt = (grown[:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)
+        nxt = nxt[np.all((nxt >= lo) & (nxt <= hi), axis=1)]
+        new = []
+        for cube in map(tuple, np.unique(nxt, axis=0)):
+            if cube not in visited:
+                visited.add(cube)
+                new.append(cube)
+        front = np.array(new, dtype=np.int64).reshape(-1, 3)
+    lattice = np.unique(np.concatenate(kept), axis=0)
+    return _lattice_to_points(start, lattice, pitch)
+
+
+def paper_reconstruction_reference(value: Callable, *, pitch: float = PAPER_PITCH,
+                                   level: float = PAPER_LEVEL,
+                                   seed_step: float = PAPER_SEED_STEP,
+                                   box: float = PAPER_BOX) -> np.ndarray:
+    """Slow twin of :func:`paper_reconstruction`: the same flood fill one cube at a time,
+    one point at a time, with a queue and a set of points (for the tests)."""
+    axis = [-box + i * seed_step for i in range(round(2 * box / seed_step) + 1)]
+    start = next((np.array(p) for p in itertools.product(axis, axis, axis)
+                  if abs(float(value(np.array([p]))[0])) <= level), None)
+    if start is None:
+        return np.zeros((0, 3))
+    width = _CUBE_STRIDE * pitch
+    offsets = [pitch * (m - 1.5) for m in range(_CUBE_POINTS)]
+    queue, seen, points = [(0, 0, 0)], {(0, 0, 0)}, set()
+    while queue:
+        cube = queue.pop(0)
+        centre = start + width * np.array(cube, dtype=float)
+        found = False
+        for o in itertools.product(offsets, offsets, offsets):
+            p = centre + np.array(o)
+            if abs(float(value(p[None])[0])) <= level:
+                found = True
+                points.add(tuple(round(3 * c + (oi / pitch + 1.5))
+                                 for c, oi in zip(cube, o, strict=True)))
+        if not found:
+            continue
+        for d in itertools.product((-1, 0, 1), repeat=3):
+            nb = tuple(c + di for c, di in zip(cube, d, strict=True))
+            nb_centre = start + width * np.array(nb, dtype=float)
+            if nb not in seen and np.all(np.abs(nb_centre) <= box + _BOX_SLACK * width):
+                seen.add(nb)
+                queue.append(nb)
+    if not points:
+        return np.zeros((0, 3))
+    return _lattice_to_points(start, np.array(sorted(points)), pitch)
+
+
+def paper_rmse(reconstruction, ground_truth) -> float:
+    """The paper's "RMSE" exactly as the original code computed it (ALGORITHM.md §6)::
+
+        (Σ_g d(g, R) + Σ_r d(r, G)) / (N_G + N_R)
+
+    the sum of unsquared nearest-neighbour distances from every ground-truth point to the
+    reconstruction and from every reconstruction point to the ground truth, over the number of
+    points of both (a pooled mean: with N_G > N_R the completeness direction weighs more).
+
+    Parameters
+    ----------
+    reconstruction : (n, 3) float
+        :func:`paper_reconstruction`'s points in metres.
+    ground_truth : (m, 3) float
+        The dense ground-truth cloud, metres, as is (m ≥ 1).
+
+    Returns
+    -------
+    float
+        Metres; inf for an empty reconstruction.
+    """
+    rec = as_points(reconstruction, "reconstruction")
+    gt = as_points(ground_truth, "ground truth", allow_empty=False)
+    if len(rec) == 0:
+        return float("inf")
+    d_rg, d_gr = distances(rec, gt)
+    return float((d_rg.sum() + d_gr.sum()) / (len(rec) + len(gt)))
