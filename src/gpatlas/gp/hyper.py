@@ -1,0 +1,199 @@
+"""Hyperparameters from the data: type-II maximum likelihood for the shape model's GP.
+
+The model is ``y ~ N(0, K)`` with ``K = a · κ_s(‖x_i − x_j‖) + diag(σ²_{src(i)})``: a kernel of
+unit amplitude and scale ``s`` (the thin-plate support radius R, or the length-scale ℓ of the
+squared-exponential and Matérn 5/2 kernels), an amplitude ``a``, and one noise variance per
+observation source (camera, touch, …). The log marginal likelihood
+
+    log p(y) = −½ yᵀ K⁻¹ y − ½ log |K| − n/2 log 2π
+
+and its gradient in the log-parameters (Rasmussen & Williams, eq. 5.9)
+
+    ∂ log p / ∂θ_j = ½ tr((α αᵀ − K⁻¹) ∂K/∂θ_j),  α = K⁻¹ y,
+
+are exact (O(n³): the shape model has at most a few thousand points; it re-estimates every
+few touches, warm-started from the previous estimate). :func:`fit_hyperparameters` maximises it
+with L-BFGS-B inside bounds; a parameter vector whose K cannot be factorised scores as
+impossible, so the optimiser backs off (the thin-plate kernel is not positive definite for R
+below the data's span).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.optimize import minimize
+
+from gpatlas.gp.kernels import pairwise_distances
+
+__all__ = ["HyperFit", "MarginalLikelihood", "fit_hyperparameters", "unit_kernel"]
+
+_LOG_2PI = float(np.log(2 * np.pi))
+_SQRT5 = float(np.sqrt(5.0))
+
+
+def unit_kernel(name: str, scale: float, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """κ_s(r) of unit amplitude and its derivative ∂κ/∂ log s.
+
+    Parameters
+    ----------
+    name : str
+        ``thin_plate`` (κ = 2r³ − 3sr² + s³), ``squared_exponential`` (exp(−r²/2s²)) or
+        ``matern52`` ((1 + √5 r/s + 5r²/3s²) exp(−√5 r/s)).
+    scale : float
+        R or ℓ.
+    r : (...) float
+        Distances.
+
+    Returns
+    -------
+    value, d_log_scale : arrays of r's shape
+    """
+    if name == "thin_plate":
+        R = scale
+        return 2 * r**3 - 3 * R * r**2 + R**3, R * (3 * R**2 - 3 * r**2)
+    if name == "squared_exponential":
+        q = (r / scale) ** 2
+        value = np.exp(-0.5 * q)
+        return value, value * q
+    if name == "matern52":
+        t = _SQRT5 * r / scale
+        e = np.exp(-t)
+        return (1 + t + t * t / 3) * e, (t * t / 3) * (1 + t) * e
+    raise ValueError(f"unknown kernel {name!r}; choose thin_plate, squared_exponential or "
+                     f"matern52")
+
+
+class MarginalLikelihood:
+    """The log marginal likelihood as a function of the log-parameters.
+
+    Parameters
+    ----------
+    X : (n, 3) float
+    y : (n,) float
+    sources : (n,) int
+        Source code of every point (any small non-negative integers).
+    kernel : str
+        See :func:`unit_kernel`.
+    noise : dict of int -> float
+        Noise variance of every source code present.
+    learn : tuple of int
+        The source codes whose noise variance is a parameter (the others stay fixed).
+
+    The parameter vector is ``[log a, log s, log σ²_c for c in learn]``.
+    """
+
+    def __init__(self, X, y, sources, kernel: str, noise: dict, learn: tuple = ()):
+        self.D = pairwise_distances(X, X)
+        self.y = np.asarray(y, dtype=float)
+        self.sources = np.asarray(sources)
+        self.kernel = kernel
+        self.noise = {int(k): float(v) for k, v in noise.items()}
+        missing = set(np.unique(self.sources).tolist()) - set(self.noise)
+        if missing:
+            raise ValueError(f"no noise variance given for source code(s) {sorted(missing)}")
+        self.learn = tuple(int(c) for c in learn)
+
+    def vector(self, amplitude: float, scale: float, noise: dict | None = None) -> np.ndarray:
+        """The log-parameter vector of these values."""
+        noise = self.noise if noise is None else noise
+        return np.log([amplitude, scale, *(noise[c] for c in self.learn)])
+
+    def unpack(self, theta) -> tuple[float, float, dict]:
+        """``(amplitude, scale, noise per source)`` from a log-parameter vector."""
+        values = np.exp(np.asarray(theta, dtype=float))
+        noise = dict(self.noise)
+        noise.update(zip(self.learn, values[2:].tolist(), strict=True))
+        return float(values[0]), float(values[1]), noise
+
+    def __call__(self, theta) -> tuple[float, np.ndarray]:
+        """``(log p(y), gradient)``; raises ``LinAlgError`` when K is not positive definite."""
+        a, s, noise = self.unpack(theta)
+        kappa, dkappa = unit_kernel(self.kernel, s, self.D)
+        diag = np.array([noise[c] for c in self.sources.tolist()])
+        K = a * kappa
+        K[np.diag_indices_from(K)] += diag
+        factor = cho_factor(K, lower=True, check_finite=False)
+        alpha = cho_solve(factor, self.y, check_finite=False)
+        n = len(self.y)
+        lml = -0.5 * self.y @ alpha - np.sum(np.log(np.diag(factor[0]))) - 0.5 * n * _LOG_2PI
+        W = np.outer(alpha, alpha) - cho_solve(factor, np.eye(n), check_finite=False)
+        grad = [0.5 * np.sum(W * (a * kappa)), 0.5 * np.sum(W * (a * dkappa))]
+        Wd = np.diag(W)
+        grad += [0.5 * noise[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
+        return float(lml), np.asarray(grad)
+
+
+@dataclass(frozen=True)
+class HyperFit:
+    """The result of :func:`fit_hyperparameters`.
+
+    Attributes
+    ----------
+    amplitude, scale : float
+    noise : dict of int -> float
+        Noise variance per source code (learned and fixed).
+    log_likelihood : float
+        At the estimate (``-inf`` when ``status`` is ``"failed"``).
+    status : str
+        ``"converged"``, ``"iterations"`` (the iteration limit was reached; the best point so
+        far is returned) or ``"failed"`` (no parameter vector could be evaluated: the initial
+        values are returned).
+    message : str
+    iterations : int
+    """
+
+    amplitude: float
+    scale: float
+    noise: dict
+    log_likelihood: float
+    status: str
+    message: str
+    iterations: int
+
+
+def fit_hyperparameters(likelihood: MarginalLikelihood, amplitude: float, scale: float,
+                        bounds: dict, *, max_iterations: int = 50) -> HyperFit:
+    """Maximise ``likelihood`` from the given start, inside ``bounds``.
+
+    Parameters
+    ----------
+    likelihood : MarginalLikelihood
+    amplitude, scale : float
+        Start values (noise starts from ``likelihood.noise``).
+    bounds : dict
+        ``{"amplitude": (lo, hi), "scale": (lo, hi), "noise": (lo, hi)}`` in natural units
+        (the same noise bounds for every learned source).
+    max_iterations : int
+        L-BFGS-B iteration limit (warm starts need few).
+
+    Returns
+    -------
+    HyperFit
+    """
+    theta0 = likelihood.vector(amplitude, scale)
+    box = [bounds["amplitude"], bounds["scale"]] + [bounds["noise"]] * len(likelihood.learn)
+    log_box = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in box]
+    theta0 = np.clip(theta0, [b[0] for b in log_box], [b[1] for b in log_box])
+
+    def objective(theta):
+        try:
+            lml, grad = likelihood(theta)
+        except LinAlgError:  # K not positive definite here: as good as impossible
+            return 1e30, np.zeros_like(theta)
+        return -lml, -grad
+
+    start_value, _ = objective(theta0)
+    if start_value >= 1e30:
+        a, s, noise = likelihood.unpack(theta0)
+        return HyperFit(a, s, noise, -np.inf, "failed",
+                        "the covariance is not positive definite at the start values", 0)
+    res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=log_box,
+                   options={"maxiter": int(max_iterations)})
+    theta = res.x if res.fun <= start_value else theta0
+    a, s, noise = likelihood.unpack(theta)
+    status = "converged" if res.success else "iterations"
+    return HyperFit(a, s, noise, -float(min(res.fun, start_value)), status, str(res.message),
+                    int(res.nit))
