@@ -80,6 +80,34 @@ def test_lml_and_gradient_agree_with_scikit_learn():
     np.testing.assert_allclose(grad, ref_grad, rtol=1e-8)  # same order: a, ℓ, σ²
 
 
+@pytest.mark.parametrize("name", KERNELS)
+def test_profile_is_the_likelihood_at_the_best_amplitude(name):
+    rng = np.random.default_rng(4)
+    X, sources = _data(rng)
+    y = rng.normal(scale=0.3, size=len(X))
+    ratios = {0: 1e-2, 1: 3e-3, 2: 5e-2}
+    scale = 2.6 if name == "thin_plate" else 0.45
+    lik = MarginalLikelihood(X, y, sources, name, ratios, learn=(0, 2))
+    theta = np.log([scale, ratios[0], ratios[2]])
+    a, lml, grad = lik.profile(theta)
+    absolute = {c: a * r for c, r in ratios.items()}
+    full, full_grad = lik.__class__(X, y, sources, name, absolute, learn=(0, 2))(
+        np.log([a, scale, absolute[0], absolute[2]]))
+    assert lml == pytest.approx(full, rel=1e-10)
+    # a* is the maximum along the amplitude with the ratios fixed (noise scales with a)
+    scaled = [lik.__class__(X, y, sources, name, {c: f * v for c, v in absolute.items()})(
+        np.log([f * a, scale]))[0] for f in (0.9, 1.1)]
+    assert max(scaled) < lml
+    h = 1e-4  # the thin-plate matrix is ill-conditioned: a larger step, a 4th-order formula
+    for j in range(len(theta)):
+        e = np.zeros_like(theta)
+        e[j] = h
+        f = [lik.profile(theta + k * e)[1] for k in (-2, -1, 1, 2)]
+        numeric = (f[0] - 8 * f[1] + 8 * f[2] - f[3]) / (12 * h)
+        assert grad[j] == pytest.approx(numeric, rel=1e-5, abs=1e-6), j
+    np.testing.assert_allclose(grad, full_grad[1:], rtol=1e-8, atol=1e-8)
+
+
 def test_estimate_recovers_amplitude_and_per_source_noise():
     rng = np.random.default_rng(5)
     n = 600
@@ -91,31 +119,30 @@ def test_estimate_recovers_amplitude_and_per_source_noise():
     y = np.linalg.cholesky(K) @ rng.normal(size=n)
     lik = MarginalLikelihood(X, y, sources, "squared_exponential", {0: 1e-2, 1: 1e-2},
                              learn=(0, 1))
-    fit = fit_hyperparameters(lik, 1.0, 0.3, {"amplitude": (1e-4, 1e2), "scale": (0.05, 5.0),
-                                              "noise": (1e-6, 1.0)}, max_iterations=200)
+    fit = fit_hyperparameters(lik, 0.3, (0.05, 5.0), {0: (1e-7, 1.0), 1: (1e-7, 1.0)},
+                              max_iterations=200)
     assert fit.status == "converged", fit.message
     assert fit.amplitude == pytest.approx(2.0, rel=0.5)
     assert fit.scale == pytest.approx(0.5, rel=0.15)
-    assert fit.noise[0] == pytest.approx(4e-3, rel=0.35)
-    assert fit.noise[1] == pytest.approx(4e-4, rel=0.6)
-    assert fit.log_likelihood >= lik(lik.vector(2.0, 0.5, true_noise))[0] - 1e-6
+    assert fit.amplitude * fit.ratios[0] == pytest.approx(4e-3, rel=0.35)
+    assert fit.amplitude * fit.ratios[1] == pytest.approx(4e-4, rel=0.6)
+    truth = lik.profile(np.log([0.5, 2e-3, 2e-4]))[1]
+    assert fit.log_likelihood >= truth - 1e-6
 
 
-def test_estimate_backs_off_where_the_thin_plate_matrix_is_indefinite():
+def test_estimate_respects_bounds_and_backs_off_where_the_thin_plate_is_indefinite():
     rng = np.random.default_rng(6)
     X, sources = _data(rng, 60)
     y = np.linalg.norm(X, axis=1) - 0.5
     span = float(pairwise_distances(X, X).max())
     lik = MarginalLikelihood(X, y, sources, "thin_plate", {0: 1e-3, 1: 1e-3, 2: 1e-3},
                              learn=(0,))
-    fit = fit_hyperparameters(lik, 1.0, 2 * span, {"amplitude": (1e-6, 1e2),
-                                                   "scale": (0.2 * span, 10 * span),
-                                                   "noise": (1e-8, 1.0)})
+    fit = fit_hyperparameters(lik, 2 * span, (0.2 * span, 10 * span), {0: (1e-4, 1.0)})
     assert np.isfinite(fit.log_likelihood) and fit.status in ("converged", "iterations")
-    assert fit.log_likelihood >= lik(lik.vector(1.0, 2 * span))[0]
+    assert fit.log_likelihood >= lik.profile(np.log([2 * span, 1e-3]))[1]
+    assert 0.2 * span <= fit.scale <= 10 * span and 1e-4 <= fit.ratios[0] <= 1.0
+    assert fit.ratios[1] == fit.ratios[2] == 1e-3  # not learned: kept
     bad = MarginalLikelihood(X, y, sources, "thin_plate", {0: 0.0, 1: 0.0, 2: 0.0})
-    failed = fit_hyperparameters(bad, 1.0, 0.05 * span, {"amplitude": (1e-6, 1e2),
-                                                         "scale": (0.01 * span, 0.1 * span),
-                                                         "noise": (1e-8, 1.0)})
+    failed = fit_hyperparameters(bad, 0.05 * span, (0.01 * span, 0.1 * span), {})
     assert failed.status == "failed" and failed.log_likelihood == -np.inf
     assert "not positive definite" in failed.message

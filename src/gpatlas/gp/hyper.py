@@ -12,10 +12,11 @@ and its gradient in the log-parameters (Rasmussen & Williams, eq. 5.9)
     ∂ log p / ∂θ_j = ½ tr((α αᵀ − K⁻¹) ∂K/∂θ_j),  α = K⁻¹ y,
 
 are exact (O(n³): the shape model has at most a few thousand points; it re-estimates every
-few touches, warm-started from the previous estimate). :func:`fit_hyperparameters` maximises it
-with L-BFGS-B inside bounds; a parameter vector whose K cannot be factorised scores as
-impossible, so the optimiser backs off (the thin-plate kernel is not positive definite for R
-below the data's span).
+few touches, warm-started from the previous estimate). Written ``K = a (κ_s + diag ρ)`` with
+noise-to-signal ratios ρ, the best amplitude has a closed form for given (s, ρ), and
+:func:`fit_hyperparameters` maximises the resulting profile over (s, ρ) with L-BFGS-B inside
+bounds; a parameter vector whose K cannot be factorised scores as impossible, so the optimiser
+backs off (the thin-plate kernel is not positive definite for R below the data's span).
 """
 
 from __future__ import annotations
@@ -125,6 +126,40 @@ class MarginalLikelihood:
         grad += [0.5 * noise[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
         return float(lml), np.asarray(grad)
 
+    def profile(self, theta) -> tuple[float, float, np.ndarray]:
+        """The likelihood maximised over the amplitude in closed form.
+
+        Here the covariance is ``K = a (κ_s + diag ρ)``: ``noise`` is read as noise-to-signal
+        ratios ρ, and ``theta = [log s, log ρ_c for c in learn]``. For fixed (s, ρ) the best
+        amplitude is ``a* = yᵀ C⁻¹ y / n`` with ``C = κ_s + diag ρ``, and by the envelope
+        theorem the gradient of the profile is the full gradient at ``a*``.
+
+        Returns
+        -------
+        amplitude : float
+            a*.
+        log_likelihood : float
+            log p(y) at (a*, s, ρ).
+        gradient : (len(theta),) float
+        """
+        theta = np.asarray(theta, dtype=float)
+        s = float(np.exp(theta[0]))
+        ratios = dict(self.noise)
+        ratios.update(zip(self.learn, np.exp(theta[1:]).tolist(), strict=True))
+        kappa, dkappa = unit_kernel(self.kernel, s, self.D)
+        C = kappa.copy()
+        C[np.diag_indices_from(C)] += np.array([ratios[c] for c in self.sources.tolist()])
+        factor = cho_factor(C, lower=True, check_finite=False)
+        alpha = cho_solve(factor, self.y, check_finite=False)
+        n = len(self.y)
+        a = float(self.y @ alpha) / n
+        lml = -0.5 * n * (1.0 + np.log(a) + _LOG_2PI) - np.sum(np.log(np.diag(factor[0])))
+        W = np.outer(alpha, alpha) / a - cho_solve(factor, np.eye(n), check_finite=False)
+        Wd = np.diag(W)
+        grad = [0.5 * np.sum(W * dkappa)]
+        grad += [0.5 * ratios[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
+        return a, float(lml), np.asarray(grad)
+
 
 @dataclass(frozen=True)
 class HyperFit:
@@ -133,39 +168,47 @@ class HyperFit:
     Attributes
     ----------
     amplitude, scale : float
-    noise : dict of int -> float
-        Noise variance per source code (learned and fixed).
+    ratios : dict of int -> float
+        Noise-to-signal ratio ρ per source code (learned and fixed): the noise variance of a
+        source is ``amplitude · ρ``.
     log_likelihood : float
         At the estimate (``-inf`` when ``status`` is ``"failed"``).
     status : str
         ``"converged"``, ``"iterations"`` (the iteration limit was reached; the best point so
-        far is returned) or ``"failed"`` (no parameter vector could be evaluated: the initial
-        values are returned).
+        far is returned) or ``"failed"`` (no parameter vector could be evaluated: the start
+        values are returned, with the amplitude 1).
     message : str
     iterations : int
     """
 
     amplitude: float
     scale: float
-    noise: dict
+    ratios: dict
     log_likelihood: float
     status: str
     message: str
     iterations: int
 
 
-def fit_hyperparameters(likelihood: MarginalLikelihood, amplitude: float, scale: float,
-                        bounds: dict, *, max_iterations: int = 50) -> HyperFit:
-    """Maximise ``likelihood`` from the given start, inside ``bounds``.
+#: An objective value that marks a parameter vector whose covariance cannot be factorised.
+_IMPOSSIBLE = 1e300
+
+
+def fit_hyperparameters(likelihood: MarginalLikelihood, scale: float,
+                        scale_bounds: tuple[float, float], ratio_bounds: dict, *,
+                        max_iterations: int = 50) -> HyperFit:
+    """Maximise the profile likelihood (:meth:`MarginalLikelihood.profile`) over the kernel
+    scale and the learned noise ratios, inside bounds, from the given start.
 
     Parameters
     ----------
     likelihood : MarginalLikelihood
-    amplitude, scale : float
-        Start values (noise starts from ``likelihood.noise``).
-    bounds : dict
-        ``{"amplitude": (lo, hi), "scale": (lo, hi), "noise": (lo, hi)}`` in natural units
-        (the same noise bounds for every learned source).
+        Its ``noise`` holds the start (and the fixed) noise-to-signal ratios.
+    scale : float
+        Start value of the kernel scale.
+    scale_bounds : (lo, hi)
+    ratio_bounds : dict of int -> (lo, hi)
+        Bounds of every learned source's ratio (a sensor's stated noise gives the lower one).
     max_iterations : int
         L-BFGS-B iteration limit (warm starts need few).
 
@@ -173,27 +216,32 @@ def fit_hyperparameters(likelihood: MarginalLikelihood, amplitude: float, scale:
     -------
     HyperFit
     """
-    theta0 = likelihood.vector(amplitude, scale)
-    box = [bounds["amplitude"], bounds["scale"]] + [bounds["noise"]] * len(likelihood.learn)
+    box = [scale_bounds] + [ratio_bounds[c] for c in likelihood.learn]
     log_box = [(float(np.log(lo)), float(np.log(hi))) for lo, hi in box]
+    theta0 = np.log([scale, *(likelihood.noise[c] for c in likelihood.learn)])
     theta0 = np.clip(theta0, [b[0] for b in log_box], [b[1] for b in log_box])
 
     def objective(theta):
         try:
-            lml, grad = likelihood(theta)
-        except LinAlgError:  # K not positive definite here: as good as impossible
-            return 1e30, np.zeros_like(theta)
+            _, lml, grad = likelihood.profile(theta)
+        except LinAlgError:  # not positive definite here: as good as impossible
+            return _IMPOSSIBLE, np.zeros_like(theta)
         return -lml, -grad
 
+    def result(theta, value, status, message, iterations) -> HyperFit:
+        ratios = dict(likelihood.noise)
+        ratios.update(zip(likelihood.learn, np.exp(theta[1:]).tolist(), strict=True))
+        a = likelihood.profile(theta)[0] if value < _IMPOSSIBLE else 1.0
+        lml = -float(value) if value < _IMPOSSIBLE else -np.inf
+        return HyperFit(a, float(np.exp(theta[0])), ratios, lml, status, message, iterations)
+
     start_value, _ = objective(theta0)
-    if start_value >= 1e30:
-        a, s, noise = likelihood.unpack(theta0)
-        return HyperFit(a, s, noise, -np.inf, "failed",
-                        "the covariance is not positive definite at the start values", 0)
+    if start_value >= _IMPOSSIBLE:
+        return result(theta0, start_value, "failed",
+                      "the covariance is not positive definite at the start values", 0)
     res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=log_box,
                    options={"maxiter": int(max_iterations)})
-    theta = res.x if res.fun <= start_value else theta0
-    a, s, noise = likelihood.unpack(theta)
-    status = "converged" if res.success else "iterations"
-    return HyperFit(a, s, noise, -float(min(res.fun, start_value)), status, str(res.message),
-                    int(res.nit))
+    if res.fun > start_value:  # never worse than the start
+        return result(theta0, start_value, "iterations", str(res.message), int(res.nit))
+    return result(res.x, res.fun, "converged" if res.success else "iterations",
+                  str(res.message), int(res.nit))
