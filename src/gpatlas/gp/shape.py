@@ -447,6 +447,12 @@ class ShapeModel:
     def n_points_(self) -> int:
         return self.gp_.n_
 
+    @property
+    def prior_variance_(self) -> float:
+        """The variance of f before any data, k(x, x): no posterior variance exceeds it."""
+        self._check_fitted()
+        return self.gp_.kernel_.prior_variance
+
     def counts_(self) -> dict:
         return {name: int(np.sum(self.sources_ == i)) for i, name in enumerate(SOURCES)}
 

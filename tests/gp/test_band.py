@@ -1,0 +1,69 @@
+"""Surface uncertainty in metres and the 95 % band (gpatlas.gp.band)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.band import BandParams, band_check, surface_sigma
+from gpatlas.gp.shape import GPParams, ShapeModel
+
+CENTRE = np.array([0.3, -0.1, 0.2])
+RADIUS = 0.08
+
+
+def _sphere_model(n=400, half=False) -> ShapeModel:
+    pts = fibonacci_sphere(n)
+    if half:
+        pts = pts[pts[:, 0] > 0.2]
+    return ShapeModel(GPParams.paper()).fit(CENTRE + RADIUS * pts)
+
+
+def test_surface_sigma_is_how_far_the_zero_level_set_moves():
+    model = _sphere_model(half=True)
+    rng = np.random.default_rng(0)
+    dirs = fibonacci_sphere(50)[rng.choice(50, 8, replace=False)]
+    for d in dirs:
+        # the predicted surface along this ray from the centre
+        r0 = brentq(lambda r: model.value(CENTRE + r * d)[0], 0.2 * RADIUS, 3 * RADIUS)
+        p = CENTRE + r0 * d
+        normal = model.gradient(p)[0]
+        normal /= np.linalg.norm(normal)
+        sigma_f = np.sqrt(model.variance(p)[0])
+        for delta in (1e-3, -1e-3):  # the mean shifted by delta standard deviations
+            t = brentq(lambda s: model.value(p + s * normal)[0] + delta * sigma_f,
+                       -0.5 * RADIUS, 0.5 * RADIUS)
+            assert abs(t) / abs(delta) == pytest.approx(surface_sigma(model, p)[0], rel=2e-3)
+
+
+def test_band_of_a_well_seen_sphere_is_thin_and_attached():
+    model = _sphere_model(800)
+    check = band_check(model, BandParams(resolution=40))
+    assert len(check.surface) > 100 and len(check.boundary) > 100
+    # every surface vertex of the prediction lies near the sphere
+    r = np.linalg.norm(check.surface - CENTRE, axis=1)
+    assert np.all(np.abs(r - RADIUS) < 0.1 * RADIUS)
+    assert check.max_distance_m < check_of_half().max_distance_m
+
+
+_HALF = {}
+
+
+def check_of_half():
+    if "check" not in _HALF:
+        _HALF["check"] = band_check(_sphere_model(half=True), BandParams(resolution=40))
+    return _HALF["check"]
+
+
+def test_band_of_a_half_seen_sphere_reaches_far_from_the_prediction_on_the_unseen_side():
+    check = check_of_half()
+    far = check.distance_m > 0.25 * RADIUS
+    assert far.any() and not check.within(0.25 * RADIUS)
+    # the far boundary is on the unseen side (x below the seen cap's edge)
+    assert np.median(check.boundary[far, 0] - CENTRE[0]) < 0.2 * RADIUS
+    # approach directions are unit vectors towards the prediction
+    norms = np.linalg.norm(check.approach, axis=1)
+    assert np.allclose(norms[norms > 0], 1.0)
+    assert check.within(np.inf) and not check.within(0.0)
