@@ -25,16 +25,17 @@ def test_surface_sigma_is_how_far_the_zero_level_set_moves():
     model = _sphere_model(half=True)
     rng = np.random.default_rng(0)
     dirs = fibonacci_sphere(50)[rng.choice(50, 8, replace=False)]
+    def along(origin, direction, shift=0.0):
+        return lambda s: model.value(origin + s * direction)[0] + shift
+
     for d in dirs:
         # the predicted surface along this ray from the centre
-        r0 = brentq(lambda r: model.value(CENTRE + r * d)[0], 0.2 * RADIUS, 3 * RADIUS)
-        p = CENTRE + r0 * d
+        p = CENTRE + brentq(along(CENTRE, d), 0.2 * RADIUS, 3 * RADIUS) * d
         normal = model.gradient(p)[0]
         normal /= np.linalg.norm(normal)
         sigma_f = np.sqrt(model.variance(p)[0])
         for delta in (1e-3, -1e-3):  # the mean shifted by delta standard deviations
-            t = brentq(lambda s: model.value(p + s * normal)[0] + delta * sigma_f,
-                       -0.5 * RADIUS, 0.5 * RADIUS)
+            t = brentq(along(p, normal, delta * sigma_f), -0.5 * RADIUS, 0.5 * RADIUS)
             assert abs(t) / abs(delta) == pytest.approx(surface_sigma(model, p)[0], rel=2e-3)
 
 
