@@ -68,12 +68,13 @@ def table(folders: list[Path]) -> str:
 
 
 def error_after(result: dict, k: int) -> float:
-    """paper_rmse_m of the run's model after min(k, touches) touches (its history)."""
+    """mean_nn_m of the run's model after min(k, touches) touches (its history; the paper's
+    lattice metric is computed for the final model only)."""
     n = min(k, int(result["touches"]))
     if n == 0:
-        return float(result["initial_paper_rmse_m"])
+        return float(result["initial_mean_nn_m"])
     entry = next(h for h in result["history"] if h["touch"] == n)
-    return float(entry["paper_rmse_m"])
+    return float(entry["mean_nn_m"])
 
 
 def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
@@ -84,10 +85,10 @@ def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
         for (preset, strategy), runs in _groups(folder).items():
             results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
                        for r in runs]
-            if not all("initial_paper_rmse_m" in res for res in results):
+            if not all("initial_mean_nn_m" in res for res in results):
                 break  # a campaign without per-touch metrics
             cells = [_fmt([error_after(res, k) for res in results], 1000, 2) for k in budgets]
-            initial = _fmt([res["initial_paper_rmse_m"] for res in results], 1000, 2)
+            initial = _fmt([res["initial_mean_nn_m"] for res in results], 1000, 2)
             lines.append(f"| {folder.name} | {preset} | {strategy} | {len(runs)} | {initial} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -12,7 +12,8 @@ from gpatlas.presets import get_preset
 from gpatlas.sim.objects import make_object
 
 DESIGN_FIELDS = {"object", "strategy", "seed", "touches", "contacts", "converged",
-                 "stop_reason", "max_variance", "paper_rmse_m", "rmse_m", "chamfer_m",
+                 "stop_reason", "max_variance", "paper_rmse_m", "mean_nn_m", "within_tolerance",
+                 "tolerance_m", "rmse_m", "chamfer_m",
                  "fscore_1mm", "fscore_5mm", "ci95_coverage", "time_plan_s", "time_update_s",
                  "n_points", "params", "history"}
 

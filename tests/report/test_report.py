@@ -161,11 +161,12 @@ def test_convergence_series_matches_files(run_folder):
     np.testing.assert_array_equal(x, [0] + [h["touch"] for h in result["history"]])
     assert y[0] == pytest.approx(float(npz["variance_0"].max()))
     np.testing.assert_allclose(y[1:], [h["max_variance"] for h in result["history"]])
-    np.testing.assert_allclose(s["rmse_mm"][1], [h["paper_rmse_m"] * 1e3
+    # per touch the mesh-sample error (the paper's lattice metric is the final model's only)
+    np.testing.assert_allclose(s["rmse_mm"][1], [h["mean_nn_m"] * 1e3
                                                  for h in result["history"]])
     np.testing.assert_allclose(s["atlas_variance"][1], [t["max_variance"] for t in touches])
     np.testing.assert_allclose(s["target"][1][:-1], [t["variance_target"] for t in touches])
-    assert s["final_rmse_mm"][1][0] == pytest.approx(result["paper_rmse_m"] * 1e3)
+    assert s["final_rmse_mm"][1][0] == pytest.approx(result["mean_nn_m"] * 1e3)
 
 
 def test_run_without_optional_files(run_folder, tmp_path):

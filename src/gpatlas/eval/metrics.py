@@ -436,13 +436,22 @@ def paper_reconstruction(value: Callable, *, pitch: float = PAPER_PITCH,
     width = _CUBE_STRIDE * pitch
     lo = np.ceil((-box - start) / width - _BOX_SLACK).astype(np.int64)  # centres in the box
     hi = np.floor((box - start) / width + _BOX_SLACK).astype(np.int64)
+    # Lattice points shared by adjacent cubes are evaluated once: the state of every lattice
+    # index in the box (0 unknown, 1 in the band, 2 not) is kept in a dense array.
+    base = _CUBE_STRIDE * lo
+    state = np.zeros(tuple(_CUBE_STRIDE * (hi - lo) + _CUBE_POINTS), dtype=np.int8)
     visited = {(0, 0, 0)}
     front = np.zeros((1, 3), dtype=np.int64)
     kept = []
     while front.size:
         idx = _cube_lattice(front)  # (k, 64, 3)
-        inside = np.abs(value(_lattice_to_points(start, idx.reshape(-1, 3), pitch))) <= level
-        inside = inside.reshape(idx.shape[:2])
+        cell = tuple((idx - base).reshape(-1, 3).T)
+        unknown = np.unique(np.flatnonzero(state[cell] == 0))
+        if unknown.size:
+            pts = np.stack([c[unknown] for c in cell], axis=1) + base
+            band = np.abs(value(_lattice_to_points(start, pts, pitch))) <= level
+            state[tuple((pts - base).T)] = np.where(band, 1, 2)
+        inside = (state[cell] == 1).reshape(idx.shape[:2])
         kept.append(idx[inside])
         grown = front[inside.any(axis=1)]
         nxt = (grown[:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)

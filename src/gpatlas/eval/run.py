@@ -15,7 +15,10 @@ import numpy as np
 
 from gpatlas._files import jsonable
 from gpatlas.eval.metrics import (
+    DEFAULT_TOLERANCE_M,
     ci95_coverage,
+    paper_reconstruction,
+    paper_rmse,
     reconstruction_points,
     sample_surface,
     surface_metrics,
@@ -65,20 +68,38 @@ class RunSpec:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
 
 
+def paper_error(model, ground_truth: np.ndarray) -> float:
+    """The paper's error of ``model`` (metres), as the original code computed it: its lattice
+    reconstruction of f = 0 in the normalised frame against the dense ground truth
+    (:func:`gpatlas.eval.metrics.paper_rmse`)."""
+    frame = model.frame_
+    lattice = paper_reconstruction(lambda u: model.value(frame.to_metres(u)))
+    return paper_rmse(frame.to_metres(lattice), ground_truth)
+
+
 def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
-                   surface_params: SurfaceParams | None = None, mesh=None) -> dict:
+                   surface_params: SurfaceParams | None = None, mesh=None, *,
+                   tolerance_m: float = DEFAULT_TOLERANCE_M, calibration: bool = True,
+                   paper: bool = True) -> dict:
     """Metrics of a shape model against ground-truth surface points (metres).
 
-    Returns a dict with ``max_variance`` (on the reconstructed surface), the surface metrics
-    ``ci95_coverage`` and ``z_rms``; ``mesh`` may pass an already extracted surface.
+    Returns a dict with ``max_variance`` (on the reconstructed surface), ``paper_rmse_m``
+    (:func:`paper_error`, with ``paper``: its lattice costs seconds, so the per-touch history
+    skips it), the mesh-sample metrics of ``surface_metrics`` (``mean_nn_m``,
+    ``within_tolerance`` at ``tolerance_m``, …) and, with ``calibration``, ``ci95_coverage``
+    and ``z_rms`` (the variance at every ground-truth point, also skipped per touch);
+    ``mesh`` may pass an already extracted surface.
     """
     if mesh is None:
         mesh = extract_surface(model, surface_params)
     recon = reconstruction_points(mesh, N_RECONSTRUCTION, rng)
-    metrics = surface_metrics(recon, ground_truth).to_dict()
-    mean, var = model.value_and_variance(ground_truth)
-    metrics["ci95_coverage"] = ci95_coverage(mean, np.sqrt(var))
-    metrics["z_rms"] = z_rms(mean, np.sqrt(var))
+    metrics = surface_metrics(recon, ground_truth, tolerance=tolerance_m).to_dict()
+    if paper:
+        metrics["paper_rmse_m"] = paper_error(model, ground_truth)
+    if calibration:
+        mean, var = model.value_and_variance(ground_truth)
+        metrics["ci95_coverage"] = ci95_coverage(mean, np.sqrt(var))
+        metrics["z_rms"] = z_rms(mean, np.sqrt(var))
     variance = mesh.vertex_attributes.get("variance") if len(mesh.faces) else None
     metrics["max_variance"] = float(np.max(variance)) if variance is not None else float("nan")
     return metrics
@@ -318,8 +339,8 @@ class _TouchHistory:
             return {}
         surface0 = extract_surface(model, self.params)
         self.frames.append(SurfaceSnapshot.from_mesh(0, surface0))
-        m0 = evaluate_model(model, self.ground_truth, rng, mesh=surface0)
-        return {"initial_paper_rmse_m": m0["paper_rmse_m"],
+        m0 = evaluate_model(model, self.ground_truth, rng, mesh=surface0, calibration=False)
+        return {"initial_paper_rmse_m": m0["paper_rmse_m"], "initial_mean_nn_m": m0["mean_nn_m"],
                 "initial_max_variance": m0["max_variance"]}
 
     def __call__(self, explorer, record) -> None:
@@ -327,8 +348,9 @@ class _TouchHistory:
                  "plan_status": record.plan_status}
         if self.params is not None and explorer.fitted:
             surface = extract_surface(explorer.model_, self.params)
-            m = evaluate_model(explorer.model_, self.ground_truth, self.rng, mesh=surface)
-            entry.update(max_variance=m["max_variance"], paper_rmse_m=m["paper_rmse_m"])
+            m = evaluate_model(explorer.model_, self.ground_truth, self.rng, mesh=surface,
+                               calibration=False, paper=False)
+            entry.update(max_variance=m["max_variance"], mean_nn_m=m["mean_nn_m"])
             self.frames.append(SurfaceSnapshot.from_mesh(record.index + 1, surface))
         self.entries.append(jsonable(entry))
         if self.progress is not None:
@@ -383,7 +405,9 @@ def _result_fields(spec: RunSpec, result, metrics: dict, *, wall_time_s: float,
         "probe": spec.probe, "seed": spec.seed, "touches": result.touches,
         "contacts": result.contacts, "converged": result.converged,
         "stop_reason": result.stop_reason, "max_variance": metrics["max_variance"],
-        "paper_rmse_m": metrics["paper_rmse_m"], "rmse_m": metrics["rmse_m"],
+        "paper_rmse_m": metrics["paper_rmse_m"], "mean_nn_m": metrics["mean_nn_m"],
+        "within_tolerance": metrics["within_tolerance"], "tolerance_m": metrics["tolerance_m"],
+        "rmse_m": metrics["rmse_m"],
         "chamfer_m": metrics["chamfer_m"], "chamfer_l2_m2": metrics["chamfer_l2_m2"],
         "hausdorff_m": metrics["hausdorff_m"], "fscore_1mm": metrics["fscore_1mm"],
         "fscore_5mm": metrics["fscore_5mm"], "ci95_coverage": metrics["ci95_coverage"],

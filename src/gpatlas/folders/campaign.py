@@ -42,7 +42,8 @@ REPORT = "report.html"
 #: sorted by name.
 RESULT_COLUMNS = (
     "run_id", "status", "error", "object", "strategy", "preset", "probe", "seed", "touches",
-    "contacts", "converged", "stop_reason", "max_variance", "paper_rmse_m", "rmse_m",
+    "contacts", "converged", "stop_reason", "max_variance", "paper_rmse_m", "mean_nn_m",
+    "within_tolerance", "tolerance_m", "rmse_m",
     "chamfer_m", "chamfer_l2_m2", "hausdorff_m", "fscore_1mm", "fscore_5mm", "ci95_coverage",
     "z_rms", "time_plan_s", "time_update_s", "wall_time_s", "n_points", "n_initial_points",
 )

@@ -153,13 +153,18 @@ def convergence_series(run: RunData) -> dict:
         stop = (run.result.get("params") or {}).get("stop") or {}
         target = stop.get("variance_target")
         tx, ty = ([0, max(n, 1)], [target, target]) if target is not None else ([], [])
-    rmse = [None if h.get("paper_rmse_m") is None else h["paper_rmse_m"] * 1e3
-            for h in history]
-    final = run.result.get("paper_rmse_m")
+    # per touch the mesh-sample error (the paper's lattice metric is computed at the end only)
+    rmse = [None if _history_error(h) is None else _history_error(h) * 1e3 for h in history]
+    final = run.result.get("mean_nn_m", run.result.get("paper_rmse_m"))
     return {"surface_variance": (arr(sv_x), arr(sv_y)), "atlas_variance": (arr(ax), arr(av)),
             "target": (arr(tx), arr(ty)), "rmse_mm": (arr(hx), arr(rmse)),
             "final_rmse_mm": (arr([n] if final is not None else []),
                               arr([final * 1e3] if final is not None else []))}
+
+
+def _history_error(entry: dict) -> float | None:
+    """The error of a history entry: ``mean_nn_m`` (runs before it recorded paper_rmse_m)."""
+    return entry.get("mean_nn_m", entry.get("paper_rmse_m"))
 
 
 # ----------------------------------------------------------------------------- geometry

@@ -156,10 +156,10 @@ def _frame_title(run: RunData, touch: int) -> str:
     entry = hist.get(touch, {})
     frame = next((f for f in run.frames if f.touch == touch), None)
     var = entry.get("max_variance", frame.max_variance if frame is not None else None)
-    rmse = entry.get("paper_rmse_m")
+    error = entry.get("mean_nn_m")
     parts = [f"after touch {touch} of {run.n_touches}", f"max variance {fmt(var)}"]
-    if rmse is not None:
-        parts.append(f"paper RMSE {rmse * 1e3:.2f} mm")
+    if error is not None:
+        parts.append(f"mean NN error {error * 1e3:.2f} mm")
     return " · ".join(parts)
 
 
