@@ -125,7 +125,7 @@ def test_plan_json_contract(tmp_path):
     normals = np.asarray(data["path"]["normals"])
     assert points.shape[1] == 3 and normals.shape == points.shape
     assert len(data["path"]["variances"]) == len(points) == len(data["path"]["radii"])
-    assert data["path"]["variances"][-1] > 0.1
+    assert data["path"]["variances"][-1] > 0.1 * data["amplitude"]  # V_max is relative
     # The path is in the cloud's frame (metres), near the sphere.
     r = np.linalg.norm(points - [0.4, 0.0, 0.1], axis=1)
     assert np.all(np.abs(r - 0.05) < 0.02)

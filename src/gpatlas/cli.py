@@ -120,7 +120,11 @@ def explore(
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     variance_target: Annotated[float | None, typer.Option(
         "--variance-target", "--max-variance",
-        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+        help="Make the goal a variance target V_max, the original's (the paper preset's "
+             "goal; --max-variance is an alias).")] = None,
+    tolerance: Annotated[str | None, typer.Option(
+        help="Make the goal a tolerance: the surface known to within this length everywhere "
+             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
     ] = None,
     max_touches: Annotated[int | None, typer.Option(help="Touch budget.")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
@@ -148,9 +152,10 @@ def explore(
 
     values = {"object_name": object_name, "mesh": mesh, "units": units,
               "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
-              "variance_target": variance_target, "max_touches": max_touches,
-              "probe": probe, "seed": seed, "history_resolution": history_resolution,
-              "resolution": resolution, "scene": scene}
+              "variance_target": variance_target, "tolerance": tolerance,
+              "max_touches": max_touches, "probe": probe, "seed": seed,
+              "history_resolution": history_resolution, "resolution": resolution,
+              "scene": scene}
     folder = explore_folder(out, resume)
     if resume is None:
         options = ExploreOptions(**values)
@@ -200,7 +205,11 @@ def plan(
     cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
     variance_target: Annotated[float | None, typer.Option(
         "--variance-target", "--max-variance",
-        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+        help="Make the goal a variance target V_max, the original's (the paper preset's "
+             "goal; --max-variance is an alias).")] = None,
+    tolerance: Annotated[str | None, typer.Option(
+        help="Make the goal a tolerance: the surface known to within this length everywhere "
+             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
     ] = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
@@ -220,11 +229,11 @@ def plan(
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
-    stop = stop_with(p.stop, variance_target)
+    stop = stop_with(p.stop, variance_target, tolerance=tolerance)
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(p.gp).fit(points)
-    result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.variance_target)
+    result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.goal())
     data = result.to_dict()
     if as_json:
         data.pop("charts")
@@ -297,7 +306,11 @@ def benchmark(
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     variance_target: Annotated[float | None, typer.Option(
         "--variance-target", "--max-variance",
-        help="Variance target V_max (default: the preset's; --max-variance is an alias).")
+        help="Make the goal a variance target V_max, the original's (the paper preset's "
+             "goal; --max-variance is an alias).")] = None,
+    tolerance: Annotated[str | None, typer.Option(
+        help="Make the goal a tolerance: the surface known to within this length everywhere "
+             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
     ] = None,
     max_touches: Annotated[int | None, typer.Option(
         help="Touch budget (default: the preset's).")] = None,
@@ -341,13 +354,14 @@ def benchmark(
         preset_arg = get_preset(preset).with_(history_resolution=history_resolution)
     spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
                         tuple(_parse_seeds(seeds)), preset_arg, variance_target, max_touches,
-                        probe)
+                        probe, tolerance)
     command = _benchmark_command({
         "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
         "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
         "units": units if mesh_dir is not None else None,
         "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
-        "preset": preset, "variance-target": variance_target, "max-touches": max_touches,
+        "preset": preset, "variance-target": variance_target, "tolerance": tolerance,
+        "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution,
         "dask-scheduler": dask_scheduler, "out": out})

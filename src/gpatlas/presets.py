@@ -56,8 +56,9 @@ def _paper() -> Preset:
         gp=GPParams.paper(),
         atlas=AtlasParams.paper(),
         # The original simulation lowered the target from 0.2 in steps of 0.1 (ALGORITHM.md §5).
-        stop=StopCriteria(variance_target=0.1, schedule_start=0.2, schedule_step=0.1),
-        explorer=ExplorerParams(),
+        stop=StopCriteria(tolerance_m=None, variance_target=0.1, schedule_start=0.2,
+                          schedule_step=0.1),
+        explorer=ExplorerParams.paper(),
         probe=ProbeParams.paper(),
         camera=CameraParams(),
         surface=SurfaceParams(),

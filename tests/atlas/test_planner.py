@@ -159,8 +159,8 @@ def test_full_sphere_converges_and_covers_the_surface(full_sphere, full_plan):
     assert plan.status == "converged", plan.message
     assert len(plan.path_indices) == 0 and plan.leaf is None
     var = np.array([c.variance for c in plan.charts])
-    assert plan.variance_target == TARGET
-    assert np.all(var <= plan.variance_target)
+    assert plan.goal.variance_target == TARGET
+    assert np.all(var <= plan.goal.variance_target * plan.amplitude)
     assert 50 < plan.n_charts < plan.params.limits.max_charts
     assert sanity_check(full_sphere, plan) == []
     # Converged means the atlas covers the sphere: every surface direction lies within some
@@ -179,7 +179,7 @@ def test_half_sphere_solution_on_the_unobserved_side(half_sphere):
         for seed in range(3):
             plan = plan_next_touch(half_sphere, np.random.default_rng(seed), TARGET, params)
             assert plan.status == "solution", plan.message
-            assert plan.leaf.variance > TARGET
+            assert plan.leaf.variance > TARGET * plan.amplitude  # V_max relative to it
             assert plan.path_variances[-1] == plan.leaf.variance
             assert plan.path_points[-1, 2] - CENTRE_M[2] < 0.0  # below the observed cap
             assert plan.path_indices[0] == 0 and plan.charts[0].parent == -1
@@ -201,7 +201,7 @@ def test_partial_view_statistics_over_20_seeds():
         if plan.status != "solution":
             continue
         solutions += 1
-        assert plan.leaf.variance > TARGET
+        assert plan.leaf.variance > TARGET * plan.amplitude
         tree = cKDTree(pts)
         surface = extract_surface(model, SurfaceParams(resolution=24)).vertices
         leaf_d.append(tree.query(plan.path_points[-1])[0])
@@ -336,7 +336,7 @@ def test_bias_one_with_a_single_expandable_chart_terminates(half_sphere):
 def test_plan_to_dict_is_json_in_metres(half_sphere):
     plan = plan_next_touch(half_sphere, np.random.default_rng(1), TARGET, PROJECTED)
     d = json.loads(json.dumps(plan.to_dict()))
-    assert set(d) == {"status", "message", "path", "n_charts", "time_s", "charts"}
+    assert set(d) == {"status", "message", "path", "n_charts", "time_s", "amplitude", "charts"}
     assert set(d["path"]) == {"points", "normals", "variances", "radii"}
     np.testing.assert_allclose(d["path"]["points"], plan.path_points)
     assert len(d["charts"]) == plan.n_charts == d["n_charts"]

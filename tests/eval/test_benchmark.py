@@ -316,7 +316,8 @@ def test_run_task_reads_clouds_in_the_object_units(mesh_dirs, tmp_path, monkeypa
 def _row(obj, strategy, seed, touches, err_m, status="ok"):
     return {"run_id": f"{obj}__{strategy}__default__s{seed}", "status": status, "error": None,
             "object": obj, "strategy": strategy, "seed": seed, "touches": touches,
-            "paper_rmse_m": err_m, "rmse_m": 2 * err_m, "fscore_5mm": 0.5, "converged": True,
+            "paper_rmse_m": err_m, "mean_nn_m": 2 * err_m, "within_tolerance": 0.8,
+            "fscore_5mm": 0.5, "converged": True,
             "time_plan_s": 0.25, "time_update_s": 0.5, "ci95_coverage": 0.9,
             "z_rms": 0.1 * seed}
 
@@ -330,8 +331,8 @@ def test_summary_table_values_against_hand_computation():
     assert "| y | 5.0 ± 1.4 | 3.00 ± 2.83 |" in text
     # mean of object means 7.0; per-seed averages (6, 8) -> sd 1.414; error (1.5, 4.0) mm
     assert "| **mean** | 7.0 ± 1.4 | 2.75 ± 1.77 |" in text
-    assert "| x | s | 2/2 | 2/2 | 9.0 ± 1.4 | 2.50 ± 0.71 | 5.00 ± 1.41 | 0.500 ± 0.000 | " \
-           "0.900 ± 0.000 | 0.050 ± 0.071 | 0.750 ± 0.000 |" in text
+    assert "| x | s | 2/2 | 2/2 | 9.0 ± 1.4 | 2.50 ± 0.71 | 5.00 ± 1.41 | 0.800 ± 0.000 | " \
+           "0.500 ± 0.000 | 0.900 ± 0.000 | 0.050 ± 0.071 | 0.750 ± 0.000 |" in text
     assert "```\ngpatlas benchmark --objects x,y\n```" in text
     failed = summary_markdown([*rows, {**_row("y", "s", 2, 0, 0.0, "error"),
                                        "error": "ValueError: boom"}])

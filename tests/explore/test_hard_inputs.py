@@ -407,4 +407,4 @@ def test_planner_fuzz_returns_a_status_and_finite_paths(pts, seed, target):
         assert np.all(np.isfinite(arr))
     assert len(plan.path_points) == len(plan.path_normals) == len(plan.path_indices)
     if plan.status == "solution":
-        assert plan.path_variances[-1] > target
+        assert plan.path_variances[-1] > target * plan.amplitude

@@ -67,10 +67,10 @@ class ScriptedStrategy:
         self.script = list(script)
         self.targets = []
 
-    def propose(self, model, rng, variance_target):
-        self.targets.append(variance_target)
+    def propose(self, model, rng, goal):
+        self.targets.append(goal.variance_target)
         rng.random()  # a real strategy draws
-        return self.script.pop(0)(variance_target)
+        return self.script.pop(0)(goal.variance_target)
 
 
 def poke_at_top(_target=None):

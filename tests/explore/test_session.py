@@ -76,10 +76,10 @@ class SteppedRandomPoke(RandomPoke):
     """Random pokes (they draw from the rng) that report "converged" at a high variance
     target once the model has 3 touch points: the explorer then lowers its target mid-run."""
 
-    def propose(self, model, rng, variance_target):
-        if variance_target > 0.5 and model.counts_()["touch"] >= 3:
+    def propose(self, model, rng, goal):
+        if goal.variance_target > 0.5 and model.counts_()["touch"] >= 3:
             return Proposal(None, True, 0.4, status="converged")
-        return super().propose(model, rng, variance_target)
+        return super().propose(model, rng, goal)
 
 
 def make_strategy():
@@ -415,8 +415,10 @@ def test_simulated_run_with_probe_noise_resumes_exactly(tmp_path):
 
 # ------------------------------------------------------------------ the CLI, killed
 CLI = [sys.executable, "-c", "from gpatlas.cli import app; app(prog_name='gpatlas')"]
+# a low variance target: the run uses its whole budget of 6 touches
 FAST = ["--object", "bowl", "--max-touches", "6", "--strategy", "atlas-poke", "--seed", "2",
-        "--history-resolution", "0", "--resolution", "20", "--no-report"]
+        "--history-resolution", "0", "--resolution", "20", "--no-report",
+        "--variance-target", "1e-4"]
 
 
 def _explore(args, timeout=300):
@@ -497,7 +499,7 @@ def test_killed_cli_run_resumes_to_the_same_result(tmp_path, cli_reference):
 @pytest.mark.slow
 def test_killed_cli_runs_resume_to_the_same_result_several_k(tmp_path):
     args = ["--object", "bowl", "--max-touches", "6", "--seed", "5", "--history-resolution",
-            "16", "--resolution", "24", "--no-report"]
+            "16", "--resolution", "24", "--no-report", "--variance-target", "1e-4"]
     reference = tmp_path / "full"
     _explore([*args, "--out", str(reference)])
     rng = np.random.default_rng()

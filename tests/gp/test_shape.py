@@ -81,8 +81,10 @@ def test_centroid_prior_and_paper_R():
     assert m.gp_.y_[-1] == p.centroid_label
     np.testing.assert_array_equal(m.gp_.X_[-1], 0.0)
     assert m.value(CENTRE)[0] < -0.5
-    assert ShapeModel(GPParams(R=7.0)).fit(sphere(50)).gp_.kernel_.R == 7.0
-    se = ShapeModel(GPParams(kernel="squared_exponential", length_scale=0.6)).fit(sphere(100))
+    fixed = {"hyperparameters": "fixed"}  # the given R and length-scale, not estimates
+    assert ShapeModel(GPParams(R=7.0, **fixed)).fit(sphere(50)).gp_.kernel_.R == 7.0
+    se = ShapeModel(GPParams(kernel="squared_exponential", length_scale=0.6, **fixed)).fit(
+        sphere(100))
     assert se.gp_.kernel_.length_scale == 0.6
     assert se.value(CENTRE)[0] < 0 < se.value(CENTRE + np.array([2 * RADIUS, 0, 0]))[0]
 
@@ -308,3 +310,51 @@ def test_default_R_copes_with_free_space_points():
     f = m.gp_.predict(m.gp_.X_, return_variance=False)
     assert np.linalg.norm(f) <= np.linalg.norm(m.gp_.y_)
     assert np.abs(m.value(sphere(400))).max() < 0.05
+
+
+# --------------------------------------------------------------------------- hyperparameters
+def test_ml_hyperparameters_maximise_the_likelihood_within_their_bounds():
+    from gpatlas.gp.hyper import MarginalLikelihood
+
+    pts = sphere(300)
+    pts += np.random.default_rng(0).normal(scale=5e-4, size=pts.shape)
+    p = GPParams()  # the default preset's: "ml"
+    m = ShapeModel(p).fit(pts)
+    h = m.hyperparameters_
+    assert h["mode"] == "ml" and h["estimates"] == 1 and h["status"] in ("converged",
+                                                                          "iterations")
+    span = np.max(np.linalg.norm(m.gp_.X_[:, None] - m.gp_.X_[None], axis=2))
+    assert p.R_span_factor * span * (1 - 1e-9) <= m.gp_.kernel_.R
+    assert m.gp_.kernel_.R <= p.R_max_span_factor * span * (1 + 1e-9)
+    assert p.noise_camera <= h["noise_camera"] <= p.noise_ratio_max
+    # the amplitude is the closed-form maximum: yᵀ(k + Σ)⁻¹y / n
+    assert m.gp_.amplitude_ == pytest.approx(float(m.gp_.y_ @ m.gp_.alpha_) / m.gp_.n_)
+    # ... and the estimate beats the start values (the fixed model) in likelihood
+    fixed = ShapeModel(p.with_(hyperparameters="fixed")).fit(pts)
+    lik = MarginalLikelihood(fixed.gp_.X_, fixed.gp_.y_, fixed.sources_, "thin_plate",
+                             {0: p.noise_camera, 3: p.noise_prior}, learn=(0,))
+    start = lik.profile(np.log([fixed.gp_.kernel_.R, p.noise_camera]))[1]
+    assert h["log_likelihood"] >= start
+    # the variance scales with the amplitude; the mean does not depend on it
+    q = CENTRE + np.array([[0.0, 0.0, RADIUS], [RADIUS, 0, 0]])
+    np.testing.assert_allclose(m.variance(q), m.gp_.amplitude_ * (
+        m.gp_.kernel_.prior_variance - np.sum(np.linalg.solve(
+            np.linalg.cholesky(m.gp_.kernel_(m.gp_.X_, m.gp_.X_) + np.diag(m.gp_.noise_)),
+            m.gp_.kernel_(m.gp_.X_, m.frame_.to_normalised(q))) ** 2, axis=0)), rtol=1e-8)
+
+
+def test_ml_re_estimates_every_few_updates_and_the_amplitude_after_each():
+    p = GPParams(hyper_every=2)
+    m = ShapeModel(p).fit(sphere(200))
+    a0 = m.gp_.amplitude_
+    m.add_surface(CENTRE + RADIUS * np.array([[0.0, 0.0, -1.0]]))
+    assert m.hyperparameters_["estimates"] == 1 and m.gp_.amplitude_ != a0
+    assert m.gp_.amplitude_ == pytest.approx(float(m.gp_.y_ @ m.gp_.alpha_) / m.gp_.n_)
+    m.add_surface(CENTRE + RADIUS * np.array([[0.0, -1.0, 0.0]]))
+    assert m.hyperparameters_["estimates"] == 2
+
+
+def test_fixed_hyperparameters_are_the_original():
+    m = ShapeModel(GPParams.paper()).fit(sphere(100))
+    assert m.gp_.amplitude_ == 1.0 and m.hyperparameters_ == {"mode": "fixed", "estimates": 0,
+                                                               "amplitude": 1.0}

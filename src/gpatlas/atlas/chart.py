@@ -144,6 +144,9 @@ class Chart:
         GP variance at the centre.
     f_value : float
         |f| at the centre (the projection residual).
+    gradient_norm : float
+        ‖∇f‖ at the centre (normalised units): with the variance it says how far the surface
+        can move there (σ_s = σ_f / ‖∇f‖).
     """
 
     index: int
@@ -155,6 +158,7 @@ class Chart:
     radius: float
     variance: float
     f_value: float
+    gradient_norm: float = float("nan")
 
     def __post_init__(self):
         for name in ("centre", "normal", "t1", "t2"):
@@ -163,19 +167,25 @@ class Chart:
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "index", int(self.index))
         object.__setattr__(self, "parent", int(self.parent))
-        for name in ("radius", "variance", "f_value"):
+        for name in ("radius", "variance", "f_value", "gradient_norm"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     def to_dict(self) -> dict:
         """JSON-able dict (normalised frame)."""
         return {"index": self.index, "parent": self.parent, "centre": self.centre.tolist(),
                 "normal": self.normal.tolist(), "t1": self.t1.tolist(), "t2": self.t2.tolist(),
-                "radius": self.radius, "variance": self.variance, "f_value": self.f_value}
+                "radius": self.radius, "variance": self.variance, "f_value": self.f_value,
+                "gradient_norm": self.gradient_norm}
 
 
 def chart_from_values(index: int, parent: int, centre, f_value: float, gradient,
-                      variance: float, params: AtlasParams) -> tuple[Chart | None, str]:
+                      variance: float, params: AtlasParams,
+                      amplitude: float = 1.0) -> tuple[Chart | None, str]:
     """Build a chart from GP values already computed at its centre.
+
+    The radius rule reads the variance relative to the GP's ``amplitude`` (the variance of a
+    unit-amplitude GP, the scale the original's rule was made for), so an estimated amplitude
+    rescales the variances without changing the atlas' geometry.
 
     Returns
     -------
@@ -190,8 +200,8 @@ def chart_from_values(index: int, parent: int, centre, f_value: float, gradient,
     normal = g / norm
     t1, t2 = _tangent_basis_unit(normal[None, :])
     chart = Chart(index=index, parent=parent, centre=centre, normal=normal, t1=t1[0], t2=t2[0],
-                  radius=chart_radius(variance, params.radius), variance=variance,
-                  f_value=abs(float(f_value)))
+                  radius=chart_radius(variance / amplitude, params.radius), variance=variance,
+                  f_value=abs(float(f_value)), gradient_norm=norm)
     return chart, "ok"
 
 
@@ -219,7 +229,8 @@ def make_chart(model_gp, point_u, index: int, parent: int,
         raise ValueError(f"point_u must be a single point, got {x.shape[0]}")
     f, var = model_gp.predict(x)
     g = model_gp.gradient(x)
-    return chart_from_values(index, parent, x[0], f[0], g[0], var[0], params)
+    return chart_from_values(index, parent, x[0], f[0], g[0], var[0], params,
+                             model_gp.amplitude_)
 
 
 # --------------------------------------------------------------------------- projection

@@ -32,7 +32,8 @@ from gpatlas.atlas.chart import (
     chart_from_values,
     project_to_surface,
 )
-from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
+from gpatlas.atlas.goal import Goal, as_goal
+from gpatlas.atlas.params import AtlasParams
 from gpatlas.geometry import unit_rows
 from gpatlas.gp.surface import SurfaceParams, mean_level_set
 
@@ -76,8 +77,11 @@ class Plan:
         Wall time of ``solve``.
     time_variance_s : float
         Part of ``time_s`` spent in GP variance evaluation.
-    variance_target : float
-        The target V_max this plan was solved for.
+    goal : Goal
+        The goal this plan was solved for (a variance target or a tolerance).
+    amplitude : float
+        The GP's amplitude at planning time: the variances are in its units (a variance
+        target compares variance / amplitude with V_max).
     frame : Frame
         The model's frame at planning time (normalised ↔ metres).
     params : AtlasParams
@@ -97,7 +101,8 @@ class Plan:
     n_charts: int
     time_s: float
     time_variance_s: float
-    variance_target: float
+    goal: Goal
+    amplitude: float = 1.0
     frame: object = None
     params: AtlasParams = field(default_factory=AtlasParams)
     stats: dict = field(default_factory=dict)
@@ -116,7 +121,8 @@ class Plan:
         return self.status == "solution"
 
     def to_dict(self) -> dict:
-        """JSON-able summary in metres: status, message, path, n_charts, time_s, charts."""
+        """JSON-able summary in metres: status, message, path, n_charts, time_s, amplitude,
+        charts."""
         scale = self.frame.scale
         charts = [{"centre": self.frame.to_metres(c.centre).tolist(), "normal": c.normal.tolist(),
                    "radius": c.radius * scale, "variance": c.variance, "parent": c.parent}
@@ -129,6 +135,7 @@ class Plan:
                      "radii": self.path_radii.tolist()},
             "n_charts": int(self.n_charts),
             "time_s": float(self.time_s),
+            "amplitude": float(self.amplitude),
             "charts": charts,
         }
 
@@ -232,18 +239,18 @@ class AtlasRRT:
             self.setup(model)
 
     # ------------------------------------------------------------------ solve
-    def solve(self, model, rng: np.random.Generator, variance_target: float,
-              start=None) -> Plan:
-        """Grow the atlas until a chart exceeds ``variance_target`` (or a stop rule fires).
+    def solve(self, model, rng: np.random.Generator, goal, start=None) -> Plan:
+        """Grow the atlas until a chart is not yet known by ``goal`` (or a stop rule fires).
 
         Parameters
         ----------
         model : ShapeModel (fitted)
         rng : numpy.random.Generator
-        variance_target : float
-            V_max, the goal of this problem: the first chart whose centre variance exceeds it
-            is the solution. A finite number > 0 (:data:`~gpatlas.atlas.params.VARIANCE_TARGET`,
-            the constraint of ``StopCriteria.variance_target``).
+        goal : Goal or float
+            The goal of this problem (:class:`~gpatlas.atlas.goal.Goal`; a number is a
+            variance target V_max, checked by :data:`~gpatlas.atlas.params.VARIANCE_TARGET`):
+            the first chart whose centre variance exceeds the goal's threshold there is the
+            solution (V_max, or (τ ‖∇f‖ / z)² for a tolerance τ).
         start : (3,) float, metres, optional
             Root point (projected onto f = 0 along ∇f); default: a random training surface
             point (``params.roots.rule``).
@@ -251,9 +258,10 @@ class AtlasRRT:
         Returns
         -------
         Plan
-            With ``variance_target`` recorded.
+            With ``goal`` recorded.
         """
-        target = VARIANCE_TARGET.check(variance_target, "variance_target")
+        goal = as_goal(goal)
+        self._amplitude = float(model.gp_.amplitude_)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         t0 = time.perf_counter()
@@ -268,7 +276,11 @@ class AtlasRRT:
         atlas = _Atlas(limits.max_charts)
 
         def done(status: str, message: str, leaf: int | None) -> Plan:
-            return self._plan(status, message, atlas, leaf, frame, target, t0, stats)
+            return self._plan(status, message, atlas, leaf, frame, goal, t0, stats)
+
+        def unknown(chart: Chart) -> bool:
+            return bool(goal.exceeds(chart.variance, chart.gradient_norm / frame.scale,
+                                     gp.amplitude_))
 
         if start is not None:
             pool = frame.to_normalised(as_points(start, "start", allow_empty=False))
@@ -280,8 +292,8 @@ class AtlasRRT:
         if root is None:
             return done("failed", f"no root chart: {why}", None)
         atlas.add(root)
-        if root.variance > target:
-            return done("solution", "the root chart already exceeds the variance target", 0)
+        if unknown(root):
+            return done("solution", f"the root chart already exceeds the {goal.describe()}", 0)
 
         status, solution, trees = None, None, 1
         while status is None:
@@ -294,7 +306,7 @@ class AtlasRRT:
                 break
             expandable = np.flatnonzero(atlas.expandable[: atlas.n])
             if expandable.size == 0:
-                uncovered = self._uncovered_above_target(model, atlas, target) \
+                uncovered = self._uncovered_above_target(model, atlas, goal) \
                     if limits.max_trees > 1 else np.zeros((0, 3))
                 if uncovered.shape[0] == 0:
                     status = "converged"
@@ -307,7 +319,7 @@ class AtlasRRT:
                     root, _why = self._root(gp, atlas, uncovered, rng, stats)
                     if root is not None:
                         atlas.add(root)
-                        if root.variance > target:
+                        if unknown(root):
                             status, solution = "solution", root.index
                 continue
             stats["iterations"] += 1
@@ -316,14 +328,13 @@ class AtlasRRT:
             if child is None:
                 continue
             atlas.add(child)
-            if child.variance > target:
+            if unknown(child):
                 status, solution = "solution", child.index
 
         if status == "solution":
-            return done(status, f"chart {solution} exceeds the variance target {target:g}",
-                        solution)
+            return done(status, f"chart {solution} exceeds the {goal.describe()}", solution)
         if status == "converged":
-            msg = f"no expandable chart left and none above the variance target {target:g}"
+            msg = f"no expandable chart left and none above the {goal.describe()}"
             if limits.max_trees > 1:
                 msg += ", nor any uncovered point of the predicted surface"
             return done(status, msg, None)
@@ -335,8 +346,8 @@ class AtlasRRT:
             limit = f"max_iterations = {limits.max_iterations}"
         else:
             limit = f"max_charts = {limits.max_charts}"
-        msg = (f"{limit} reached without a chart above the variance target {target:g}; the "
-               f"path leads to the highest-variance chart {best}")
+        msg = (f"{limit} reached without a chart above the {goal.describe()}; the path leads "
+               f"to the highest-variance chart {best}")
         return done(status, msg, best)
 
     # ---------------------------------------------------------------- pieces
@@ -367,22 +378,26 @@ class AtlasRRT:
             centre = proj.points[i]
             _, var = self._variance(gp, atlas, centre[None, :])
             chart, _status = chart_from_values(atlas.n, -1, centre, proj.values[i],
-                                              proj.gradients[i], var[0], p)
+                                              proj.gradients[i], var[0], p, gp.amplitude_)
             if chart is not None:
                 return chart, "ok"
             stats["degenerate_normals"] += 1
         stats["projection_failures"] += int(np.sum(~proj.converged))
         return None, "the projection of every root candidate onto f = 0 failed"
 
-    def _uncovered_above_target(self, model, atlas: _Atlas, target: float) -> np.ndarray:
+    def _uncovered_above_target(self, model, atlas: _Atlas, goal: Goal) -> np.ndarray:
         """(k, 3) normalised vertices of the predicted surface outside every chart's ball
-        whose variance exceeds ``target``: where a new tree must grow (``limits.max_trees``)."""
+        not yet known by ``goal``: where a new tree must grow (``limits.max_trees``)."""
         resolution = self.params_.roots.coverage_resolution
         vertices, _ = mean_level_set(model, SurfaceParams(resolution=resolution))
         vertices = vertices[~atlas.inside_others(vertices, exclude=None)]
         # the variance only where no chart covers (the costly part: O(N²) per vertex)
         _, v = self._variance(model.gp_, atlas, vertices)
-        return vertices[v > target]
+        if goal.is_tolerance:
+            g = np.linalg.norm(model.gp_.gradient(vertices), axis=1) / model.frame_.scale
+        else:
+            g = np.zeros(len(vertices))
+        return vertices[goal.exceeds(v, g, model.gp_.amplitude_)]
 
     def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
         p = self.params_.sampling
@@ -433,7 +448,7 @@ class AtlasRRT:
             else:
                 var = cand_var[pos]
             chart, _status = chart_from_values(atlas.n, j, centre, proj.values[i],
-                                              proj.gradients[i], var, p)
+                                              proj.gradients[i], var, p, gp.amplitude_)
             if chart is not None:
                 return chart
             stats["degenerate_normals"] += 1
@@ -443,7 +458,7 @@ class AtlasRRT:
             stats["charts_exhausted_by_failures"] += 1
         return None
 
-    def _plan(self, status, message, atlas: _Atlas, leaf, frame, target, t0, stats) -> Plan:
+    def _plan(self, status, message, atlas: _Atlas, leaf, frame, goal, t0, stats) -> Plan:
         charts = tuple(atlas.charts)
         parents = np.array([c.parent for c in charts], dtype=np.int64)
         path = []
@@ -464,11 +479,11 @@ class AtlasRRT:
                     path_indices=path, path_points=points, path_normals=normals,
                     path_radii=radii, path_variances=variances, n_charts=len(charts),
                     time_s=time.perf_counter() - t0, time_variance_s=atlas.time_variance,
-                    variance_target=target, frame=frame, params=self.params_,
+                    goal=goal, amplitude=self._amplitude, frame=frame, params=self.params_,
                     stats=dict(stats))
 
 
-def plan_next_touch(model, rng: np.random.Generator, variance_target: float,
+def plan_next_touch(model, rng: np.random.Generator, goal,
                     params: AtlasParams | None = None, start=None) -> Plan:
-    """One GPAtlasRRT solve: ``AtlasRRT(params).solve(model, rng, variance_target, start)``."""
-    return AtlasRRT(params).solve(model, rng, variance_target, start=start)
+    """One GPAtlasRRT solve: ``AtlasRRT(params).solve(model, rng, goal, start)``."""
+    return AtlasRRT(params).solve(model, rng, goal, start=start)

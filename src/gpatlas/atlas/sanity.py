@@ -28,7 +28,7 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     normals equal the GP's at the centres; orthonormal tangent bases ⟂ the normal; the radius
     rule; every child within its parent's tangent radius (and within
     ``projection.max_distance`` of its tangent plane); the metres outputs; the status against
-    the plan's ``variance_target``.
+    the plan's ``goal``.
 
     Parameters
     ----------
@@ -96,7 +96,8 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     if np.any(bad):
         problems.append(f"tangent basis not orthonormal or not perpendicular to the normal at "
                         f"charts {_first(bad)}")
-    bad = ~np.isclose(rho, chart_radius(var, plan.params.radius), rtol=1e-12, atol=1e-12)
+    bad = ~np.isclose(rho, chart_radius(var / model.gp_.amplitude_, plan.params.radius),
+                      rtol=1e-12, atol=1e-12)
     if np.any(bad):
         problems.append(f"radius does not follow the radius rule at charts {_first(bad)}")
     child = np.flatnonzero(par >= 0)
@@ -135,14 +136,15 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
         if plan.path_variances.shape != var[path].shape or \
                 not np.allclose(plan.path_variances, var[path]):
             problems.append("path_variances differ from the chart variances")
-    target = plan.variance_target
+    # the goal's test, with the gradient recomputed from the GP (not the charts' own)
+    unknown = plan.goal.exceeds(var, np.linalg.norm(model.gp_.gradient(C), axis=1)
+                                / frame.scale, model.gp_.amplitude_)
+    goal = plan.goal.describe()
     if plan.status == "solution":
-        if not path.size or var[path[-1]] <= target:
-            problems.append(f"status 'solution' but the leaf variance does not exceed "
-                            f"{target:g}")
-        elif np.any(var[:path[-1]] > target):
+        if not path.size or not unknown[path[-1]]:
+            problems.append(f"status 'solution' but the leaf does not exceed the {goal}")
+        elif np.any(unknown[:path[-1]]):
             problems.append("an earlier chart already exceeded the target (not the first)")
-    elif plan.status == "converged" and np.any(var > target):
-        problems.append(f"status 'converged' but charts {_first(var > target)} exceed the "
-                        f"variance target {target:g}")
+    elif plan.status == "converged" and np.any(unknown):
+        problems.append(f"status 'converged' but charts {_first(unknown)} exceed the {goal}")
     return problems

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from gpatlas._files import jsonable
+from gpatlas.eval.options import stop_with
 from gpatlas.eval.run import PROBES, RunSpec, run_simulated
 from gpatlas.explore.session import differences, refuse_resume
 from gpatlas.explore.strategies import STRATEGIES, make_strategy
@@ -216,8 +217,10 @@ class CampaignSpec:
         ``"paper"``, ``"default"``, or a :class:`~gpatlas.presets.Preset` (its ``name`` goes
         into the run ids).
     variance_target : float or None
-        Overrides the preset's variance target V_max (``StopCriteria.variance_target``, which
+        Makes V_max the goal, overriding the preset's (``StopCriteria.variance_target``, which
         validates it).
+    tolerance : str or float or None
+        Makes a tolerance the goal (``"3mm"``; a number is metres).
     max_touches : int or None
         Overrides the preset's touch budget (``StopCriteria.max_touches``).
     probe : {"ray", "sphere"}
@@ -230,6 +233,7 @@ class CampaignSpec:
     variance_target: float | None = None
     max_touches: int | None = None
     probe: str = "ray"
+    tolerance: str | float | None = None
     _resolved: Preset = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -259,9 +263,7 @@ class CampaignSpec:
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {', '.join(PROBES)}")
         preset = self.preset if isinstance(self.preset, Preset) else get_preset(self.preset)
-        stop = preset.stop
-        if self.variance_target is not None:
-            stop = replace(stop, variance_target=self.variance_target)
+        stop = stop_with(preset.stop, self.variance_target, tolerance=self.tolerance)
         if self.max_touches is not None:
             if isinstance(self.max_touches, bool) or int(self.max_touches) != self.max_touches \
                     or self.max_touches < 0:
@@ -284,6 +286,7 @@ class CampaignSpec:
             "objects": [asdict(o) for o in self.objects],
             "strategies": list(self.strategies), "seeds": list(self.seeds),
             "preset": self._resolved.name, "variance_target": self.variance_target,
+            "tolerance": self.tolerance,
             "max_touches": self.max_touches, "probe": self.probe,
             "preset_params": self._resolved.to_dict(),
         })
@@ -617,7 +620,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
     lines = ["# Benchmark campaign", ""]
     if spec is not None:
         p = spec.resolved_preset
-        lines.append(f"Preset `{p.name}` (variance target {p.stop.variance_target:g}, "
+        lines.append(f"Preset `{p.name}` ({p.stop.goal().describe()}, "
                      f"touch budget {p.stop.max_touches}), probe `{spec.probe}`; objects × "
                      f"strategies × seeds = {len(spec.objects)} × {len(spec.strategies)} × "
                      f"{len(spec.seeds)}.")

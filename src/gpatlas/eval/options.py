@@ -8,6 +8,7 @@ every decision is made here. Messages name the flags (``--max-variance``, see :d
 from __future__ import annotations
 
 import hashlib
+import re
 import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -28,7 +29,8 @@ __all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_tar
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
 FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "initial_cloud": "--initial-cloud", "strategy": "--strategy", "preset": "--preset",
-         "variance_target": "--variance-target", "max_touches": "--max-touches",
+         "variance_target": "--variance-target", "tolerance": "--tolerance",
+         "max_touches": "--max-touches",
          "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
          "resolution": "--resolution", "scene": "--scene"}
@@ -54,6 +56,8 @@ class ExploreOptions:
         The initial partial cloud (else a simulated depth camera view), cleaned first.
     strategy, preset, probe, scene : str
         See :class:`gpatlas.eval.run.RunSpec` and :func:`gpatlas.presets.get_preset`.
+    tolerance : str, optional
+        Overrides the preset's goal with a tolerance (``"3mm"``).
     variance_target : float, optional
         Overrides the preset's variance target (> 0).
     max_touches : int, optional
@@ -72,6 +76,7 @@ class ExploreOptions:
     strategy: str = "atlas-slide"
     preset: str = "default"
     variance_target: float | None = None
+    tolerance: str | None = None
     max_touches: int | None = None
     probe: str = "ray"
     seed: int = 0
@@ -132,7 +137,8 @@ class ExploreOptions:
 
     def _stop(self):
         """The preset's stop criteria with the options' overrides."""
-        return stop_with(get_preset(self.preset).stop, self.variance_target, self.max_touches)
+        return stop_with(get_preset(self.preset).stop, self.variance_target, self.max_touches,
+                         self.tolerance)
 
     def run_spec(self) -> RunSpec:
         """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
@@ -144,14 +150,39 @@ class ExploreOptions:
         return RunSpec(self.object_label, self.strategy, p, self.seed, self.probe, self.scene)
 
 
-def stop_with(stop, variance_target: float | None = None, max_touches: int | None = None):
+_LENGTH = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(mm|cm|m)?\s*$")
+_LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, None: 1.0}
+
+
+def parse_length(text, name: str = "--tolerance") -> float:
+    """A length from the command line in metres: ``"3mm"``, ``"0.3 cm"``, ``"0.003"``
+    (metres without a unit), or a number."""
+    if isinstance(text, int | float) and not isinstance(text, bool):
+        return float(text)
+    match = _LENGTH.match(str(text))
+    if match is None:
+        raise ValueError(f"{name} must be a length such as 3mm, 0.3cm or 0.003 (metres), "
+                         f"got {text!r}")
+    return float(match.group(1)) * _LENGTH_UNITS[match.group(2)]
+
+
+def stop_with(stop, variance_target: float | None = None, max_touches: int | None = None,
+              tolerance=None):
     """``stop`` (a ``StopCriteria``) with the command line's overrides; ``StopCriteria``
-    checks them, and the message names the option."""
-    if variance_target is not None:
-        try:
-            stop = replace(stop, variance_target=variance_target)
-        except ValueError as err:
-            raise ValueError(f"--variance-target (--max-variance): {err}") from None
+    checks them, and the message names the option. A variance target makes V_max the goal
+    (no tolerance); a tolerance (``"3mm"``, see :func:`parse_length`) makes it the goal."""
+    if variance_target is not None and tolerance is not None:
+        raise ValueError("give either --tolerance or --variance-target, not both")
+    try:
+        if variance_target is not None:
+            stop = replace(stop, variance_target=variance_target, tolerance_m=None)
+    except ValueError as err:
+        raise ValueError(f"--variance-target (--max-variance): {err}") from None
+    try:
+        if tolerance is not None:
+            stop = replace(stop, tolerance_m=parse_length(tolerance))
+    except ValueError as err:
+        raise ValueError(f"--tolerance: {err}") from None
     if max_touches is not None:
         stop = replace(stop, max_touches=max_touches)
     return stop

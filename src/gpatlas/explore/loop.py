@@ -27,6 +27,7 @@ import gpatlas
 from gpatlas._params import POSITIVE, Boolean, Integer, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
+from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere
@@ -37,6 +38,8 @@ __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "T
 
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
+#: Normal quantile of a two-sided 95 % interval.
+_Z95 = 1.959963984540054
 #: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
 _MIN_FIT_POINTS = 3
 
@@ -47,8 +50,15 @@ class StopCriteria(Params):
 
     Parameters
     ----------
+    tolerance_m : float or None
+        A goal in metres: stop when the surface can move at most this much anywhere — every
+        point of the predicted surface within it (1.96 σ_s ≤ τ) and the whole 95 % band within
+        it of the predicted surface (:mod:`gpatlas.atlas.goal`). None (both presets): the goal
+        is ``variance_target``.
     variance_target : float
-        V_max: stop when the strategy finds no point of the predicted surface above it.
+        V_max, the original's goal: stop when the strategy finds no point of the predicted
+        surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
+        is None.
     max_touches : int
         Touch budget (tactile actions executed).
     max_consecutive_failures : int
@@ -62,11 +72,17 @@ class StopCriteria(Params):
     schedule_step : float
     """
 
+    tolerance_m: float | None = param(None, maybe(POSITIVE))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
     schedule_start: float | None = param(None, maybe(POSITIVE))
     schedule_step: float = param(0.1, POSITIVE)
+
+    def goal(self, variance_target: float | None = None) -> Goal:
+        """The goal: the tolerance, or else ``variance_target`` (default: the final V_max)."""
+        v = self.variance_target if variance_target is None else variance_target
+        return Goal(variance_target=v, tolerance_m=self.tolerance_m)
 
     def targets(self) -> list[float]:
         """The sequence of variance targets, ending with ``variance_target``."""
@@ -85,10 +101,12 @@ class ExplorerParams(Params):
     Parameters
     ----------
     use_free_space : bool
-        Add the free-space points a probe passed through (labelled from the travel distance).
+        Add free-space points from the probe's travelled path (before a contact, or the whole
+        path without one), labelled from the distance the probe travelled on from each (never
+        the true distance): only where the model allows the surface there or puts the
+        inside, so a phantom surface the probe passed through disappears.
     free_space_per_touch : int
-        At most this many free-space points per touch, the ones closest to where the probe
-        stopped (0 = all).
+        At most this many free-space points per touch, spread along the path (0 = all).
     naive_probe_directions : int
         With no initial cloud, poke towards the workspace centre from this many directions
         (Algorithm 4, line 3).
@@ -110,13 +128,20 @@ class ExplorerParams(Params):
         (a concavity). The flag lets the user audit or drop such touches.
     """
 
-    use_free_space: bool = param(False, Boolean())
-    free_space_per_touch: int = param(2, Integer(low=0))
+    use_free_space: bool = param(True, Boolean())
+    free_space_per_touch: int = param(3, Integer(low=0))
     naive_probe_directions: int = param(14, Integer(low=0))
     min_initial_contacts: int = param(3, Integer(low=_MIN_FIT_POINTS))
     renormalise_radius: float = param(1.6, POSITIVE)
     planner_retries: int = param(2, Integer(low=0))
     contradiction_depth: float = param(0.2, POSITIVE)
+
+    @classmethod
+    def paper(cls) -> ExplorerParams:
+        """The original's: no free-space points (every value spelled out)."""
+        return cls(use_free_space=False, free_space_per_touch=2, naive_probe_directions=14,
+                   min_initial_contacts=3, renormalise_radius=1.6, planner_retries=2,
+                   contradiction_depth=0.2)
 
 
 @dataclass(frozen=True)
@@ -255,7 +280,7 @@ class Explorer:
 
     Parameters
     ----------
-    strategy : object with ``name`` and ``propose(model, rng, variance_target)``
+    strategy : object with ``name`` and ``propose(model, rng, goal)``
     gp_params : GPParams, optional
     stop : StopCriteria, optional
     params : ExplorerParams, optional
@@ -472,6 +497,12 @@ class Explorer:
     def variance_target_(self) -> float:
         return self._targets[self._target_index]
 
+    @property
+    def goal_(self) -> Goal:
+        """The goal the strategy is asked to meet now (the schedule's current V_max, or the
+        tolerance)."""
+        return self.stop_.goal(self.variance_target_)
+
     # ------------------------------------------------------------ stepping
     def propose(self) -> Poke | Slide | None:
         """The next action, or None when exploration is over (see ``stop_reason_``).
@@ -494,7 +525,7 @@ class Explorer:
         t0 = time.perf_counter()
         retries = 0
         while True:
-            proposal = self.strategy.propose(self.model_, self.rng_, self.variance_target_)
+            proposal = self.strategy.propose(self.model_, self.rng_, self.goal_)
             self.last_proposal_ = proposal
             if proposal.action is not None:
                 break
@@ -592,9 +623,7 @@ class Explorer:
         if obs.n_contacts:
             self.model_.add_surface(obs.contacts, source="touch")
         if self.params_.use_free_space and len(obs.free_space):
-            keep = np.argsort(obs.free_space_clearance, kind="stable")
-            if self.params_.free_space_per_touch:
-                keep = keep[: self.params_.free_space_per_touch]
+            keep = self._contradicted_free_space(obs)
             self.model_.add_free_space(obs.free_space[keep], obs.free_space_clearance[keep])
         if obs.n_contacts:
             u = self.model_.frame_.to_normalised(obs.contacts)
@@ -605,6 +634,18 @@ class Explorer:
                 self.model_.renormalise()
                 return True
         return False
+
+    def _contradicted_free_space(self, obs: Observation) -> np.ndarray:
+        """Indices of the free-space points worth adding: where the probe passed but the model
+        allows the surface (|μ| ≤ 1.96 σ) or puts the inside (μ < 0) — a phantom lid over an
+        open container, say. At most ``free_space_per_touch`` of them (0: all), spread evenly
+        along the path; the others add nothing the model does not already believe."""
+        f, var = self.model_.value_and_variance(obs.free_space)
+        candidates = np.flatnonzero(f <= _Z95 * np.sqrt(np.maximum(var, 0.0)))
+        k = self.params_.free_space_per_touch
+        if k and len(candidates) > k:
+            candidates = candidates[np.linspace(0, len(candidates) - 1, k).round().astype(int)]
+        return candidates
 
     def _finish(self, reason: str):
         self.stop_reason_ = reason

@@ -1,8 +1,14 @@
 """Strategies: turn the current shape model into the next tactile action.
 
-A strategy is a small class with a ``name`` and ``propose(model, rng, variance_target)``
-returning a :class:`Proposal`. Adding one is one class registered in ``STRATEGIES``.
-Strategies see only the model (never the object).
+A strategy is a small class with a ``name`` and ``propose(model, rng, goal)`` (a
+:class:`~gpatlas.atlas.goal.Goal`, or a number: a variance target) returning a
+:class:`Proposal`. Adding one is one class registered in ``STRATEGIES``. Strategies see only the
+model (never the object).
+
+With a tolerance goal a strategy that finds every point of the predicted surface known checks
+the whole 95 % band (:func:`gpatlas.gp.band.band_check`) before it declares convergence: where
+the band reaches farther than the tolerance from the predicted surface — a surface the model has
+not imagined may lie there — it pokes through the band's boundary towards the prediction.
 """
 
 from __future__ import annotations
@@ -13,7 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpatlas.actions import Poke, Slide
+from gpatlas.atlas.goal import Goal, as_goal
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT, Plan
+from gpatlas.gp.band import BandParams, band_check
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 
 __all__ = [
@@ -38,13 +46,15 @@ class Proposal:
     action : Poke or Slide or None
         None when the strategy finds nothing left to touch (``converged``) or failed.
     converged : bool
-        True when no point of the predicted surface it examined has variance above the target.
+        True when no point of the predicted surface it examined is above the goal (and, for
+        a tolerance, the whole band lies within it).
     max_variance : float
         The largest variance the strategy saw on the predicted surface (nan if unknown).
     plan : Plan or None
         The atlas of an atlas strategy (for reports).
     status : str
-        The planner's status, or ``"ok"``/``"converged"``/``"failed"`` for the others.
+        The planner's status, or ``"ok"``/``"converged"``/``"failed"`` for the others;
+        ``"band"`` for a poke through the band's boundary.
     time_s : float
     """
 
@@ -58,11 +68,13 @@ class Proposal:
 
 @dataclass(frozen=True)
 class SurfaceSamples:
-    """Points of the predicted surface f = 0 (metres) with their outward normals and variance."""
+    """Points of the predicted surface f = 0 (metres) with their outward normals, variance and
+    ‖∇f‖ (per metre)."""
 
     points: np.ndarray
     normals: np.ndarray
     variances: np.ndarray
+    gradient_norms: np.ndarray
 
 
 def predicted_surface_samples(model, resolution: int = 40) -> SurfaceSamples:
@@ -73,11 +85,37 @@ def predicted_surface_samples(model, resolution: int = 40) -> SurfaceSamples:
     """
     mesh = extract_surface(model, SurfaceParams(resolution=resolution))
     if len(mesh.faces) == 0:
-        return SurfaceSamples(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        return SurfaceSamples(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
     normals, norms = model.normal(mesh.vertices)
     good = norms > 0
     return SurfaceSamples(mesh.vertices[good], normals[good],
-                          np.asarray(mesh.vertex_attributes["variance"])[good])
+                          np.asarray(mesh.vertex_attributes["variance"])[good], norms[good])
+
+
+def band_poke(model, goal: Goal, pick, band: BandParams | None = None) -> Poke | None:
+    """A poke through the band's boundary where it reaches farther than the goal's tolerance
+    from the predicted surface, or None when the whole band lies within it (or the goal is a
+    variance target).
+
+    Parameters
+    ----------
+    model : ShapeModel
+    goal : Goal
+    pick : callable
+        ``pick(distances) -> index`` among the boundary vertices beyond the tolerance.
+    band : BandParams, optional
+    """
+    if not goal.is_tolerance:
+        return None
+    check = band_check(model, band)
+    far = np.flatnonzero(check.distance_m > goal.tolerance_m)
+    if far.size == 0:
+        return None
+    i = far[pick(check.distance_m[far])]
+    direction = check.approach[i]
+    if not np.any(direction):  # flat mean: head for the frame's centre
+        direction = model.frame_.centre - check.boundary[i]
+    return Poke(check.boundary[i], direction)
 
 
 class _SurfaceStrategy:
@@ -88,20 +126,25 @@ class _SurfaceStrategy:
     def __init__(self, resolution: int = 40):
         self.resolution = resolution
 
-    def _pick(self, samples: SurfaceSamples, rng, variance_target: float) -> int:
+    def _pick(self, excess: np.ndarray, rng) -> int:
+        """Which of the candidates (their excess over the goal) to touch."""
         raise NotImplementedError
 
-    def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
+    def propose(self, model, rng: np.random.Generator, goal) -> Proposal:
         t0 = time.perf_counter()
+        goal = as_goal(goal)
         samples = predicted_surface_samples(model, self.resolution)
         if len(samples.variances) == 0:
             return Proposal(None, False, float("nan"), status="failed",
                             time_s=time.perf_counter() - t0)
         vmax = float(samples.variances.max())
-        if vmax <= variance_target:
-            return Proposal(None, True, vmax, status="converged",
+        excess = goal.excess(samples.variances, samples.gradient_norms, model.gp_.amplitude_)
+        if np.all(excess <= 1.0):
+            poke = band_poke(model, goal, lambda d: self._pick(d, rng))
+            converged = poke is None
+            return Proposal(poke, converged, vmax, status="converged" if converged else "band",
                             time_s=time.perf_counter() - t0)
-        i = self._pick(samples, rng, variance_target)
+        i = self._pick(excess, rng)
         action = Poke(samples.points[i], -samples.normals[i])
         return Proposal(action, False, vmax, time_s=time.perf_counter() - t0)
 
@@ -111,17 +154,18 @@ class RandomPoke(_SurfaceStrategy):
 
     name = "random"
 
-    def _pick(self, samples, rng, variance_target):
-        return int(rng.integers(len(samples.variances)))
+    def _pick(self, excess, rng):
+        return int(rng.integers(len(excess)))
 
 
 class MaxVariance(_SurfaceStrategy):
-    """Poke the highest-variance point of the predicted surface (no atlas)."""
+    """Poke the point of the predicted surface farthest above the goal (the highest variance
+    for a variance target; no atlas)."""
 
     name = "max-variance"
 
-    def _pick(self, samples, rng, variance_target):
-        return int(np.argmax(samples.variances))
+    def _pick(self, excess, rng):
+        return int(np.argmax(excess))
 
 
 class _AtlasStrategy:
@@ -133,14 +177,20 @@ class _AtlasStrategy:
     def _action(self, plan: Plan):
         raise NotImplementedError
 
-    def propose(self, model, rng: np.random.Generator, variance_target: float) -> Proposal:
+    def propose(self, model, rng: np.random.Generator, goal) -> Proposal:
         t0 = time.perf_counter()
-        plan = AtlasRRT(self.atlas_params).solve(model, rng, variance_target)
+        goal = as_goal(goal)
+        plan = AtlasRRT(self.atlas_params).solve(model, rng, goal)
         vmax = float(np.max([c.variance for c in plan.charts])) if plan.charts else float("nan")
-        elapsed = time.perf_counter() - t0
         if plan.status == "solution":
-            return Proposal(self._action(plan), False, vmax, plan, plan.status, elapsed)
-        return Proposal(None, plan.status == "converged", vmax, plan, plan.status, elapsed)
+            return Proposal(self._action(plan), False, vmax, plan, plan.status,
+                            time.perf_counter() - t0)
+        if plan.status == "converged":
+            poke = band_poke(model, goal, np.argmax)  # the band's farthest reach
+            if poke is not None:
+                return Proposal(poke, False, vmax, plan, "band", time.perf_counter() - t0)
+        return Proposal(None, plan.status == "converged", vmax, plan, plan.status,
+                        time.perf_counter() - t0)
 
 
 class AtlasPoke(_AtlasStrategy):

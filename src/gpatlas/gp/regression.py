@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from gpatlas._validate import NumericalWarning, as_points
+from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.gp._blas import potrf_lower, trsm_left_lower
 from gpatlas.gp.kernels import Kernel, ThinPlate, pairwise_distances
 
@@ -75,6 +75,10 @@ class ExactGP:
         (K + Σ)⁻¹ y.
     jitter_ : float
         The absolute jitter added to the diagonal so far (0 when none was needed).
+    amplitude_ : float
+        The covariance is ``amplitude_ · (k + Σ)``: the noise variances are relative to it,
+        the mean does not depend on it, and the variance is multiplied by it (1 after
+        ``fit``; :meth:`set_amplitude` changes it, e.g. to its maximum-likelihood value).
     """
 
     def __init__(self, kernel: Kernel | None = None, jitter_start: float = 1e-10,
@@ -173,6 +177,7 @@ class ExactGP:
         noise = _as_noise(noise, n)
         self._n = 0
         self.jitter_ = 0.0
+        self.amplitude_ = 1.0
         self._L = np.zeros((0, 0), order="F")
         self._allocate(max(64, int(1.5 * n)))
         self._X[:n], self._y[:n], self._noise[:n] = X, y, noise
@@ -269,6 +274,23 @@ class ExactGP:
         if not hasattr(self, "alpha_"):
             raise RuntimeError("ExactGP is not fitted yet: call fit() first")
 
+    def set_amplitude(self, amplitude: float) -> ExactGP:
+        """Scale the whole covariance (kernel and noise) by ``amplitude`` (> 0); returns self."""
+        self._check_fitted()
+        self.amplitude_ = positive(amplitude, "amplitude")
+        return self
+
+    def ml_amplitude(self) -> float:
+        """The amplitude that maximises the marginal likelihood for this kernel and these
+        relative noises: yᵀ (k + Σ)⁻¹ y / n (closed form)."""
+        self._check_fitted()
+        return float(self.y_ @ self.alpha_) / self._n
+
+    @property
+    def prior_variance_(self) -> float:
+        """Variance before any data, ``amplitude_ · k(x, x)``: no posterior variance exceeds it."""
+        return self.amplitude_ * self.kernel_.prior_variance
+
     def predict(self, Xq, return_variance: bool = True):
         """Posterior mean (and variance) at query points.
 
@@ -280,7 +302,7 @@ class ExactGP:
         -------
         mean : (m,) float
         variance : (m,) float, only if ``return_variance``
-            k(0) − k*ᵀ (K + Σ)⁻¹ k*, clipped at 0.
+            amplitude · (k(0) − k*ᵀ (K + Σ)⁻¹ k*), clipped at 0.
         """
         self._check_fitted()
         Xq = as_points(Xq, "Xq")
@@ -299,6 +321,7 @@ class ExactGP:
         if return_variance:
             np.subtract(self.kernel_.prior_variance, var, out=var)
             np.maximum(var, 0.0, out=var)
+            var *= self.amplitude_
             return mean, var
         return mean
 
@@ -362,4 +385,4 @@ class ExactGP:
             Wv = G * beta
             gvar[s] = -2.0 * (Wv.sum(axis=0)[:, None] * Xq[s] - Wv.T @ X)
         np.maximum(var, 0.0, out=var)
-        return mean, var, gmean, gvar
+        return mean, self.amplitude_ * var, gmean, self.amplitude_ * gvar

@@ -31,14 +31,17 @@ from gpatlas._params import (
     Boolean,
     Integer,
     Options,
+    Ordered,
     Params,
     Real,
+    Rule,
     Sequence,
     maybe,
     param,
 )
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample
+from gpatlas.gp.hyper import MarginalLikelihood, fit_hyperparameters
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
 from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
@@ -80,7 +83,8 @@ class GPParams(Params):
         Cholesky factorisation fails; with R at least the span it is positive definite for
         surface data, but dense prior points and small noise can still fail at R = span.
     R_span_factor : float
-        1.0 reproduces the original; MEASURED.md found 1.5 safe for every set tried.
+        1.0 reproduces the original; MEASURED.md found 1.5 safe for every set tried (the
+        default: free-space points make R = span indefinite, tests/gp/test_shape.py).
     length_scale, kernel_variance : float
         For the squared-exponential and Matérn kernels.
     prior_radius : float
@@ -102,9 +106,33 @@ class GPParams(Params):
         that produced the tables: no).
     centroid_label : float
     noise_camera, noise_touch, noise_free, noise_prior : float
-        Noise variance per observation source. Defaults: the robot's 0.01 for camera and
-        0.005 for touch points, 0.05 for free-space and prior points (the original tables:
-        0.05 for all).
+        Noise variance per observation source, relative to the covariance's amplitude (the
+        covariance is ``a · (k + diag(noise))``; with ``hyperparameters="fixed"`` a = 1, so
+        these are absolute variances as in the original). Defaults: the robot's 0.01 for
+        camera and 0.005 for touch points, 0.05 for free-space and prior points (the original
+        tables: 0.05 for all). With ``hyperparameters="ml"`` the camera and touch values are
+        the lower bounds (and start values) of their estimates.
+    hyperparameters : str
+        ``"fixed"`` (the original: amplitude 1, the noise and kernel scale as given) or
+        ``"ml"``: type-II maximum likelihood (:mod:`gpatlas.gp.hyper`). The amplitude a takes
+        its closed-form maximum after every fit and update (free); the kernel scale (R within
+        [``R_span_factor``, ``R_max_span_factor``] × the span, or the length-scale within
+        ``length_scale_bounds``) and the camera and touch noise ratios (within
+        [``noise_*``, ``noise_ratio_max``]) are estimated at ``fit`` and again every
+        ``hyper_every`` updates, warm-started, on at most ``hyper_max_points`` points.
+    R_max_span_factor : float
+        Upper bound of the estimated R, as a multiple of the span.
+    length_scale_bounds : (2,) float
+        Bounds of the estimated length-scale (SE, Matérn), normalised units.
+    noise_ratio_max : float
+        Upper bound of the estimated noise ratios.
+    hyper_every : int
+        Re-estimate the kernel scale and noise ratios after this many updates.
+    hyper_max_points : int
+        The estimate uses every prior point and an evenly spaced subset of the others, at
+        most this many points in all (each step costs O(n³)).
+    hyper_max_iterations : int
+        L-BFGS-B iterations per estimate.
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
@@ -135,7 +163,7 @@ class GPParams(Params):
     kernel: str = param("thin_plate", Options(*KERNELS))
     R: float = param(2.0, POSITIVE)
     R_at_least_span: bool = param(True, Boolean())
-    R_span_factor: float = param(1.0, POSITIVE)
+    R_span_factor: float = param(1.5, POSITIVE)
     length_scale: float = param(0.5, POSITIVE)
     kernel_variance: float = param(1.0, POSITIVE)
     prior_radius: float = param(2.0, POSITIVE)
@@ -157,6 +185,20 @@ class GPParams(Params):
     max_points: int = param(12000, Integer(_MIN_POINTS, _MAX_EXACT_POINTS))
     frame_scale_factor: float = param(1.3, POSITIVE)
     far_warning_radius: float = param(1.9, POSITIVE)
+    hyperparameters: str = param("ml", Options("fixed", "ml"))
+    R_max_span_factor: float = param(3.0, POSITIVE)
+    length_scale_bounds: tuple[float, float] = param((0.05, 5.0), Sequence(POSITIVE, length=2))
+    noise_ratio_max: float = param(1.0, POSITIVE)
+    hyper_every: int = param(5, Integer(low=1))
+    hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
+    hyper_max_iterations: int = param(30, Integer(low=1))
+
+    _relations = (Ordered("R_span_factor", "R_max_span_factor"),
+                  Rule(lambda p: p.length_scale_bounds[0] <= p.length_scale_bounds[1],
+                       "length_scale_bounds must be (low, high), got {length_scale_bounds}"),
+                  Rule(lambda p: max(p.noise_camera, p.noise_touch) <= p.noise_ratio_max,
+                       "noise_camera and noise_touch must be <= noise_ratio_max "
+                       "({noise_ratio_max})"))
 
     @classmethod
     def paper(cls) -> GPParams:
@@ -169,15 +211,23 @@ class GPParams(Params):
                    noise_camera=0.05, noise_touch=0.05, noise_free=0.05, noise_prior=0.05,
                    free_space_label="clearance", free_space_fixed_m=0.03, free_space_cap=0.2,
                    free_space_max_radius=1.5, merge_distance=1e-4, max_points=12000,
-                   frame_scale_factor=1.0, far_warning_radius=1.9)
+                   frame_scale_factor=1.0, far_warning_radius=1.9, hyperparameters="fixed",
+                   R_max_span_factor=3.0, length_scale_bounds=(0.05, 5.0),
+                   noise_ratio_max=1.0, hyper_every=5, hyper_max_points=1500,
+                   hyper_max_iterations=30)
 
-    def make_kernel(self, span: float = 0.0) -> Kernel:
-        """The kernel; ``span`` is the largest distance between training points."""
+    def make_kernel(self, span: float = 0.0, scale: float | None = None) -> Kernel:
+        """The kernel; ``span`` is the largest distance between training points, ``scale``
+        an estimated R or length-scale (with ``hyperparameters="ml"`` the amplitude is the
+        GP's, so the kernel's own variance is 1)."""
         if self.kernel == "thin_plate":
-            R = max(self.R, self.R_span_factor * span) if self.R_at_least_span else self.R
+            R = self.R if scale is None else scale
+            R = max(R, self.R_span_factor * span) if self.R_at_least_span else R
             return make_kernel("thin_plate", R=R)
-        return make_kernel(self.kernel, length_scale=self.length_scale,
-                           variance=self.kernel_variance)
+        if scale is None:
+            return make_kernel(self.kernel, length_scale=self.length_scale,
+                               variance=self.kernel_variance)
+        return make_kernel(self.kernel, length_scale=scale, variance=1.0)
 
     def noise_for(self, source: str) -> float:
         return float(getattr(self, f"noise_{source}"))
@@ -316,9 +366,16 @@ class ShapeModel:
             codes.append(np.array([_SOURCE_CODE["prior"]]))
         X = np.concatenate(X)
         codes = np.concatenate(codes)
-        noise = np.array([p.noise_for(SOURCES[c]) for c in codes])
-        self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, np.concatenate(y), noise)
+        self._ratios = {i: p.noise_for(name) for i, name in enumerate(SOURCES)}
+        self._scale = None
+        self._updates = 0
+        self.hyperparameters_ = {"mode": p.hyperparameters, "estimates": 0}
+        self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, np.concatenate(y),
+                                                        self._noise_of(codes))
         self.sources_ = codes.astype(np.int8)
+        if p.hyperparameters == "ml":
+            self._estimate_hyperparameters()
+        self._update_amplitude()
         self._warn_if_far(surface)
         return self
 
@@ -369,7 +426,7 @@ class ShapeModel:
                              f"{p.max_points} (exact GP); downsample the data first")
         codes = np.full(len(u), _SOURCE_CODE[source], dtype=np.int8)
         try:
-            self.gp_.update(u, y, p.noise_for(source))
+            self.gp_.update(u, y, self._ratios[_SOURCE_CODE[source]])
         except NotPositiveDefiniteError:
             # New points stretched the data beyond the kernel's support (thin-plate, r > R):
             # refit everything with R recomputed from the enlarged span.
@@ -379,11 +436,77 @@ class ShapeModel:
             X = np.vstack([self.gp_.X_, u])
             y_all = np.concatenate([self.gp_.y_, y])
             all_codes = np.concatenate([self.sources_, codes])
-            noise = np.array([p.noise_for(SOURCES[c]) for c in all_codes])
-            self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, y_all, noise)
+            self.gp_ = ExactGP(p.make_kernel(_span(X), self._scale)).fit(
+                X, y_all, self._noise_of(all_codes))
         self.sources_ = np.concatenate([self.sources_, codes])
+        self._updates += 1
+        if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
+            self._estimate_hyperparameters()
+        self._update_amplitude()
         self._warn_if_far(u)
         return len(u)
+
+    # ------------------------------------------------------- hyperparameters
+    def _noise_of(self, codes: np.ndarray) -> np.ndarray:
+        return np.array([self._ratios[int(c)] for c in codes])
+
+    def _update_amplitude(self) -> None:
+        """The closed-form maximum-likelihood amplitude (``"ml"``) or 1 (``"fixed"``)."""
+        ml = self.params_.hyperparameters == "ml"
+        self.gp_.set_amplitude(self.gp_.ml_amplitude() if ml else 1.0)
+        self.hyperparameters_["amplitude"] = self.gp_.amplitude_
+
+    def _estimation_subset(self) -> np.ndarray:
+        """Every prior and free-space point and evenly spaced surface points, at most
+        ``hyper_max_points`` in all (deterministic: a resumed run estimates the same)."""
+        surface = np.flatnonzero(self._surface_mask())
+        rest = np.flatnonzero(~self._surface_mask())
+        room = max(self.params_.hyper_max_points - len(rest), 3)
+        if len(surface) > room:
+            surface = surface[np.unique(np.linspace(0, len(surface) - 1, room).round()
+                                        .astype(int))]
+        return np.sort(np.concatenate([surface, rest]))
+
+    def _estimate_hyperparameters(self) -> None:
+        """Maximise the marginal likelihood over the kernel scale and the camera and touch
+        noise ratios (warm-started from the current values), then refit the GP with them;
+        on failure keep the current values with a ``NumericalWarning``."""
+        p, gp = self.params_, self.gp_
+        pick = self._estimation_subset()
+        codes = self.sources_[pick]
+        learn = tuple(_SOURCE_CODE[name] for name in ("camera", "touch")
+                      if np.any(codes == _SOURCE_CODE[name]))
+        present = {int(c): self._ratios[int(c)] for c in np.unique(codes)}
+        likelihood = MarginalLikelihood(gp.X_[pick], gp.y_[pick], codes, p.kernel, present,
+                                        learn)
+        if p.kernel == "thin_plate":
+            span = _span(gp.X_)
+            bounds = (p.R_span_factor * span, p.R_max_span_factor * span)
+            start = gp.kernel_.R
+        else:
+            bounds, start = tuple(p.length_scale_bounds), gp.kernel_.length_scale
+        fit = fit_hyperparameters(
+            likelihood, float(np.clip(start, *bounds)), bounds,
+            {c: (p.noise_for(SOURCES[c]), p.noise_ratio_max) for c in learn},
+            max_iterations=p.hyper_max_iterations)
+        self.hyperparameters_.update(status=fit.status, log_likelihood=fit.log_likelihood,
+                                     estimates=self.hyperparameters_["estimates"] + 1)
+        if fit.status == "failed":
+            warnings.warn(f"hyperparameter estimate failed ({fit.message}); keeping the "
+                          "previous values", NumericalWarning, stacklevel=3)
+            return
+        ratios = {**self._ratios, **{c: fit.ratios[c] for c in learn}}
+        X, y = gp.X_.copy(), gp.y_.copy()
+        try:
+            refit = ExactGP(p.make_kernel(_span(X), fit.scale)).fit(
+                X, y, np.array([ratios[int(c)] for c in self.sources_]))
+        except NotPositiveDefiniteError as err:
+            warnings.warn(f"refit with the estimated hyperparameters failed ({err}); keeping "
+                          "the previous values", NumericalWarning, stacklevel=3)
+            return
+        self.gp_, self._ratios, self._scale = refit, ratios, fit.scale
+        self.hyperparameters_.update(scale=fit.scale, noise_camera=ratios[0],
+                                     noise_touch=ratios[1])
 
     def renormalise(self) -> ShapeModel:
         """Recompute the frame from all surface points and refit from scratch (explicit, rare).
@@ -449,9 +572,9 @@ class ShapeModel:
 
     @property
     def prior_variance_(self) -> float:
-        """The variance of f before any data, k(x, x): no posterior variance exceeds it."""
+        """The variance of f before any data, a·k(x, x): no posterior variance exceeds it."""
         self._check_fitted()
-        return self.gp_.kernel_.prior_variance
+        return self.gp_.prior_variance_
 
     def counts_(self) -> dict:
         return {name: int(np.sum(self.sources_ == i)) for i, name in enumerate(SOURCES)}
