@@ -13,7 +13,9 @@ from gpatlas.eval.options import (
     ExploreOptions,
     explore_folder,
     load_target,
+    parse_length,
     prepare_run,
+    stop_with,
 )
 from gpatlas.eval.run import logged_run
 from gpatlas.perception.io import write_cloud
@@ -158,3 +160,32 @@ def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(run.initial_cloud, axis=1), 0.04)
     assert run.run_info["cli"] == options.to_dict() and run.run_info["mesh_sha256"] is None
     assert run.run_info["initial_cloud_cleaning"]["n_in"] == 400
+
+
+@pytest.mark.parametrize(("text", "metres"), [("3mm", 0.003), ("3 mm", 0.003), ("0.3cm", 0.003),
+                                              ("0.003", 0.003), ("0.003m", 0.003), (0.004, 0.004),
+                                              ("2.5e-3", 0.0025)])
+def test_tolerances_are_read_in_metres(text, metres):
+    assert parse_length(text) == pytest.approx(metres)
+
+
+@pytest.mark.parametrize("text", ["3 inches", "mm", "-3mm", "", "3mmm"])
+def test_a_bad_tolerance_names_the_option(text):
+    with pytest.raises(ValueError, match="--tolerance must be a length such as 3mm"):
+        parse_length(text)
+
+
+def test_the_goal_options():
+    stop = get_preset("default").stop
+    assert stop.tolerance_m is None and stop.goal().describe() == "variance target 0.1"
+    tol = stop_with(stop, tolerance="4mm")
+    assert tol.tolerance_m == pytest.approx(0.004) and tol.goal().is_tolerance
+    # a variance target given makes V_max the goal again
+    back = stop_with(tol, variance_target=0.2)
+    assert back.tolerance_m is None and back.goal().describe() == "variance target 0.2"
+    with pytest.raises(ValueError, match="either --tolerance or --variance-target"):
+        stop_with(stop, variance_target=0.2, tolerance="3mm")
+    with pytest.raises(ValueError, match=r"--tolerance: StopCriteria.tolerance_m must be"):
+        stop_with(stop, tolerance="0mm")
+    spec = ExploreOptions(object_name="mug", tolerance="3mm").run_spec()
+    assert spec.preset.stop.tolerance_m == pytest.approx(0.003)

@@ -39,29 +39,26 @@ def test_surface_sigma_is_how_far_the_zero_level_set_moves():
             assert abs(t) / abs(delta) == pytest.approx(surface_sigma(model, p)[0], rel=2e-3)
 
 
+def _ml_sphere_check(n: int, half: bool):
+    pts = fibonacci_sphere(n)
+    if half:
+        pts = pts[pts[:, 0] > 0.2]
+    model = ShapeModel().fit(CENTRE + RADIUS * pts)  # the default preset: estimated amplitude
+    return band_check(model, BandParams(resolution=40))
+
+
 def test_band_of_a_well_seen_sphere_is_thin_and_attached():
-    model = _sphere_model(800)
-    check = band_check(model, BandParams(resolution=40))
+    check = _ml_sphere_check(800, half=False)
     assert len(check.surface) > 100 and len(check.boundary) > 100
-    # every surface vertex of the prediction lies near the sphere
     r = np.linalg.norm(check.surface - CENTRE, axis=1)
-    assert np.all(np.abs(r - RADIUS) < 0.1 * RADIUS)
-    assert check.max_distance_m < check_of_half().max_distance_m
-
-
-_HALF = {}
-
-
-def check_of_half():
-    if "check" not in _HALF:
-        _HALF["check"] = band_check(_sphere_model(half=True), BandParams(resolution=40))
-    return _HALF["check"]
+    assert np.all(np.abs(r - RADIUS) < 0.02 * RADIUS)
+    assert check.within(1e-3)  # 8 cm sphere seen from everywhere: known to a millimetre
 
 
 def test_band_of_a_half_seen_sphere_reaches_far_from_the_prediction_on_the_unseen_side():
-    check = check_of_half()
-    far = check.distance_m > 0.25 * RADIUS
-    assert far.any() and not check.within(0.25 * RADIUS)
+    check = _ml_sphere_check(400, half=True)
+    far = check.distance_m > 5e-3
+    assert far.any() and not check.within(5e-3)
     # the far boundary is on the unseen side (x below the seen cap's edge)
     assert np.median(check.boundary[far, 0] - CENTRE[0]) < 0.2 * RADIUS
     # approach directions are unit vectors towards the prediction

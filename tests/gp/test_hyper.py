@@ -146,3 +146,34 @@ def test_estimate_respects_bounds_and_backs_off_where_the_thin_plate_is_indefini
     failed = fit_hyperparameters(bad, 0.05 * span, (0.01 * span, 0.1 * span), {})
     assert failed.status == "failed" and failed.log_likelihood == -np.inf
     assert "not positive definite" in failed.message
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_estimated_gp_is_calibrated_on_data_from_a_known_gp(seed):
+    """Statistical acceptance: data drawn from a GP with known amplitude, length-scale and
+    noise; with the estimated hyperparameters the 95 % predictive interval of held-out
+    observations covers them at a rate inside the binomial band (3 sd) around 0.95."""
+    from gpatlas.gp.kernels import make_kernel
+    from gpatlas.gp.regression import ExactGP
+
+    rng = np.random.default_rng(seed)
+    n_train, n_test = 800, 600
+    X = rng.uniform(-1, 1, size=(n_train + n_test, 3))
+    kappa, _ = unit_kernel("squared_exponential", 0.5, pairwise_distances(X, X))
+    noise = 0.01
+    K = 1.5 * kappa + noise * np.eye(len(X))
+    y = np.linalg.cholesky(K) @ rng.normal(size=len(X))
+    train, test = slice(0, n_train), slice(n_train, None)
+    lik = MarginalLikelihood(X[train], y[train], np.zeros(n_train, int), "squared_exponential",
+                             {0: 0.1}, learn=(0,))
+    fit = fit_hyperparameters(lik, 1.0, (0.05, 5.0), {0: (1e-6, 10.0)}, max_iterations=200)
+    assert fit.status == "converged", fit.message
+    assert fit.scale == pytest.approx(0.5, rel=0.1)
+    assert fit.amplitude * fit.ratios[0] == pytest.approx(noise, rel=0.2)
+    gp = ExactGP(make_kernel("squared_exponential", length_scale=fit.scale, variance=1.0))
+    gp.fit(X[train], y[train], fit.ratios[0]).set_amplitude(fit.amplitude)
+    mean, var = gp.predict(X[test])
+    sd = np.sqrt(var + fit.amplitude * fit.ratios[0])  # of a new observation
+    coverage = np.mean(np.abs(y[test] - mean) <= 1.959963984540054 * sd)
+    band = 3 * np.sqrt(0.95 * 0.05 / n_test)
+    assert abs(coverage - 0.95) <= band, coverage

@@ -358,3 +358,25 @@ def test_fixed_hyperparameters_are_the_original():
     m = ShapeModel(GPParams.paper()).fit(sphere(100))
     assert m.gp_.amplitude_ == 1.0 and m.hyperparameters_ == {"mode": "fixed", "estimates": 0,
                                                                "amplitude": 1.0}
+
+
+@pytest.mark.xfail(strict=True, reason="known issue (docs/BENCHMARKS.md, calibration): on an "
+                   "ellipsoid seen from one side the estimated model is over-confident on the "
+                   "unseen half (coverage ~0.72, z_rms ~3) and under-confident when seen from "
+                   "everywhere (z_rms ~0.3); real camera views of household objects land near 1")
+def test_calibrated_on_a_half_seen_ellipsoid():
+    from gpatlas.eval.metrics import ci95_coverage
+
+    axes = np.array([0.12, 0.08, 0.06])
+
+    def on_ellipsoid(d):
+        return d / np.linalg.norm(d / axes, axis=1)[:, None]
+
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    d = d[d[:, 0] > -0.3][:500]
+    model = ShapeModel().fit(on_ellipsoid(d) + rng.normal(scale=1e-3, size=d.shape))
+    gt = on_ellipsoid(fibonacci_sphere(1500))
+    f, v = model.value_and_variance(gt)
+    assert 0.90 <= ci95_coverage(f, np.sqrt(v)) <= 0.98

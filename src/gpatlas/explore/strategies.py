@@ -94,8 +94,8 @@ def predicted_surface_samples(model, resolution: int = 40) -> SurfaceSamples:
 
 def band_poke(model, goal: Goal, pick, band: BandParams | None = None) -> Poke | None:
     """A poke through the band's boundary where it reaches farther than the goal's tolerance
-    from the predicted surface, or None when the whole band lies within it (or the goal is a
-    variance target).
+    from the predicted surface, along −∇μ (from outside, through the predicted surface), or
+    None when the whole band lies within it (or the goal is a variance target).
 
     Parameters
     ----------

@@ -93,8 +93,9 @@ class BandCheck:
     distance_m : (b,) float
         Distance of each boundary vertex from the predicted surface, metres.
     approach : (b, 3) float
-        Unit direction from each boundary vertex towards the predicted surface (−∇μ/‖∇μ‖
-        outside, +∇μ/‖∇μ‖ inside; zero where μ is flat): how a probe would pass through it.
+        −∇μ/‖∇μ‖ at each boundary vertex (zero where μ is flat): how a probe coming from
+        outside would pass through it — into the predicted object, so it also crosses the
+        predicted surface (before an inner boundary vertex, after an outer one).
     """
 
     surface: np.ndarray
@@ -164,6 +165,6 @@ def band_check(model, params: BandParams | None = None) -> BandCheck:
     flat = norm <= _FLAT_GRADIENT * frame.scale
     with np.errstate(divide="ignore", invalid="ignore"):
         first_order = np.where(flat, np.inf, np.abs(value) / norm)
-        approach = np.where(flat[:, None], 0.0, -np.sign(value)[:, None] * grad / norm[:, None])
+        approach = np.where(flat[:, None], 0.0, -grad / norm[:, None])
     nearest = cKDTree(surface).query(boundary)[0]
     return BandCheck(surface, boundary, np.minimum(nearest, first_order), approach)
