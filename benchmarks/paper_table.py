@@ -4,13 +4,12 @@ Usage: python benchmarks/paper_table.py CAMPAIGN_DIR [CAMPAIGN_DIR ...] > table.
 
 Each campaign folder is the --out of a `gpatlas benchmark` run. Prints
 
-1. per object set and preset, the mean ± sd over runs of touches and paper_rmse (mm) per
-   strategy, next to the numbers the paper reported (ALGORITHM.md §6); how many runs stopped
-   as converged, and how many end with the whole reconstructed surface at or below the
-   variance target (max_variance ≤ V_max: a "converged" that a single exhausted atlas tree
-   reports can be false);
+1. per object set and preset, the mean ± sd over runs of touches, paper_rmse and mean_nn (mm)
+   and within_tolerance per strategy, the calibration (mean ci95_coverage, median z_rms), next
+   to the numbers the paper reported (ALGORITHM.md §6); how many runs stopped as converged,
+   and how many of those honestly (within_tolerance ≥ 0.90, at 3 mm for a V_max goal);
 2. for campaigns run with per-touch metrics (``--history-resolution`` > 0), the error at a
-   fixed touch budget k: each run's paper_rmse after min(k, its touches) touches (a run that
+   fixed touch budget k: each run's mean_nn after min(k, its touches) touches (a run that
    stopped earlier keeps its final model), from ``runs/*/result.json``.
 """
 
@@ -27,7 +26,7 @@ from gpatlas.folders.campaign import read_results_csv
 
 PAPER = {"random": (90, 3.6), "atlas-poke": (19, 3.4), "atlas-slide": (8, 2.5)}
 ORDER = ("random", "atlas-poke", "atlas-slide", "max-variance")
-BUDGETS = (5, 10, 20, 30)
+BUDGETS = (5, 10, 20, 30, 50)
 
 
 def _fmt(values, scale=1.0, digits=1) -> str:
@@ -43,26 +42,37 @@ def _groups(folder: Path) -> dict:
     return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], ORDER.index(kv[0][1]))))
 
 
-def _target(folder: Path) -> float:
-    campaign = json.loads((folder / "campaign.json").read_text())
-    return float(campaign["preset_params"]["stop"]["variance_target"])
+def _goal(folder: Path) -> str:
+    stop = json.loads((folder / "campaign.json").read_text())["preset_params"]["stop"]
+    if stop.get("tolerance_m") is not None:
+        return f"τ {stop['tolerance_m'] * 1e3:g} mm"
+    return f"V_max {stop['variance_target']:g}"
 
 
 def table(folders: list[Path]) -> str:
-    lines = ["| objects | preset | strategy | runs | converged | surface ≤ V_max | touches | "
-             "paper_rmse mm | paper (touches / mm) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| objects | preset (goal) | strategy | runs | converged | honest | touches | "
+             "paper_rmse mm | mean_nn mm | within tol. | ci95 cov. (mean) | z_rms (median) | "
+             "paper (touches / mm) |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for folder in folders:
-        target = _target(folder)
+        goal = _goal(folder)
         groups = _groups(folder)
         n_objects = len({r["object"] for runs in groups.values() for r in runs})
         for (preset, strategy), runs in groups.items():
             paper = PAPER.get(strategy)
-            below = sum(r["max_variance"] <= target for r in runs)
+            converged = [r for r in runs if r["converged"]]
+            # honest: converged runs whose reconstruction reproduces at least 90 % of the true
+            # surface within the tolerance (3 mm for a variance-target goal)
+            honest = sum(r["within_tolerance"] >= 0.90 for r in converged)
+            z = np.asarray([r["z_rms"] for r in runs], dtype=float)
             lines.append(
-                f"| {folder.name} ({n_objects}) | {preset} (V_max {target:g}) | {strategy} | "
-                f"{len(runs)} | {sum(bool(r['converged']) for r in runs)}/{len(runs)} | "
-                f"{below}/{len(runs)} | {_fmt([r['touches'] for r in runs])} | "
+                f"| {folder.name} ({n_objects}) | {preset} ({goal}) | {strategy} | "
+                f"{len(runs)} | {len(converged)}/{len(runs)} | {honest}/{len(converged)} | "
+                f"{_fmt([r['touches'] for r in runs])} | "
                 f"{_fmt([r['paper_rmse_m'] for r in runs], 1000, 2)} | "
+                f"{_fmt([r['mean_nn_m'] for r in runs], 1000, 2)} | "
+                f"{_fmt([r['within_tolerance'] for r in runs], 1, 2)} | "
+                f"{np.mean([r['ci95_coverage'] for r in runs]):.3f} | "
+                f"{np.nanmedian(z):.2f} | "
                 f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
     return "\n".join(lines)
 

@@ -378,7 +378,10 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     result = explorer.run(probe, callback=history)
     wall = time.perf_counter() - t0
     mesh_out = extract_surface(explorer.model_, spec.preset.surface)
-    metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out)
+    # within_tolerance at the goal's tolerance (3 mm when the goal is a variance target)
+    tolerance = spec.preset.stop.tolerance_m or DEFAULT_TOLERANCE_M
+    metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out,
+                             tolerance_m=tolerance)
     files = {"surface": mesh_out, "frames": history.frames,
              "touches": [r.to_dict() for r in result.records]}
     if scene is not None:
