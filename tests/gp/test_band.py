@@ -1,0 +1,67 @@
+"""Surface uncertainty in metres and the 95 % band (gpatlas.gp.band)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.band import BandParams, band_check, surface_sigma
+from gpatlas.gp.shape import GPParams, ShapeModel
+
+CENTRE = np.array([0.3, -0.1, 0.2])
+RADIUS = 0.08
+
+
+def _sphere_model(n=400, half=False) -> ShapeModel:
+    pts = fibonacci_sphere(n)
+    if half:
+        pts = pts[pts[:, 0] > 0.2]
+    return ShapeModel(GPParams.paper()).fit(CENTRE + RADIUS * pts)
+
+
+def test_surface_sigma_is_how_far_the_zero_level_set_moves():
+    model = _sphere_model(half=True)
+    rng = np.random.default_rng(0)
+    dirs = fibonacci_sphere(50)[rng.choice(50, 8, replace=False)]
+    def along(origin, direction, shift=0.0):
+        return lambda s: model.value(origin + s * direction)[0] + shift
+
+    for d in dirs:
+        # the predicted surface along this ray from the centre
+        p = CENTRE + brentq(along(CENTRE, d), 0.2 * RADIUS, 3 * RADIUS) * d
+        normal = model.gradient(p)[0]
+        normal /= np.linalg.norm(normal)
+        sigma_f = np.sqrt(model.variance(p)[0])
+        for delta in (1e-3, -1e-3):  # the mean shifted by delta standard deviations
+            t = brentq(along(p, normal, delta * sigma_f), -0.5 * RADIUS, 0.5 * RADIUS)
+            assert abs(t) / abs(delta) == pytest.approx(surface_sigma(model, p)[0], rel=2e-3)
+
+
+def _ml_sphere_check(n: int, half: bool):
+    pts = fibonacci_sphere(n)
+    if half:
+        pts = pts[pts[:, 0] > 0.2]
+    model = ShapeModel().fit(CENTRE + RADIUS * pts)  # the default preset: estimated amplitude
+    return band_check(model, BandParams(resolution=40))
+
+
+def test_band_of_a_well_seen_sphere_is_thin_and_attached():
+    check = _ml_sphere_check(800, half=False)
+    assert len(check.surface) > 100 and len(check.boundary) > 100
+    r = np.linalg.norm(check.surface - CENTRE, axis=1)
+    assert np.all(np.abs(r - RADIUS) < 0.02 * RADIUS)
+    assert check.within(1e-3)  # 8 cm sphere seen from everywhere: known to a millimetre
+
+
+def test_band_of_a_half_seen_sphere_reaches_far_from_the_prediction_on_the_unseen_side():
+    check = _ml_sphere_check(400, half=True)
+    far = check.distance_m > 5e-3
+    assert far.any() and not check.within(5e-3)
+    # the far boundary is on the unseen side (x below the seen cap's edge)
+    assert np.median(check.boundary[far, 0] - CENTRE[0]) < 0.2 * RADIUS
+    # approach directions are unit vectors towards the prediction
+    norms = np.linalg.norm(check.approach, axis=1)
+    assert np.allclose(norms[norms > 0], 1.0)
+    assert check.within(np.inf) and not check.within(0.0)
