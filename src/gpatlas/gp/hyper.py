@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.linalg.lapack import dpotri
 from scipy.optimize import minimize
 
 from gpatlas.gp.kernels import pairwise_distances
@@ -33,6 +34,16 @@ __all__ = ["HyperFit", "MarginalLikelihood", "fit_hyperparameters", "unit_kernel
 
 _LOG_2PI = float(np.log(2 * np.pi))
 _SQRT5 = float(np.sqrt(5.0))
+
+
+def _inverse(lower: np.ndarray) -> np.ndarray:
+    """K⁻¹ from the lower Cholesky factor held in ``lower``'s lower triangle (LAPACK potri:
+    a third of the work of solving against the identity)."""
+    inv, info = dpotri(lower, lower=1)
+    if info != 0:
+        raise LinAlgError(f"potri failed (info {info})")
+    inv = np.tril(inv)
+    return inv + np.tril(inv, -1).T
 
 
 def unit_kernel(name: str, scale: float, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +131,7 @@ class MarginalLikelihood:
         alpha = cho_solve(factor, self.y, check_finite=False)
         n = len(self.y)
         lml = -0.5 * self.y @ alpha - np.sum(np.log(np.diag(factor[0]))) - 0.5 * n * _LOG_2PI
-        W = np.outer(alpha, alpha) - cho_solve(factor, np.eye(n), check_finite=False)
+        W = np.outer(alpha, alpha) - _inverse(factor[0])
         grad = [0.5 * np.sum(W * (a * kappa)), 0.5 * np.sum(W * (a * dkappa))]
         Wd = np.diag(W)
         grad += [0.5 * noise[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
@@ -154,7 +165,7 @@ class MarginalLikelihood:
         n = len(self.y)
         a = float(self.y @ alpha) / n
         lml = -0.5 * n * (1.0 + np.log(a) + _LOG_2PI) - np.sum(np.log(np.diag(factor[0])))
-        W = np.outer(alpha, alpha) / a - cho_solve(factor, np.eye(n), check_finite=False)
+        W = np.outer(alpha, alpha) / a - _inverse(factor[0])
         Wd = np.diag(W)
         grad = [0.5 * np.sum(W * dkappa)]
         grad += [0.5 * ratios[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
