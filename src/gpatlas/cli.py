@@ -21,6 +21,16 @@ app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasR
 
 BAD_INPUT = 2
 
+# The goal options of explore, plan and benchmark (one declaration, one help text).
+VarianceTargetOption = Annotated[float | None, typer.Option(
+    "--variance-target", "--max-variance",
+    help="Make the goal a variance target V_max, the original's (both presets' goal; "
+         "--max-variance is an alias).")]
+ToleranceOption = Annotated[str | None, typer.Option(
+    "--tolerance",
+    help="Make the goal a tolerance: the surface known to within this length everywhere, "
+         "its 95 % band included (e.g. 5mm; a bare number is metres).")]
+
 
 def _fail(message: str) -> typer.Exit:
     typer.echo(f"gpatlas: error: {message}", err=True)
@@ -118,14 +128,8 @@ def explore(
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    variance_target: Annotated[float | None, typer.Option(
-        "--variance-target", "--max-variance",
-        help="Make the goal a variance target V_max, the original's (the paper preset's "
-             "goal; --max-variance is an alias).")] = None,
-    tolerance: Annotated[str | None, typer.Option(
-        help="Make the goal a tolerance: the surface known to within this length everywhere "
-             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
-    ] = None,
+    variance_target: VarianceTargetOption = None,
+    tolerance: ToleranceOption = None,
     max_touches: Annotated[int | None, typer.Option(help="Touch budget.")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
@@ -203,14 +207,8 @@ def _touch_progress(description: str, total: int):
 @handles_bad_input
 def plan(
     cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
-    variance_target: Annotated[float | None, typer.Option(
-        "--variance-target", "--max-variance",
-        help="Make the goal a variance target V_max, the original's (the paper preset's "
-             "goal; --max-variance is an alias).")] = None,
-    tolerance: Annotated[str | None, typer.Option(
-        help="Make the goal a tolerance: the surface known to within this length everywhere "
-             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
-    ] = None,
+    variance_target: VarianceTargetOption = None,
+    tolerance: ToleranceOption = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
@@ -304,14 +302,8 @@ def benchmark(
                           ] = "atlas-slide,atlas-poke,random,max-variance",
     seeds: Annotated[str, typer.Option(help="Comma-separated seeds.")] = "0,1,2",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
-    variance_target: Annotated[float | None, typer.Option(
-        "--variance-target", "--max-variance",
-        help="Make the goal a variance target V_max, the original's (the paper preset's "
-             "goal; --max-variance is an alias).")] = None,
-    tolerance: Annotated[str | None, typer.Option(
-        help="Make the goal a tolerance: the surface known to within this length everywhere "
-             "(e.g. 3mm; a bare number is metres). The default preset's goal is 3mm.")
-    ] = None,
+    variance_target: VarianceTargetOption = None,
+    tolerance: ToleranceOption = None,
     max_touches: Annotated[int | None, typer.Option(
         help="Touch budget (default: the preset's).")] = None,
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",

@@ -91,11 +91,11 @@ def test_profile_is_the_likelihood_at_the_best_amplitude(name):
     theta = np.log([scale, ratios[0], ratios[2]])
     a, lml, grad = lik.profile(theta)
     absolute = {c: a * r for c, r in ratios.items()}
-    full, full_grad = lik.__class__(X, y, sources, name, absolute, learn=(0, 2))(
+    full, full_grad = MarginalLikelihood(X, y, sources, name, absolute, learn=(0, 2))(
         np.log([a, scale, absolute[0], absolute[2]]))
     assert lml == pytest.approx(full, rel=1e-10)
     # a* is the maximum along the amplitude with the ratios fixed (noise scales with a)
-    scaled = [lik.__class__(X, y, sources, name, {c: f * v for c, v in absolute.items()})(
+    scaled = [MarginalLikelihood(X, y, sources, name, {c: f * v for c, v in absolute.items()})(
         np.log([f * a, scale]))[0] for f in (0.9, 1.1)]
     assert max(scaled) < lml
     h = 1e-4  # the thin-plate matrix is ill-conditioned: a larger step, a 4th-order formula
