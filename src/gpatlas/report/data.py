@@ -131,8 +131,8 @@ def convergence_series(run: RunData) -> dict:
     dict of (x, y) pairs of float arrays: ``surface_variance`` (max GP variance on the
     reconstructed surface after touch k, k = 0 from the initial frame), ``atlas_variance``
     (the planner's max variance when planning touch k + 1, at x = k), ``target`` (the variance
-    target in force, step-wise), ``rmse_mm`` (paper RMSE after touch k, mm), ``final_rmse_mm``
-    (the result's paper RMSE at the final resolution, at x = touches).
+    target in force, step-wise), ``rmse_mm`` (the mean NN error after touch k, mm),
+    ``final_rmse_mm`` (the result's mean NN error at the final resolution, at x = touches).
     """
     def arr(v):
         return np.array([np.nan if x is None else float(x) for x in v], dtype=float)

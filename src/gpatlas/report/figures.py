@@ -46,7 +46,7 @@ def write_convergence_png(run: RunData, path, params: ReportParams | None = None
     bottom.plot(*s["rmse_mm"], "o-", color="#2ca02c", ms=3, label="after touch k")
     if len(s["final_rmse_mm"][0]):
         bottom.plot(*s["final_rmse_mm"], "*", color="#111111", ms=10, label="final")
-    bottom.set_ylabel("paper RMSE (mm)")
+    bottom.set_ylabel("mean NN error (mm)")
     bottom.set_xlabel("touch k")
     rmse = np.concatenate([s["rmse_mm"][1], s["final_rmse_mm"][1]])
     if np.isfinite(rmse).any():

@@ -287,11 +287,12 @@ def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
 
 # ----------------------------------------------------------------------------- convergence
 def convergence_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
-    """Max variance and paper RMSE against the touch count, with the variance target."""
+    """Max variance and the error (mean NN distance) against the touch count, with the
+    variance target."""
     params = params or ReportParams()
     s = convergence_series(run)
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.08,
-                        subplot_titles=("max GP variance", "paper RMSE (mm)"))
+                        subplot_titles=("max GP variance", "error: mean NN distance (mm)"))
 
     def line(key, name, row, **kw):
         x, y = s[key]
@@ -301,9 +302,9 @@ def convergence_figure(run: RunData, params: ReportParams | None = None) -> go.F
          line={"color": "#1f77b4"})
     line("atlas_variance", "on the planner's atlas (planning touch k+1)", 1,
          mode="lines+markers", line={"color": "#9467bd", "dash": "dot"})
-    line("target", "variance target", 1, mode="lines", line={"color": "#d62728",
-                                                             "dash": "dash", "shape": "hv"})
-    line("rmse_mm", "paper RMSE after touch k", 2, mode="lines+markers",
+    line("target", "variance target (relative to the GP's amplitude)", 1, mode="lines",
+         line={"color": "#d62728", "dash": "dash", "shape": "hv"})
+    line("rmse_mm", "mean NN error after touch k", 2, mode="lines+markers",
          line={"color": "#2ca02c"})
     line("final_rmse_mm", "final (result.json)", 2, mode="markers",
          marker={"symbol": "star", "size": 12, "color": "#111"})
