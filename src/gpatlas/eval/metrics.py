@@ -23,6 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from gpatlas._validate import as_points, positive
+from gpatlas.gp.band import Z95
 
 __all__ = [
     "SurfaceMetrics",
@@ -44,8 +45,6 @@ FSCORE_1MM_M = 0.001
 FSCORE_5MM_M = 0.005
 #: Tolerance of ``within_tolerance`` when the goal gives none (an implicit V_max): 3 mm.
 DEFAULT_TOLERANCE_M = 0.003
-#: Normal quantile of a two-sided 95 % interval.
-Z95 = 1.959963984540054
 
 
 def _count(n, name: str) -> int:

@@ -31,6 +31,7 @@ from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.band import Z95
 from gpatlas.gp.shape import GPParams, ShapeModel
 
 __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "TimeoutProbe",
@@ -38,8 +39,6 @@ __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "T
 
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
-#: Normal quantile of a two-sided 95 % interval.
-_Z95 = 1.959963984540054
 #: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
 _MIN_FIT_POINTS = 3
 
@@ -641,7 +640,7 @@ class Explorer:
         open container, say. At most ``free_space_per_touch`` of them (0: all), spread evenly
         along the path; the others add nothing the model does not already believe."""
         f, var = self.model_.value_and_variance(obs.free_space)
-        candidates = np.flatnonzero(f <= _Z95 * np.sqrt(np.maximum(var, 0.0)))
+        candidates = np.flatnonzero(f <= Z95 * np.sqrt(np.maximum(var, 0.0)))
         k = self.params_.free_space_per_touch
         if k and len(candidates) > k:
             candidates = candidates[np.linspace(0, len(candidates) - 1, k).round().astype(int)]

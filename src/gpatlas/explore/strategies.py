@@ -8,7 +8,7 @@ model (never the object).
 With a tolerance goal a strategy that finds every point of the predicted surface known checks
 the whole 95 % band (:func:`gpatlas.gp.band.band_check`) before it declares convergence: where
 the band reaches farther than the tolerance from the predicted surface — a surface the model has
-not imagined may lie there — it pokes through the band's boundary towards the prediction.
+not imagined may lie there — it pokes through the band's boundary along −∇μ.
 """
 
 from __future__ import annotations
