@@ -75,13 +75,11 @@ class GPParams(Params):
         Thin-plate support radius (ALGORITHM.md: 2.0).
     R_at_least_span : bool
         Use R = max(``R``, ``R_span_factor`` × the largest distance between the training
-        points at ``fit``).
-        The paper defines R as "the largest r in the training set" and the original regressor
-        did exactly that (it set R to the largest pairwise distance, ≈ 4 with the radius-2
-        prior sphere, and solved with a robust LDLT). With R = 2 and prior points 4 apart the
-        thin-plate matrix is strongly indefinite (eigenvalues near −100 measured), so a
-        Cholesky factorisation fails; with R at least the span it is positive definite for
-        surface data, but dense prior points and small noise can still fail at R = span.
+        points at ``fit``). The paper defines R as "the largest r in the training set"; the
+        original regressor stored that distance but its kernel used R = 2 and solved the
+        (strongly indefinite: eigenvalues near −100 measured) system with a robust LDLT
+        (ALGORITHM.md §6). A Cholesky factorisation needs R at least the span; dense prior
+        points and small noise can still fail at R = span.
     R_span_factor : float
         1.0 reproduces the original; MEASURED.md found 1.5 safe for every set tried (the
         default: free-space points make R = span indefinite, tests/gp/test_shape.py).
