@@ -74,7 +74,7 @@ def test_in_hand_exploration_terminates_and_improves_on_the_initial_view(tmp_pat
     assert 0.2 < result["reachable_fraction"] < 1.0  # the gripper and table hide a part
     assert (tmp_path / "unreachable.ply").exists()
     # Touching what can be reached makes the reachable surface better known.
-    assert result["reachable_error_m"] < result["initial_paper_rmse_m"]
+    assert result["reachable_error_m"] < result["initial_mean_nn_m"]  # the same kind of mean
     # The report shows the region the probe cannot reach.
     from gpatlas.report import write_run_report
 
