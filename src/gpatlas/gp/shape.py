@@ -445,8 +445,9 @@ class ShapeModel:
         return len(u)
 
     # ------------------------------------------------------- hyperparameters
-    def _noise_of(self, codes: np.ndarray) -> np.ndarray:
-        return np.array([self._ratios[int(c)] for c in codes])
+    def _noise_of(self, codes: np.ndarray, ratios: dict | None = None) -> np.ndarray:
+        ratios = self._ratios if ratios is None else ratios
+        return np.array([ratios[int(c)] for c in codes])
 
     def _update_amplitude(self) -> None:
         """The closed-form maximum-likelihood amplitude (``"ml"``) or 1 (``"fixed"``)."""
@@ -477,8 +478,8 @@ class ShapeModel:
         present = {int(c): self._ratios[int(c)] for c in np.unique(codes)}
         likelihood = MarginalLikelihood(gp.X_[pick], gp.y_[pick], codes, p.kernel, present,
                                         learn)
+        span = _span(gp.X_)  # the bounds of R and the refit's kernel
         if p.kernel == "thin_plate":
-            span = _span(gp.X_)
             bounds = (p.R_span_factor * span, p.R_max_span_factor * span)
             start = gp.kernel_.R
         else:
@@ -496,8 +497,8 @@ class ShapeModel:
         ratios = {**self._ratios, **{c: fit.ratios[c] for c in learn}}
         X, y = gp.X_.copy(), gp.y_.copy()
         try:
-            refit = ExactGP(p.make_kernel(_span(X), fit.scale)).fit(
-                X, y, np.array([ratios[int(c)] for c in self.sources_]))
+            refit = ExactGP(p.make_kernel(span, fit.scale)).fit(
+                X, y, self._noise_of(self.sources_, ratios))
         except NotPositiveDefiniteError as err:
             warnings.warn(f"refit with the estimated hyperparameters failed ({err}); keeping "
                           "the previous values", NumericalWarning, stacklevel=3)
