@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
@@ -131,19 +130,24 @@ def test_first_hits_validation(sphere):
         RayCaster("not a mesh")
 
 
-def test_first_hits_speed():
+def test_first_hits_on_a_large_mesh_use_embree_and_agree_with_the_fallback():
+    # Speed is measured in benchmarks, not here; this checks the fast backend is the one
+    # used on a large mesh and that it finds the same first hits as trimesh's pure-numpy one.
     mesh = trimesh.creation.icosphere(subdivisions=6, radius=0.1)  # 82k faces
     mesh = trimesh.util.concatenate([mesh, mesh.copy().apply_translation([0.05, 0, 0])])
     caster = RayCaster(mesh)
-    rng = np.random.default_rng(2)
-    origins, dirs = _random_rays(rng, 100_000)
-    caster.first_hits(origins[:10], dirs[:10])  # build the Embree scene
-    start = time.perf_counter()
+    origins, dirs = _random_rays(np.random.default_rng(2), 100_000)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     t, _, _ = caster.first_hits(origins, dirs)
-    elapsed = time.perf_counter() - start
     assert caster.backend == "embree"
     assert np.isfinite(t).mean() > 0.5
-    assert elapsed < 1.0, elapsed
+    few = slice(0, 200)
+    reference = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
+    locations, index_ray, _ = reference.intersects_location(origins[few], dirs[few])
+    t_ref = np.full(200, np.inf)
+    np.minimum.at(t_ref, index_ray, np.einsum("ij,ij->i", locations - origins[few][index_ray],
+                                               dirs[few][index_ray]))
+    np.testing.assert_allclose(t[few], t_ref, atol=1e-9)
 
 
 # --- camera ----------------------------------------------------------------------------------

@@ -65,8 +65,14 @@ def _shell_parts(curve, thickness, open_bottom=False):
         r_bot, z_bot = c[0]
         extended = extended + mf.CrossSection.square((2 * r_bot, _BEYOND)).translate(
             (-r_bot, z_bot - _BEYOND))
-    cavity = extended.offset(-thickness, mf.JoinType.Round, circular_segments=_SEGMENTS)
+    cavity = _round_offset(extended, -thickness)
     return _revolve(outer), _revolve(cavity)
+
+
+def _round_offset(section: mf.CrossSection, delta: float) -> mf.CrossSection:
+    """Offset with round joins of ``_SEGMENTS`` per turn. The segment count is passed by
+    position: manifold3d 4 renamed the keyword (``circular_segments`` → ``quality``)."""
+    return section.offset(delta, mf.JoinType.Round, 2.0, _SEGMENTS)
 
 
 def _revolve(section: mf.CrossSection) -> mf.Manifold:
@@ -107,7 +113,7 @@ def _handle_loop(major, minor, squash, x_centre, z_centre) -> mf.Manifold:
 
 def _rounded_rect(size_x, size_y, corner) -> mf.CrossSection:
     inner = mf.CrossSection.square((size_x - 2 * corner, size_y - 2 * corner), center=True)
-    return inner.offset(corner, mf.JoinType.Round, circular_segments=_SEGMENTS)
+    return _round_offset(inner, corner)
 
 
 # --- the objects -------------------------------------------------------------------------------
