@@ -1,15 +1,19 @@
-"""Calibration of the shape model on initial camera views (issue #12), fixed vs estimated
-hyperparameters.
+"""Calibration and error of the shape model on initial camera views (issue #12): fixed vs
+estimated hyperparameters, and the camera-noise bound of the estimate.
 
 Run ``python benchmarks/bench_calibration.py [--seeds S]``: prints a markdown report and writes
 ``benchmarks/results/bench_calibration.md``.
 
 For every built-in object and every scanned object in ``../shared/data/scanned`` (where that
 folder exists; millimetres), and every seed: the simulated depth camera's view (the campaigns'
-camera), the default preset's shape model fitted to it with ``hyperparameters="fixed"``
-(amplitude 1: the model before issue #12) and ``"ml"`` (the default), and at 5,000 samples of
-the true surface the two calibration measures of result.json: ``z_rms`` (RMS of μ/σ; 1 for a
-calibrated model) and ``ci95_coverage`` (share with |μ| ≤ 1.96 σ; 0.95 for a calibrated model).
+camera, 1 mm depth noise) and the default preset's shape model fitted to it with
+``hyperparameters="fixed"`` (amplitude 1: the model before issue #12, camera noise 0.01) and
+``"ml"`` with the camera noise ratio bounded below by 0.01 (the bound before), 0.001 (the
+default) and 0.0001 (the touch bound half of it each time). Measured at 5,000 samples of the
+true surface: ``z_rms`` (RMS of μ/σ; 1 for a calibrated model) and ``ci95_coverage`` (share
+with |μ| ≤ 1.96 σ; 0.95 for a calibrated model); ``mean_nn_m`` of the extracted surface
+(result.json's definition); and the camera noise the model assumes, in millimetres along the
+normal: √(ρ a) / ‖∇μ‖, median over the camera points.
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gpatlas.eval.metrics import ci95_coverage, sample_surface, z_rms
+from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
 from gpatlas.gp.shape import GPParams, ShapeModel
+from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.sim.camera import DepthCamera
 from gpatlas.sim.objects import builtin_objects, load_object, make_object
 
@@ -35,6 +40,24 @@ def objects():
         yield "scanned", path.stem, load_object(str(path), units="mm")
 
 
+#: (label, hyperparameters, camera noise ratio); the touch ratio is half the camera's.
+VARIANTS = (("fixed 0.01", "fixed", 0.01), ("ml ≥ 0.01", "ml", 0.01),
+            ("ml ≥ 0.001 (default)", "ml", 0.001), ("ml ≥ 0.0001", "ml", 0.0001))
+
+
+def measure(mesh, cloud, truth, mode, noise) -> dict:
+    model = ShapeModel(GPParams(hyperparameters=mode, noise_camera=noise,
+                                noise_touch=noise / 2)).fit(cloud)
+    f, v = model.value_and_variance(truth)
+    surface = extract_surface(model, SurfaceParams())
+    recon = sample_surface(surface, 5000, np.random.default_rng(0))
+    a, ratio = model.gp_.amplitude_, model.gp_.noise_[0]
+    grad = np.linalg.norm(model.gradient(cloud), axis=1)
+    return {"z": z_rms(f, np.sqrt(v)), "cov": ci95_coverage(f, np.sqrt(v)),
+            "nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
+            "noise_mm": float(np.median(np.sqrt(ratio * a) / grad)) * 1e3, "a": a}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2)
@@ -45,29 +68,39 @@ def main() -> None:
         truth = sample_surface(mesh, 5000, np.random.default_rng(12345))
         for seed in range(args.seeds):
             cloud = DepthCamera().capture(mesh, np.random.default_rng(seed))
-            for mode in ("fixed", "ml"):
-                model = ShapeModel(GPParams(hyperparameters=mode)).fit(cloud)
-                f, v = model.value_and_variance(truth)
-                rows.append((group, name, seed, mode, z_rms(f, np.sqrt(v)),
-                             ci95_coverage(f, np.sqrt(v)), model.gp_.amplitude_))
-    lines = ["# Calibration on initial camera views", "",
+            for label, mode, noise in VARIANTS:
+                rows.append({"group": group, "object": name, "seed": seed, "variant": label,
+                             **measure(mesh, cloud, truth, mode, noise)})
+            print(name, seed, flush=True)
+    lines = ["# Calibration and error on initial camera views", "",
              f"{args.seeds} seeds per object; 5,000 true-surface points per object.", "",
-             "| objects | hyperparameters | views | z_rms median [min, max] | "
-             "ci95_coverage mean [min, max] | amplitude median |", "|---|---|---|---|---|---|"]
+             "| objects | model | views | z_rms median [min, max] | "
+             "ci95_coverage mean [min, max] | mean_nn mm mean | camera noise mm median | "
+             "amplitude median |", "|---|---|---|---|---|---|---|---|"]
     for group in ("built-in", "scanned"):
-        for mode in ("fixed", "ml"):
-            sel = [r for r in rows if r[0] == group and r[3] == mode]
+        for label, _, _ in VARIANTS:
+            sel = [r for r in rows if r["group"] == group and r["variant"] == label]
             if not sel:
                 continue
-            z = np.array([r[4] for r in sel])
-            c = np.array([r[5] for r in sel])
-            a = np.array([r[6] for r in sel])
-            lines.append(f"| {group} | {mode} | {len(sel)} | {np.median(z):.2f} "
+            z, c = np.array([r["z"] for r in sel]), np.array([r["cov"] for r in sel])
+            lines.append(f"| {group} | {label} | {len(sel)} | {np.median(z):.2f} "
                          f"[{z.min():.2f}, {z.max():.2f}] | {c.mean():.3f} "
-                         f"[{c.min():.2f}, {c.max():.2f}] | {np.median(a):.2g} |")
-    lines += ["", "Per view (ml):", "", "| object | seed | z_rms | ci95_coverage |",
-              "|---|---|---|---|"]
-    lines += [f"| {r[1]} | {r[2]} | {r[4]:.2f} | {r[5]:.2f} |" for r in rows if r[3] == "ml"]
+                         f"[{c.min():.2f}, {c.max():.2f}] | "
+                         f"{np.mean([r['nn_mm'] for r in sel]):.2f} | "
+                         f"{np.median([r['noise_mm'] for r in sel]):.2f} | "
+                         f"{np.median([r['a'] for r in sel]):.2g} |")
+    before, now = "ml ≥ 0.01", VARIANTS[2][0]
+    pairs = [(r, q) for r in rows if r["variant"] == before for q in rows
+             if q["variant"] == now and (q["object"], q["seed"]) == (r["object"], r["seed"])]
+    better = sum(q["nn_mm"] < r["nn_mm"] for r, q in pairs)
+    lines += ["", f"mean_nn with the default bound (0.001) below that with 0.01 on {better} of "
+              f"{len(pairs)} views.", "", "Per view (mean_nn mm / z_rms):", "",
+              "| object | seed | " + " | ".join(v[0] for v in VARIANTS) + " |",
+              "|---|---|" + "---|" * len(VARIANTS)]
+    for name, seed in dict.fromkeys((r["object"], r["seed"]) for r in rows):
+        cells = [f"{r['nn_mm']:.2f} / {r['z']:.2f}" for r in rows
+                 if (r["object"], r["seed"]) == (name, seed)]
+        lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     (Path(__file__).resolve().parent / "results" / "bench_calibration.md").write_text(text)

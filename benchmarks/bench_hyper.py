@@ -8,7 +8,7 @@ training points (685 surface + 15 prior points), then T touches, each one planne
 GPAtlasRRT (the default preset's atlas, variance target 0.1) and added as one new point of the
 view's surface (an incremental update). The same views, touches and planner seeds run
 with ``GPParams(hyperparameters="fixed")`` and ``"ml"`` (the default: the closed-form amplitude
-after every update, the kernel scale and noise ratios re-estimated every ``hyper_every`` = 5
+after every update, the kernel scale and noise ratios re-estimated every ``hyper_every`` = 10
 updates), alternating per view, in one process; one BLAS thread, as the command line uses.
 The ratio is of the mean plan + update time per touch.
 """

@@ -28,7 +28,8 @@ def test_the_default_preset_is_every_stage_class_default():
 
 def test_the_default_preset_keeps_its_gp_values():
     gp = get_preset("default").gp
-    assert (gp.noise_camera, gp.noise_touch, gp.frame_scale_factor) == (0.01, 0.005, 1.3)
+    assert (gp.noise_camera, gp.noise_touch, gp.frame_scale_factor) == (0.001, 0.0005, 1.3)
+    assert gp.hyper_every == 10
 
 
 def test_the_paper_preset_is_the_original():

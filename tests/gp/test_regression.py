@@ -195,11 +195,13 @@ def test_chunking_gives_same_predictions(kernel, rng):
     tiny = ExactGP(kernel, chunk_bytes=1, block_bytes=1).fit(X, y, noise)  # 64-query
     assert len(list(tiny._chunks(333))) > 1          # chunks, 8-query cache blocks
     assert len(list(big._chunks(333))) == 1
+    # Blocked products sum in another order: equal to rounding, ~1e-13 on O(1) values (a
+    # relative tolerance alone fails where a value crosses zero).
     for a, b in zip(big.predict_full(Xq), tiny.predict_full(Xq), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     for a, b in zip(big.predict(Xq), tiny.predict(Xq), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(big.gradient(Xq), tiny.gradient(Xq), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(big.gradient(Xq), tiny.gradient(Xq), rtol=1e-12, atol=1e-12)
 
 
 def test_empty_query_set(rng):

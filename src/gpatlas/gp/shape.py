@@ -106,10 +106,14 @@ class GPParams(Params):
     noise_camera, noise_touch, noise_free, noise_prior : float
         Noise variance per observation source, relative to the covariance's amplitude (the
         covariance is ``a · (k + diag(noise))``; with ``hyperparameters="fixed"`` a = 1, so
-        these are absolute variances as in the original). Defaults: the robot's 0.01 for
-        camera and 0.005 for touch points, 0.05 for free-space and prior points (the original
-        tables: 0.05 for all). With ``hyperparameters="ml"`` the camera and touch values are
-        the lower bounds (and start values) of their estimates.
+        these are absolute variances as in the original). Defaults: 0.001 for camera and
+        0.0005 for touch points, 0.05 for free-space and prior points (the original tables:
+        0.05 for all; the original robot code: 0.01 camera, 0.005 touch, as absolute
+        variances with a = 1). With ``hyperparameters="ml"`` the camera and touch values are
+        the lower bounds (and start values) of their estimates, and decide them: the
+        likelihood always prefers less noise (docs/design.md). Measured on the initial views
+        of 18 objects, 0.001 instead of 0.01 gives a smaller error on 15 of them and z_rms
+        nearer 1 (``benchmarks/bench_calibration.py``).
     hyperparameters : str
         ``"fixed"`` (the original: amplitude 1, the noise and kernel scale as given) or
         ``"ml"``: type-II maximum likelihood (:mod:`gpatlas.gp.hyper`). The amplitude a takes
@@ -171,8 +175,8 @@ class GPParams(Params):
     prior_label: float = param(1.0, Real())
     centroid_prior: bool = param(False, Boolean())
     centroid_label: float = param(-1.0, Real())
-    noise_camera: float = param(0.01, POSITIVE)
-    noise_touch: float = param(0.005, POSITIVE)
+    noise_camera: float = param(0.001, POSITIVE)
+    noise_touch: float = param(0.0005, POSITIVE)
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
     free_space_label: str = param("clearance", Options("clearance", "fixed"))
@@ -187,7 +191,7 @@ class GPParams(Params):
     R_max_span_factor: float = param(3.0, POSITIVE)
     length_scale_bounds: tuple[float, float] = param((0.05, 5.0), Sequence(POSITIVE, length=2))
     noise_ratio_max: float = param(1.0, POSITIVE)
-    hyper_every: int = param(5, Integer(low=1))
+    hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
 
