@@ -131,7 +131,9 @@ class Observation:
         (at contact or at the end of its travel). This is what a robot knows; the true
         distance to the surface is never used. ``inf`` is not allowed: use the travel length.
     contact_normals : (k, 3) float, optional
-        Measured contact normals (outward), when the sensor gives them.
+        Measured contact normals (outward), when the sensor gives them: a force sensor's force
+        direction, or the mesh normal from a simulated probe. Made unit length; a zero or
+        non-finite normal is refused.
     contact_forces : (k,) float, optional
         Measured contact force magnitudes (newtons, >= 0), when the sensor gives them. They
         are logged with the observation; the shape model does not use them.
@@ -166,7 +168,10 @@ class Observation:
         if normals is not None:
             normals = as_points(normals, "Observation.contact_normals")
             if normals.shape != contacts.shape:
-                raise ValueError("Observation.contact_normals must match contacts in shape")
+                raise ValueError(f"Observation.contact_normals {normals.shape} must match "
+                                 f"contacts {contacts.shape} in shape")
+            if normals.shape[0]:  # directions: made unit (as Poke.direction), never zero
+                normals = _unit(normals, "Observation.contact_normals")
         forces = self.contact_forces
         if forces is not None:
             forces = np.asarray(forces, dtype=float).reshape(-1)

@@ -33,11 +33,15 @@ from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
+from gpatlas.sim.mujoco_probe import MujocoProbe
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
 __all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated"]
 
-PROBES = {"ray": RayProbe, "sphere": SphereProbe}
+#: mujoco needs the physics extra (imported when the probe is made).
+PROBES = {"ray": RayProbe, "sphere": SphereProbe, "mujoco": MujocoProbe}
+#: The probes with a spherical tip of ``ProbeParams.tip_radius``.
+_TIPPED = ("sphere", "mujoco")
 SCENES = (None, "in-hand")
 N_GROUND_TRUTH = 20000
 N_RECONSTRUCTION = 20000
@@ -291,7 +295,7 @@ def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.nd
 
     points, faces = trimesh.sample.sample_surface(mesh, N_GROUND_TRUTH,
                                                   seed=int(rng.integers(2**31)))
-    tip = probe.params.tip_radius if isinstance(probe, SphereProbe) else 0.0
+    tip = probe.params.tip_radius if isinstance(probe, SphereProbe | MujocoProbe) else 0.0
     ok = reachable_mask(points, scene.gripper_boxes, scene.table_z, -mesh.face_normals[faces],
                         probe.params.approach_distance, tip_radius=tip)
     recon = reconstruction_points(recon_mesh, N_RECONSTRUCTION, rng)
@@ -312,7 +316,7 @@ def _simulated_probe(spec: RunSpec, mesh, seed, scene, touch_index):
             probe, scene.gripper_boxes, scene.table_z,
             approach_distance=base_probe.params.approach_distance,
             travel=base_probe.params.travel,
-            tip_radius=base_probe.params.tip_radius if spec.probe == "sphere" else 0.0)
+            tip_radius=base_probe.params.tip_radius if spec.probe in _TIPPED else 0.0)
     return probe, base_probe
 
 

@@ -45,12 +45,12 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from gpatlas._params import NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, maybe, param
+from gpatlas._params import NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, Real, maybe, param
 from gpatlas.actions import Observation, Poke, Probe, Slide  # Probe: re-export
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.sim.raycast import RayCaster, as_caster
 
-__all__ = ["Probe", "ProbeParams", "RayProbe", "SphereProbe"]
+__all__ = ["Probe", "ProbeParams", "RayProbe", "SphereProbe", "tilted_normals"]
 
 #: Rays in the bundle that bounds the sphere sweep (spread over the leading hemisphere).
 _SPHERE_BUNDLE_RAYS = 64
@@ -81,7 +81,12 @@ class ProbeParams(Params):
         ``slide_spacing`` (the paper used 4).
     report_normals : bool
         Report contact normals (the hit face's normal for the ray, centre minus contact for the
-        sphere), as a force/torque sensor would.
+        sphere, the measured force direction for the MuJoCo probe), as a force/torque sensor
+        would.
+    normal_noise_deg : float
+        Noise of the reported normals of the ray and sphere probes: each is tilted by a
+        Gaussian tangent offset of this standard deviation per tangent axis (degrees, small
+        angles). The MuJoCo probe's normals are noisy by physics (friction) instead.
     """
 
     approach_distance: float = param(0.05, POSITIVE)
@@ -92,6 +97,7 @@ class ProbeParams(Params):
     slide_spacing: float = param(0.005, POSITIVE)
     slide_paper_interpolation: int | None = param(None, maybe(Integer(low=0)))
     report_normals: bool = param(False, Boolean())
+    normal_noise_deg: float = param(0.0, Real(0, 90))
 
     @classmethod
     def paper(cls, **overrides) -> ProbeParams:
@@ -99,7 +105,8 @@ class ProbeParams(Params):
         (every value spelled out, so that a change of the defaults never changes them)."""
         return cls(**{"approach_distance": 0.05, "max_travel": 0.15, "free_space_spacing": 0.01,
                       "contact_noise_std": 0.0, "tip_radius": 0.02, "slide_spacing": 0.005,
-                      "slide_paper_interpolation": 4, "report_normals": False, **overrides})
+                      "slide_paper_interpolation": 4, "report_normals": False,
+                      "normal_noise_deg": 0.0, **overrides})
 
     @property
     def travel(self) -> float:
@@ -108,6 +115,29 @@ class ProbeParams(Params):
 
 
 # --- shared helpers ------------------------------------------------------------------------
+
+
+def tilted_normals(normals, std_deg, rng):
+    """Unit normals tilted by Gaussian noise: ``normalise(n + t)`` with ``t`` in the tangent
+    plane of ``n``, ``std_deg`` (degrees, as radians) per tangent axis; unchanged when 0.
+
+    Parameters
+    ----------
+    normals : (k, 3) float
+        Unit normals.
+    std_deg : float
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (k, 3) float
+    """
+    if std_deg == 0 or normals.shape[0] == 0:
+        return normals
+    g = rng.normal(0.0, np.radians(std_deg), normals.shape)
+    g -= np.einsum("ij,ij->i", g, normals)[:, None] * normals  # tangent part only
+    tilted = normals + g
+    return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
 
 
 def _free_space(start, direction, stop, spacing, exclude_last):
@@ -155,8 +185,10 @@ class _BaseProbe:
         self.params = ProbeParams() if params is None else params
         if not isinstance(self.params, ProbeParams):
             raise ValueError(f"params must be a ProbeParams, got {type(params).__name__}")
-        if self.params.contact_noise_std > 0 and not isinstance(rng, np.random.Generator):
-            raise ValueError("ProbeParams.contact_noise_std > 0 needs rng=numpy.random.Generator, "
+        noisy = [f"ProbeParams.{n} > 0" for n in ("contact_noise_std", "normal_noise_deg")
+                 if getattr(self.params, n) > 0]
+        if noisy and not isinstance(rng, np.random.Generator):
+            raise ValueError(f"{' and '.join(noisy)} needs rng=numpy.random.Generator, "
                              f"got {rng!r}")
         self.rng = rng
 
@@ -192,7 +224,8 @@ class _BaseProbe:
         p = self.params
         hit = np.isfinite(sweep["stop"])
         contacts = self._noisy(sweep["contact"][hit])
-        normals = sweep["normal"][hit] if p.report_normals else None
+        normals = tilted_normals(sweep["normal"][hit], p.normal_noise_deg, self.rng) \
+            if p.report_normals else None
         # free space from the first line only
         if sweep["inside"][0]:
             free, clearance = np.zeros((0, 3)), np.zeros(0)

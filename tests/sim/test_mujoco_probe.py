@@ -1,0 +1,228 @@
+"""The MuJoCo fingertip probe: force-threshold contact, measured normals, concave objects,
+free objects, slides, and the probe contract (the explorer runs with it unchanged)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+
+from gpatlas.actions import Observation, Poke, Probe, Slide
+from gpatlas.sim.mujoco_probe import MujocoProbe, MujocoProbeParams, contact_from_wrench
+from gpatlas.sim.objects import make_object
+from gpatlas.sim.probe import ProbeParams, SphereProbe, tilted_normals
+
+mujoco = pytest.importorskip("mujoco")
+
+NORMALS = ProbeParams(report_normals=True)
+#: The stated tolerance of a contact point (docs/probes.md): the tip stops a fraction of a
+#: millimetre into the soft contact when the force reaches 1 N.
+TOLERANCE_M = 1e-3
+
+
+@pytest.fixture(scope="module")
+def box():
+    """A 10 x 10 x 5 cm box standing on z = 0 (top face at z = 0.05)."""
+    mesh = trimesh.creation.box([0.1, 0.1, 0.05])
+    mesh.apply_translation([0, 0, 0.025])
+    return mesh
+
+
+@pytest.fixture(scope="module")
+def bowl():
+    return make_object("bowl")
+
+
+def _angle_deg(a, b):
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b),
+                                              -1, 1))))
+
+
+def test_force_threshold_on_a_flat_box(box):
+    probe = MujocoProbe(box, NORMALS)
+    assert isinstance(probe, Probe) and probe.name == "mujoco"
+    obs = probe.execute(Poke([0.01, -0.02, 0.05], [0, 0, -1]))
+    assert obs.status == "contact" and obs.n_contacts == 1
+    contact = obs.contacts[0]
+    assert abs(contact[2] - 0.05) < TOLERANCE_M  # on the top face
+    np.testing.assert_allclose(contact[:2], [0.01, -0.02], atol=1e-4)
+    assert _angle_deg(obs.contact_normals[0], [0, 0, 1]) < 2.0
+    # declared at the first reading above 1 N (the force grows by far less than 1 N a step)
+    assert 1.0 < obs.contact_forces[0] < 1.5
+    # free space: the leading point's positions along the approach, clearances to the stop
+    exact = SphereProbe(box, NORMALS).execute(Poke([0.01, -0.02, 0.05], [0, 0, -1]))
+    assert obs.free_space.shape[0] == exact.free_space.shape[0] >= 3
+    np.testing.assert_allclose(obs.free_space, exact.free_space)
+    np.testing.assert_allclose(obs.free_space_clearance, exact.free_space_clearance,
+                               atol=TOLERANCE_M)
+    # a higher threshold: declared at a higher force, still on the face
+    hard = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(contact_force=5.0,
+                                                               slide_force=5.0))
+    pressed = hard.execute(Poke([0.01, -0.02, 0.05], [0, 0, -1]))
+    assert 5.0 < pressed.contact_forces[0] < 6.0
+    assert abs(pressed.contacts[0, 2] - 0.05) < TOLERANCE_M
+
+
+def test_oblique_poke_normal_tilts_within_the_friction_cone(box):
+    friction = 0.5
+    probe = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(friction=friction))
+    d = np.array([1.0, 0.0, -1.0]) / np.sqrt(2)
+    obs = probe.execute(Poke([0, 0, 0.05], d))
+    # the contact point is still exact (intrinsic contact sensing)...
+    assert abs(obs.contacts[0, 2] - 0.05) < TOLERANCE_M
+    # ...while the force direction leans against the approach, at most atan(friction)
+    tilt = _angle_deg(obs.contact_normals[0], [0, 0, 1])
+    assert 5.0 < tilt <= np.degrees(np.arctan(friction)) + 0.5
+    assert obs.contact_normals[0] @ d < -np.cos(np.radians(45))  # tilted towards -d
+    frictionless = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(friction=0.0))
+    assert _angle_deg(frictionless.execute(Poke([0, 0, 0.05], d)).contact_normals[0],
+                      [0, 0, 1]) < 1.0
+
+
+def test_no_contact_and_travel_limit(box):
+    params = ProbeParams(max_travel=0.02)
+    obs = MujocoProbe(box, params).execute(Poke([0.3, 0, 0.05], [0, 0, -1]))  # beside it
+    exact = SphereProbe(box, params).execute(Poke([0.3, 0, 0.05], [0, 0, -1]))
+    assert obs.status == "no_contact" and obs.n_contacts == 0
+    np.testing.assert_allclose(obs.free_space, exact.free_space)
+    np.testing.assert_allclose(obs.free_space_clearance, exact.free_space_clearance)
+    # aimed 3 cm above the top face with 2 cm of travel past the target: the tip stops short
+    short = MujocoProbe(box, params).execute(Poke([0, 0, 0.08], [0, 0, -1]))
+    assert short.status == "no_contact"
+    assert short.free_space_clearance[0] == pytest.approx(params.travel)
+
+
+def test_started_inside_reports_the_closest_point(box):
+    obs = MujocoProbe(box, ProbeParams(approach_distance=0.01)).execute(
+        Poke([0, 0, 0.03], [0, 0, -1]))  # the tip starts 1 cm inside the box
+    assert obs.status == "contact" and obs.message == "started inside"
+    assert obs.free_space.shape == (0, 3)
+
+
+def test_concave_bowl_poked_from_inside_gets_the_inner_wall(bowl):
+    # From the bowl's axis towards its wall: a convex-hull collision would stop at the rim's
+    # hull (never reaching inside); the flex triangles give the inner wall.
+    action = Poke([0.04, 0.0, 0.045], [1.0, 0.0, 0.0])
+    obs = MujocoProbe(bowl, NORMALS).execute(action)
+    exact = SphereProbe(bowl, NORMALS).execute(action)
+    assert obs.status == "contact"
+    _, dist, face = trimesh.proximity.closest_point(bowl, obs.contacts)
+    assert dist[0] < TOLERANCE_M
+    assert np.linalg.norm(obs.contacts[0] - exact.contacts[0]) < 1.5 * TOLERANCE_M
+    assert bowl.face_normals[face[0]][0] < -0.5  # the inner wall faces the axis
+    assert obs.contact_normals[0][0] < -0.5
+
+
+def test_free_object_moves_clamped_does_not(box):
+    light = dict(object_mass=0.05, friction=0.2)
+    push = Poke([-0.05, 0.0, 0.025], [1.0, 0.0, 0.0])  # into the -x side face
+    clamped = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(**light))
+    obs = clamped.execute(push)
+    assert obs.status == "contact" and clamped.displacement() == 0.0
+    np.testing.assert_array_equal(clamped.poses_[0]["position"], 0.0)
+    free = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(mode="free", **light))
+    moved = free.execute(push)
+    # 0.2 * 0.05 kg * g = 0.1 N of friction never builds 1 N: the tip pushes the box along
+    assert moved.status == "no_contact"
+    assert free.displacement() > 0.05
+    assert len(free.poses_) == 1 and free.poses_[0]["position"][0] > 0.05
+    # a heavy box on a grippy table holds still under the same push: a contact
+    heavy = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(mode="free", object_mass=1.0))
+    assert heavy.execute(push).status == "contact"
+    assert heavy.displacement() < 1e-3
+
+
+def test_slide_keeps_contact_with_the_set_force(box):
+    physics = MujocoProbeParams(slide_force=2.0)
+    obs = MujocoProbe(box, NORMALS, physics=physics).execute(
+        Slide([[-0.03, 0.0, 0.05], [0.03, 0.0, 0.05]], [[0, 0, -1], [0, 0, -1]]))
+    assert obs.status == "contact" and obs.n_contacts == 13  # 6 cm every 5 mm
+    assert obs.message == "0 of 13 slide samples found no contact (skipped)"
+    np.testing.assert_allclose(obs.contacts[:, 2], 0.05, atol=TOLERANCE_M)
+    np.testing.assert_allclose(obs.contacts[:, 0], np.linspace(-0.03, 0.03, 13), atol=1e-3)
+    # the first sample is the poke (force just above 1 N); then the servo holds ~2 N
+    assert obs.contact_forces[0] < 1.5
+    np.testing.assert_allclose(obs.contact_forces[1:], 2.0, atol=0.1)
+    # sliding drags the force direction back by the friction: no more than atan(0.5)
+    tilts = [_angle_deg(n, [0, 0, 1]) for n in obs.contact_normals]
+    assert max(tilts) <= np.degrees(np.arctan(0.5)) + 0.5
+
+
+def test_slide_off_an_edge_skips_the_samples_without_contact(box):
+    obs = MujocoProbe(box, ProbeParams(max_travel=0.01)).execute(
+        Slide([[0.03, 0.0, 0.05], [0.12, 0.0, 0.05]], [[0, 0, -1], [0, 0, -1]]))
+    assert obs.status == "contact"
+    n = obs.message.split(" of ")[0]
+    # past the edge the sphere rests on it: no contact is ever felt beyond the box
+    assert 0 < int(n) < 19 and obs.contacts[:, 0].max() < 0.05 + TOLERANCE_M
+
+
+def test_same_actions_same_observations(box):
+    physics = MujocoProbeParams(force_noise_std=0.05)
+    actions = [Poke([0, 0, 0.05], [0.3, 0.1, -1]), Slide([[0, 0, 0.05], [0.02, 0.01, 0.05]],
+                                                         [[0, 0, -1], [0, 0, -1]])]
+    runs = []
+    for _ in range(2):
+        probe = MujocoProbe(box, NORMALS, rng=np.random.default_rng(4), physics=physics)
+        runs.append([probe.execute(a).to_dict() for a in actions])
+    assert runs[0] == runs[1]
+    with pytest.raises(ValueError, match="force noise needs rng"):
+        MujocoProbe(box, physics=physics).execute(actions[0])
+
+
+def test_bad_inputs_are_refused(box):
+    with pytest.raises(ValueError, match="trimesh.Trimesh or RayCaster, got ndarray"):
+        MujocoProbe(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="physics must be a MujocoProbeParams"):
+        MujocoProbe(box, physics=ProbeParams())
+    with pytest.raises(ValueError, match=r"slide_force \(0.5\) must be >= contact_force"):
+        MujocoProbeParams(slide_force=0.5)
+    with pytest.raises(ValueError, match="cannot execute str"):
+        MujocoProbe(box).execute("poke")
+
+
+def test_contact_from_wrench_inverts_a_point_contact():
+    rng = np.random.default_rng(0)
+    r = 0.02
+    for _ in range(200):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        # a force pushing the sphere away from the contact, anywhere in a 60-degree cone
+        f = -u + 1.7 * np.cross(u, rng.normal(size=3)) * rng.uniform()
+        f *= rng.uniform(0.5, 20.0) / np.linalg.norm(f)
+        if _angle_deg(f, -u) > 60:
+            continue
+        np.testing.assert_allclose(contact_from_wrench(f, np.cross(r * u, f), r), r * u,
+                                   atol=1e-12)
+
+
+def test_tilted_normals():
+    rng = np.random.default_rng(1)
+    n = rng.normal(size=(4000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    assert tilted_normals(n, 0.0, rng) is n
+    tilted = tilted_normals(n, 2.0, rng)
+    np.testing.assert_allclose(np.linalg.norm(tilted, axis=1), 1.0)
+    angles = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, tilted), -1, 1)))
+    # two tangent axes of 2 degrees each: a Rayleigh angle of RMS 2 * sqrt(2) degrees
+    assert np.sqrt(np.mean(angles ** 2)) == pytest.approx(2 * np.sqrt(2), rel=0.05)
+
+
+def test_geometric_probes_report_noisy_mesh_normals(box):
+    noisy = replace(NORMALS, normal_noise_deg=3.0)
+    with pytest.raises(ValueError, match="normal_noise_deg > 0 needs rng"):
+        SphereProbe(box, noisy)
+    obs = SphereProbe(box, noisy, rng=np.random.default_rng(2)).execute(
+        Slide([[-0.03, 0.0, 0.05], [0.03, 0.0, 0.05]], [[0, 0, -1], [0, 0, -1]]))
+    tilts = [_angle_deg(v, [0, 0, 1]) for v in obs.contact_normals]
+    assert 0.3 < np.mean(tilts) < 10.0
+
+
+def test_observation_normals_are_unit_and_never_zero():
+    obs = Observation(contacts=np.zeros((2, 3)), contact_normals=[[0, 0, 2.0], [0, 3.0, 4.0]])
+    np.testing.assert_allclose(obs.contact_normals, [[0, 0, 1], [0, 0.6, 0.8]])
+    assert Observation.from_dict(obs.to_dict()).to_dict() == obs.to_dict()
+    with pytest.raises(ValueError, match="contact_normals must be finite, non-zero"):
+        Observation(contacts=np.zeros((1, 3)), contact_normals=[[0, 0, 0]])
+    with pytest.raises(ValueError, match=r"contact_normals \(1, 3\) must match contacts"):
+        Observation(contacts=np.zeros((2, 3)), contact_normals=[[0, 0, 1]])
