@@ -171,7 +171,7 @@ def test_same_actions_same_observations(box):
 
 
 def test_bad_inputs_are_refused(box):
-    with pytest.raises(ValueError, match="trimesh.Trimesh or RayCaster, got ndarray"):
+    with pytest.raises(ValueError, match=r"trimesh\.Trimesh or RayCaster, got ndarray"):
         MujocoProbe(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="physics must be a MujocoProbeParams"):
         MujocoProbe(box, physics=ProbeParams())
@@ -226,3 +226,64 @@ def test_observation_normals_are_unit_and_never_zero():
         Observation(contacts=np.zeros((1, 3)), contact_normals=[[0, 0, 0]])
     with pytest.raises(ValueError, match=r"contact_normals \(1, 3\) must match contacts"):
         Observation(contacts=np.zeros((2, 3)), contact_normals=[[0, 0, 1]])
+
+
+def test_the_explorer_runs_unchanged_with_the_probe():
+    from gpatlas.explore.loop import Explorer, StopCriteria
+    from gpatlas.explore.strategies import MaxVariance
+    from gpatlas.geometry import fibonacci_sphere
+
+    centre, radius = np.array([0.0, 0.0, 0.05]), 0.05
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    ball.apply_translation(centre)
+    d = fibonacci_sphere(240)
+    cap = centre + radius * d[d[:, 2] > 0.3]  # the camera saw the top only
+    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(max_touches=3),
+                        rng=0).start(cap)
+    result = explorer.run(MujocoProbe(ball, NORMALS))
+    assert result.touches == 3
+    felt = np.vstack([r.observation.contacts for r in result.records])
+    assert felt.shape[0] >= 1
+    np.testing.assert_allclose(np.linalg.norm(felt - centre, axis=1), radius,
+                               atol=TOLERANCE_M + 1e-3)  # + the icosphere's facets
+
+
+@pytest.mark.slow
+def test_a_simulated_run_with_the_mujoco_probe_matches_the_sphere_probe():
+    from gpatlas.eval.run import RunSpec, run_simulated
+    from gpatlas.gp.surface import SurfaceParams
+    from gpatlas.presets import get_preset
+
+    p = get_preset("default")
+    p = p.with_(stop=replace(p.stop, max_touches=3, variance_target=0.02),
+                history_resolution=0, surface=SurfaceParams(resolution=40))
+    runs = {probe: run_simulated(RunSpec("mug", "atlas-slide", p, seed=0, probe=probe),
+                                 make_object("mug")) for probe in ("mujoco", "sphere")}
+    assert runs["mujoco"]["probe"] == "mujoco" and runs["mujoco"]["touches"] == 3
+    assert runs["mujoco"]["contacts"] > 0
+    # the same tip geometry: the reconstructions agree to a fraction of their error
+    assert runs["mujoco"]["mean_nn_m"] == pytest.approx(runs["sphere"]["mean_nn_m"], rel=0.3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mug", "bowl"])
+def test_contacts_match_the_exact_sphere_sweep(name):
+    """The collision representation's tolerance: poke points sampled on the object along
+    their inward normals (and 30 degrees off), the MuJoCo contact vs the exact sweep."""
+    mesh = make_object(name)
+    rng = np.random.default_rng(0)
+    points, faces = trimesh.sample.sample_surface(mesh, 80, seed=1)
+    probe, exact = MujocoProbe(mesh, NORMALS), SphereProbe(mesh, NORMALS)
+    errors, tilts = [], []
+    for point, face in zip(points, faces, strict=True):
+        n = mesh.face_normals[face]
+        d = -n + np.tan(np.radians(30)) * np.cross(n, rng.normal(size=3)) * rng.uniform()
+        action = Poke(point + 0.01 * n, d)
+        a, b = probe.execute(action), exact.execute(action)
+        assert a.status == b.status
+        if a.status == "contact" and not b.message:
+            errors.append(trimesh.proximity.closest_point(mesh, a.contacts)[1][0])
+            tilts.append(_angle_deg(a.contact_normals[0], b.contact_normals[0]))
+    assert len(errors) >= 40  # the others started inside (a wall or the handle behind)
+    assert max(errors) < TOLERANCE_M, max(errors)
+    assert max(tilts) <= np.degrees(np.arctan(0.5)) + 1.0, max(tilts)

@@ -75,6 +75,8 @@ __all__ = ["MujocoProbe", "MujocoProbeParams", "contact_from_wrench"]
 _SKIN = 5e-4
 #: Contype/conaffinity bits: the tip and the object's triangles; the object's hull and table.
 _TIP_BITS, _TABLE_BITS = 1, 2
+#: Crop margin of a clamped object's triangles around the tip's path (m).
+_CLAMPED_MARGIN = 3e-3
 #: Steps the slide's tangential reference waits at a sample before the sensor is read.
 _DWELL_STEPS = 10
 
@@ -113,9 +115,11 @@ class MujocoProbeParams(Params):
     timestep : float
         Simulation time step (s).
     crop_margin : float
-        Triangles farther than tip radius + this from the action's tip path are left out of
-        the simulated model (m); a free object moving farther than this in one action could
-        pass through the tip (the message then says so).
+        For a free object: triangles farther than tip radius + this from the action's tip
+        path are left out of the simulated model (m), so an object moved farther than this
+        within one action could pass through the tip. A clamped object's crop is tight (3 mm
+        plus half the largest gap between slide samples): the tip never leaves its path by
+        more.
     settle_time : float
         Simulated time a free object is left to settle after each action, tip retracted (s).
     """
@@ -321,7 +325,12 @@ class MujocoProbe:
         """Compile the model with the triangles within reach of the tip's segments."""
         rot = _quat_to_matrix(self._quat)
         to_local = lambda x: (x - self._pos) @ rot  # noqa: E731 - world -> object frame
-        reach = self.params.tip_radius + self.physics.crop_margin
+        if self.physics.mode == "free":
+            margin = self.physics.crop_margin
+        else:  # the tip strays from its lines only between slide samples
+            gaps = np.linalg.norm(np.diff(centre_starts, axis=0), axis=1)
+            margin = _CLAMPED_MARGIN + 0.5 * (gaps.max() if gaps.size else 0.0)
+        reach = self.params.tip_radius + margin
         dist = _segment_distances(self._centroids, to_local(centre_starts),
                                   to_local(centre_ends))
         faces = np.flatnonzero(dist <= reach + self._bound)
@@ -399,7 +408,7 @@ class MujocoProbe:
         return point, force / magnitude, magnitude
 
     def _settle(self):
-        steps = int(round(self.physics.settle_time / self._model.opt.timestep))
+        steps = round(self.physics.settle_time / self._model.opt.timestep)
         command = self._data.ctrl.copy()
         for _ in range(steps):
             self._step(command)
