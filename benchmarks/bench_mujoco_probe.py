@@ -72,7 +72,7 @@ def _pokes(mesh, n, rng):
 
 def measure(mesh, n_pokes, rng) -> dict:
     probe, exact = MujocoProbe(mesh, PARAMS), SphereProbe(mesh, PARAMS)
-    errors, tilts, ratios, walls, agree, inside = [], [], [], [], 0, 0
+    errors, tilts, ratios, walls, sims, agree, inside = [], [], [], [], [], 0, 0
     for action in _pokes(mesh, n_pokes, rng):
         t, s = time.perf_counter(), probe.sim_time_
         a = probe.execute(action)
@@ -84,6 +84,7 @@ def measure(mesh, n_pokes, rng) -> dict:
             continue
         ratios.append((probe.sim_time_ - s) / wall)
         walls.append(wall)
+        sims.append(probe.sim_time_ - s)
         if a.status == b.status == "contact":
             errors.append(trimesh.proximity.closest_point(mesh, a.contacts)[1][0])
             tilts.append(_angle_deg(a.contact_normals[0], b.contact_normals[0]))
@@ -109,7 +110,8 @@ def measure(mesh, n_pokes, rng) -> dict:
             "err_median_mm": 1e3 * np.median(e), "err_p95_mm": 1e3 * np.percentile(e, 95),
             "err_max_mm": 1e3 * e.max(), "tilt_median_deg": np.median(tilts),
             "tilt_max_deg": np.max(tilts), "speed_median": np.median(ratios),
-            "speed_min": np.min(ratios), "wall_median_s": np.median(walls),
+            "speed_min": np.min(ratios), "slowest_sim_s": sims[int(np.argmin(ratios))],
+            "share_5x": np.mean(np.asarray(ratios) >= 5), "wall_median_s": np.median(walls),
             "slide_speed": slide_ratio, "slide_contacts": slide_contacts,
             "free_pokes": len(upper), "free_moved_mm": 1e3 * free.displacement(),
             "faces": len(mesh.faces)}
@@ -130,27 +132,31 @@ def main() -> None:
         print(kind, name, {k: round(float(v), 3) for k, v in r.items()}, flush=True)
     header = ("| object | faces | pokes: agree / started inside | contact to mesh: median / "
               "p95 / max (mm) | normal vs exact: median / max (°) | sim s per wall s: median "
-              "/ slowest poke | wall per poke (s) | slide: contacts, sim/wall | free: pokes, "
-              "moved (mm) |")
+              "/ slowest poke (its simulated s) | pokes ≥ 5x | wall per poke (s) | slide: "
+              "contacts, sim/wall | free: pokes, moved (mm) |")
     lines = [f"# MuJoCo probe: speed and accuracy (`python benchmarks/bench_mujoco_probe.py "
              f"--pokes {args.pokes} --seed {args.seed}`)", "",
              f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
              f"average {os.getloadavg()[0]:.1f} at the end; clamped object unless 'free'; "
              "default ProbeParams and MujocoProbeParams.", "", header,
-             "|" + "---|" * 10]
+             "|" + "---|" * 11]
     for kind, name, r in rows:
         lines.append(
             f"| {name} ({kind}) | {r['faces']} | {r['agree']}/{r['pokes']}, {r['inside']} | "
             f"{r['err_median_mm']:.2f} / {r['err_p95_mm']:.2f} / {r['err_max_mm']:.2f} | "
             f"{r['tilt_median_deg']:.1f} / {r['tilt_max_deg']:.1f} | "
-            f"{r['speed_median']:.1f} / {r['speed_min']:.1f} | {r['wall_median_s']:.3f} | "
+            f"{r['speed_median']:.1f} / {r['speed_min']:.1f} ({r['slowest_sim_s']:.2f}) | "
+            f"{100 * r['share_5x']:.0f} % | {r['wall_median_s']:.3f} | "
             f"{r['slide_contacts']}, {r['slide_speed']:.1f} | {r['free_pokes']}, "
             f"{r['free_moved_mm']:.1f} |")
     errs = np.array([r["err_max_mm"] for _, _, r in rows])
     speeds = np.array([r["speed_min"] for _, _, r in rows])
+    share = np.average([r["share_5x"] for _, _, r in rows],
+                       weights=[r["pokes"] - r["inside"] for _, _, r in rows])
     lines += ["", f"All objects: largest contact-to-mesh distance {errs.max():.2f} mm; slowest "
               f"poke {speeds.min():.1f}x real time; median over objects of the median poke "
-              f"{np.median([r['speed_median'] for _, _, r in rows]):.1f}x."]
+              f"{np.median([r['speed_median'] for _, _, r in rows]):.1f}x; "
+              f"{100 * share:.0f} % of the pokes at least 5x."]
     text = "\n".join(lines) + "\n"
     OUT.write_text(text)
     print(text)
