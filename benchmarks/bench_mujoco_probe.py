@@ -15,7 +15,9 @@ tilt, random azimuth), executed by the clamped :class:`MujocoProbe` and by the e
   normal at the contact): median and maximum angle, and how many pokes the two probes agree on
   (contact or not);
 * speed: simulated seconds per wall second of each poke, model build included (median and the
-  slowest poke), and the wall time per poke.
+  slowest poke, with how long that poke's motion lasted), the share of pokes at least 5x
+  faster than real time, the same per CPU second of the process (what the machine's load
+  does not change), and the wall time per poke.
 
 Then, per object, one 6-sample slide and the free-object mode: 10 pokes at the object's upper
 half with the object resting on the table (default mass 0.3 kg, friction 0.5), and the largest
@@ -72,17 +74,19 @@ def _pokes(mesh, n, rng):
 
 def measure(mesh, n_pokes, rng) -> dict:
     probe, exact = MujocoProbe(mesh, PARAMS), SphereProbe(mesh, PARAMS)
-    errors, tilts, ratios, walls, sims, agree, inside = [], [], [], [], [], 0, 0
+    errors, tilts, ratios, cpu_ratios, walls, sims = [], [], [], [], [], []
+    agree = inside = 0
     for action in _pokes(mesh, n_pokes, rng):
-        t, s = time.perf_counter(), probe.sim_time_
+        t, cpu, s = time.perf_counter(), time.process_time(), probe.sim_time_
         a = probe.execute(action)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         b = exact.execute(action)
         agree += a.status == b.status
         if a.message or b.message:  # started inside: nothing simulated
             inside += 1
             continue
         ratios.append((probe.sim_time_ - s) / wall)
+        cpu_ratios.append((probe.sim_time_ - s) / max(cpu, 1e-6))
         walls.append(wall)
         sims.append(probe.sim_time_ - s)
         if a.status == b.status == "contact":
@@ -112,6 +116,7 @@ def measure(mesh, n_pokes, rng) -> dict:
             "tilt_max_deg": np.max(tilts), "speed_median": np.median(ratios),
             "speed_min": np.min(ratios), "slowest_sim_s": sims[int(np.argmin(ratios))],
             "share_5x": np.mean(np.asarray(ratios) >= 5), "wall_median_s": np.median(walls),
+            "cpu_median": np.median(cpu_ratios), "cpu_min": np.min(cpu_ratios),
             "slide_speed": slide_ratio, "slide_contacts": slide_contacts,
             "free_pokes": len(upper), "free_moved_mm": 1e3 * free.displacement(),
             "faces": len(mesh.faces)}
@@ -132,21 +137,23 @@ def main() -> None:
         print(kind, name, {k: round(float(v), 3) for k, v in r.items()}, flush=True)
     header = ("| object | faces | pokes: agree / started inside | contact to mesh: median / "
               "p95 / max (mm) | normal vs exact: median / max (°) | sim s per wall s: median "
-              "/ slowest poke (its simulated s) | pokes ≥ 5x | wall per poke (s) | slide: "
+              "/ slowest poke (its simulated s) | pokes ≥ 5x | sim s per CPU s: median / slowest | "
+              "wall per poke (s) | slide: "
               "contacts, sim/wall | free: pokes, moved (mm) |")
     lines = [f"# MuJoCo probe: speed and accuracy (`python benchmarks/bench_mujoco_probe.py "
              f"--pokes {args.pokes} --seed {args.seed}`)", "",
              f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
              f"average {os.getloadavg()[0]:.1f} at the end; clamped object unless 'free'; "
              "default ProbeParams and MujocoProbeParams.", "", header,
-             "|" + "---|" * 11]
+             "|" + "---|" * 12]
     for kind, name, r in rows:
         lines.append(
             f"| {name} ({kind}) | {r['faces']} | {r['agree']}/{r['pokes']}, {r['inside']} | "
             f"{r['err_median_mm']:.2f} / {r['err_p95_mm']:.2f} / {r['err_max_mm']:.2f} | "
             f"{r['tilt_median_deg']:.1f} / {r['tilt_max_deg']:.1f} | "
             f"{r['speed_median']:.1f} / {r['speed_min']:.1f} ({r['slowest_sim_s']:.2f}) | "
-            f"{100 * r['share_5x']:.0f} % | {r['wall_median_s']:.3f} | "
+            f"{100 * r['share_5x']:.0f} % | {r['cpu_median']:.1f} / {r['cpu_min']:.1f} | "
+            f"{r['wall_median_s']:.3f} | "
             f"{r['slide_contacts']}, {r['slide_speed']:.1f} | {r['free_pokes']}, "
             f"{r['free_moved_mm']:.1f} |")
     errs = np.array([r["err_max_mm"] for _, _, r in rows])
@@ -156,7 +163,10 @@ def main() -> None:
     lines += ["", f"All objects: largest contact-to-mesh distance {errs.max():.2f} mm; slowest "
               f"poke {speeds.min():.1f}x real time; median over objects of the median poke "
               f"{np.median([r['speed_median'] for _, _, r in rows]):.1f}x; "
-              f"{100 * share:.0f} % of the pokes at least 5x."]
+              f"{100 * share:.0f} % of the pokes at least 5x (wall clock); per CPU second "
+              f"(what an idle core gives): median over objects "
+              f"{np.median([r['cpu_median'] for _, _, r in rows]):.1f}x, slowest poke "
+              f"{min(r['cpu_min'] for _, _, r in rows):.1f}x."]
     text = "\n".join(lines) + "\n"
     OUT.write_text(text)
     print(text)

@@ -131,8 +131,10 @@ def explore(
     variance_target: VarianceTargetOption = None,
     tolerance: ToleranceOption = None,
     max_touches: Annotated[int | None, typer.Option(help="Touch budget.")] = None,
-    probe: Annotated[str, typer.Option(help="ray, sphere (2 cm tip) or mujoco (a 2 cm tip on "
-                                       "a force sensor; needs gpatlas[physics]).")] = "ray",
+    probe: Annotated[str, typer.Option(help="ray, sphere (2 cm tip), mujoco (a 2 cm tip on "
+                                       "a force sensor; needs gpatlas[physics]) or "
+                                       "mujoco-free (the same, object free on a table).")
+                     ] = "ray",
     seed: Annotated[int, typer.Option(help="Random seed (a run is reproducible from it).")
                     ] = 0,
     scene: Annotated[str | None, typer.Option(
@@ -307,8 +309,10 @@ def benchmark(
     tolerance: ToleranceOption = None,
     max_touches: Annotated[int | None, typer.Option(
         help="Touch budget (default: the preset's).")] = None,
-    probe: Annotated[str, typer.Option(help="ray, sphere (2 cm tip) or mujoco (a 2 cm tip on "
-                                       "a force sensor; needs gpatlas[physics]).")] = "ray",
+    probe: Annotated[str, typer.Option(help="ray, sphere (2 cm tip), mujoco (a 2 cm tip on "
+                                       "a force sensor; needs gpatlas[physics]) or "
+                                       "mujoco-free (the same, object free on a table).")
+                     ] = "ray",
     workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
     dask_scheduler: Annotated[str | None, typer.Option(
         help="Submit the runs to this Dask scheduler (e.g. tcp://host:8786); needs the "

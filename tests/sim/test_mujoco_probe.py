@@ -8,7 +8,12 @@ import pytest
 import trimesh
 
 from gpatlas.actions import Observation, Poke, Probe, Slide
-from gpatlas.sim.mujoco_probe import MujocoProbe, MujocoProbeParams, contact_from_wrench
+from gpatlas.sim.mujoco_probe import (
+    FreeObjectMujocoProbe,
+    MujocoProbe,
+    MujocoProbeParams,
+    contact_from_wrench,
+)
 from gpatlas.sim.objects import make_object
 from gpatlas.sim.probe import ProbeParams, SphereProbe, tilted_normals
 
@@ -127,9 +132,12 @@ def test_free_object_moves_clamped_does_not(box):
     assert free.displacement() > 0.05
     assert len(free.poses_) == 1 and free.poses_[0]["position"][0] > 0.05
     # a heavy box on a grippy table holds still under the same push: a contact
-    heavy = MujocoProbe(box, NORMALS, physics=MujocoProbeParams(mode="free", object_mass=1.0))
+    heavy = FreeObjectMujocoProbe(box, NORMALS, physics=MujocoProbeParams(mode="free",
+                                                                          object_mass=1.0))
     assert heavy.execute(push).status == "contact"
     assert heavy.displacement() < 1e-3
+    default = FreeObjectMujocoProbe(box)  # --probe mujoco-free
+    assert default.name == "mujoco-free" and default.physics == MujocoProbeParams(mode="free")
 
 
 def test_slide_keeps_contact_with_the_set_force(box):
@@ -263,6 +271,25 @@ def test_a_simulated_run_with_the_mujoco_probe_matches_the_sphere_probe():
     assert runs["mujoco"]["contacts"] > 0
     # the same tip geometry: the reconstructions agree to a fraction of their error
     assert runs["mujoco"]["mean_nn_m"] == pytest.approx(runs["sphere"]["mean_nn_m"], rel=0.3)
+    assert "object_moved_m" not in runs["mujoco"]
+
+
+@pytest.mark.slow
+def test_a_run_with_a_free_object_records_its_motion(tmp_path):
+    from gpatlas.eval.run import RunSpec, run_simulated
+    from gpatlas.gp.surface import SurfaceParams
+    from gpatlas.presets import get_preset
+
+    p = get_preset("default")
+    p = p.with_(stop=replace(p.stop, max_touches=2, variance_target=0.02),
+                history_resolution=0, surface=SurfaceParams(resolution=40))
+    spec = RunSpec("mug", "atlas-poke", p, seed=0, probe="mujoco-free")
+    result = run_simulated(spec, make_object("mug"), tmp_path)
+    assert result["probe"] == "mujoco-free" and len(result["object_poses"]) == 2
+    assert result["object_moved_m"] >= 0.0
+    assert set(result["object_poses"][0]) == {"position", "quaternion"}
+    with pytest.raises(ValueError, match="'mujoco-free' cannot be resumed"):
+        run_simulated(spec, make_object("mug"), tmp_path, resume=True)
 
 
 @pytest.mark.slow

@@ -223,7 +223,7 @@ class CampaignSpec:
         Makes a tolerance the goal (``"3mm"``; a number is metres).
     max_touches : int or None
         Overrides the preset's touch budget (``StopCriteria.max_touches``).
-    probe : {"ray", "sphere", "mujoco"}
+    probe : {"ray", "sphere", "mujoco", "mujoco-free"}
     """
 
     objects: tuple[CampaignObject, ...]

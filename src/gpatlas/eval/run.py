@@ -33,15 +33,16 @@ from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
-from gpatlas.sim.mujoco_probe import MujocoProbe
+from gpatlas.sim.mujoco_probe import FreeObjectMujocoProbe, MujocoProbe
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
 __all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated"]
 
-#: mujoco needs the physics extra (imported when the probe is made).
-PROBES = {"ray": RayProbe, "sphere": SphereProbe, "mujoco": MujocoProbe}
+#: mujoco and mujoco-free (the object free on a table) need the physics extra.
+PROBES = {"ray": RayProbe, "sphere": SphereProbe, "mujoco": MujocoProbe,
+          "mujoco-free": FreeObjectMujocoProbe}
 #: The probes with a spherical tip of ``ProbeParams.tip_radius``.
-_TIPPED = ("sphere", "mujoco")
+_TIPPED = ("sphere", "mujoco", "mujoco-free")
 SCENES = (None, "in-hand")
 N_GROUND_TRUTH = 20000
 N_RECONSTRUCTION = 20000
@@ -378,6 +379,9 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     initial = history.start(explorer.model_, np.random.default_rng(seeds.metric))
     t0 = time.perf_counter()
     if resume:
+        if spec.probe == "mujoco-free":  # the replay does not move the object again
+            raise ValueError("a run with probe 'mujoco-free' cannot be resumed: the object's "
+                             "motion is not in the session log")
         explorer.replay(callback=history)
     result = explorer.run(probe, callback=history)
     wall = time.perf_counter() - t0
@@ -400,6 +404,9 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     if scene is not None:
         data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
                     reachable_error_m=metrics["reachable_error_m"])
+    if isinstance(base_probe, FreeObjectMujocoProbe):
+        # how far touches moved the object (the metrics compare with its start pose)
+        data.update(object_moved_m=base_probe.displacement(), object_poses=base_probe.poses_)
     return jsonable(data), files
 
 

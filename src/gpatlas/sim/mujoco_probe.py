@@ -12,8 +12,8 @@ triangle soup. A 2-D flex element is a triangle thickened by a radius (the *skin
 ``_SKIN`` = 0.5 mm), so the tip's collision sphere is made smaller by the same amount: the
 shrunk sphere touches the thickened triangle exactly when the full sphere touches the triangle
 (Minkowski sums), and the contact geometry is the mesh's, with no decomposition error. Only
-the triangles within reach of the action's tip path (plus ``MujocoProbeParams.crop_margin``)
-are put in the model built for that action, which keeps a step cheap on large meshes. When the
+the triangles within reach of the action's tip path (a few millimetres around it when clamped,
+``MujocoProbeParams.crop_margin`` when free) are put in the model built for that action, which keeps a step cheap on large meshes. When the
 object is free, its contact with the table is its convex hull's (a rigid body resting on a plane
 touches it only on its hull, so this is exact too); the hull collides with the table only, the
 triangles with the tip only. The tip does not collide with the table (the in-hand scene's
@@ -59,17 +59,17 @@ The simulation is deterministic: the same actions and noise generator give the s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import trimesh
 
 from gpatlas._params import NON_NEGATIVE, POSITIVE, Options, Params, Real, Rule, param
 from gpatlas.actions import Observation, Poke, Slide
-from gpatlas.sim.probe import ProbeParams, _free_space, _slide_samples
+from gpatlas.sim.probe import ProbeParams, SphereProbe, _free_space, _slide_samples
 from gpatlas.sim.raycast import RayCaster
 
-__all__ = ["MujocoProbe", "MujocoProbeParams", "contact_from_wrench"]
+__all__ = ["FreeObjectMujocoProbe", "MujocoProbe", "MujocoProbeParams", "contact_from_wrench"]
 
 #: Radius of the flex triangles (metres); the tip's collision sphere is smaller by as much.
 _SKIN = 5e-4
@@ -321,6 +321,18 @@ class MujocoProbe:
 <actuator>{servos}</actuator>
 </mujoco>"""
 
+    def _reach(self, tips, dirs):
+        """How far along each line the tip can go: the whole travel for a free object; for a
+        clamped one, to the exact sphere sweep's first touch plus the crop margin (the tip
+        stops within a millimetre of it), so the model holds only the triangles near it."""
+        travel = np.full(tips.shape[0], self.params.travel)
+        if self.physics.mode == "free":
+            return travel
+        if not hasattr(self, "_sweeper"):
+            self._sweeper = SphereProbe(self.mesh, replace(
+                self.params, contact_noise_std=0.0, normal_noise_deg=0.0))
+        return np.minimum(travel, self._sweeper._sweep(tips, dirs)["stop"] + _CLAMPED_MARGIN)
+
     def _build(self, centre_starts, centre_ends):
         """Compile the model with the triangles within reach of the tip's segments."""
         rot = _quat_to_matrix(self._quat)
@@ -340,8 +352,8 @@ class MujocoProbe:
         self._tip_geom = self._mj.mj_name2id(model, self._mj.mjtObj.mjOBJ_GEOM, "tip")
         self._tip_dofs = np.array([model.jnt_dofadr[self._mj.mj_name2id(
             model, self._mj.mjtObj.mjOBJ_JOINT, a)] for a in "xyz"])
-        self._tip_qpos = np.array([model.jnt_qposadr[self._mj.mj_name2id(
-            model, self._mj.mjtObj.mjOBJ_JOINT, a)] for a in "xyz"])
+        first = model.jnt_qposadr[self._mj.mj_name2id(model, self._mj.mjtObj.mjOBJ_JOINT, "x")]
+        self._tip_qpos = slice(first, first + 3)  # the three slide joints, in order
         return faces.size
 
     def _settle_start(self):
@@ -370,10 +382,12 @@ class MujocoProbe:
         return self._data.qpos[self._tip_qpos].copy()
 
     def _wrench(self):
-        """(force (3,), torque about the tip's centre (3,), penetrating at start) on the tip."""
+        """(force (3,), torque about the tip's centre (3,)) of the contacts on the tip."""
         d, m = self._data, self._model
-        centre = self._centre()
         force, torque = np.zeros(3), np.zeros(3)
+        if d.ncon == 0:
+            return force, torque
+        centre = self._centre()
         f6 = np.zeros(6)
         for i in range(d.ncon):
             c = d.contact[i]
@@ -486,7 +500,7 @@ class MujocoProbe:
                              f"got {self.rng!r}")
         tips = points - p.approach_distance * dirs        # leading point's start
         c0 = tips - p.tip_radius * dirs                    # centre's start
-        if self._build(c0, c0 + p.travel * dirs) == 0:     # nothing within reach
+        if self._build(c0, c0 + self._reach(tips, dirs)[:, None] * dirs) == 0:  # none near
             obs = self._observation(tips, dirs, [(p.travel, None)] * len(points), inside=[])
             self.poses_.append(self._pose())
             return obs
@@ -555,6 +569,19 @@ class MujocoProbe:
                            contact_normals=normals if p.report_normals else None,
                            contact_forces=forces, status="contact" if any(hit) else "no_contact",
                            message="; ".join(messages))
+
+
+class FreeObjectMujocoProbe(MujocoProbe):
+    """:class:`MujocoProbe` with the object free on a table (``--probe mujoco-free``): the
+    same, with ``physics`` defaulting to ``MujocoProbeParams(mode="free")``."""
+
+    name = "mujoco-free"
+
+    def __init__(self, mesh, params: ProbeParams | None = None,
+                 rng: np.random.Generator | None = None,
+                 physics: MujocoProbeParams | None = None):
+        super().__init__(mesh, params, rng,
+                         MujocoProbeParams(mode="free") if physics is None else physics)
 
 
 def _matrix_to_quat(r):
