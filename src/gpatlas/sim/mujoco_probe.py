@@ -12,8 +12,10 @@ triangle soup. A 2-D flex element is a triangle thickened by a radius (the *skin
 ``_SKIN`` = 0.5 mm), so the tip's collision sphere is made smaller by the same amount: the
 shrunk sphere touches the thickened triangle exactly when the full sphere touches the triangle
 (Minkowski sums), and the contact geometry is the mesh's, with no decomposition error. Only
-the triangles within reach of the action's tip path (a few millimetres around it when clamped,
-``MujocoProbeParams.crop_margin`` when free) are put in the model built for that action, which keeps a step cheap on large meshes. When the
+the triangles within reach of the action's tip path are put in the model built for that
+action, which keeps a step cheap on large meshes: for a clamped object, a few millimetres
+around each line up to the exact sphere sweep's first touch (the tip stops within a millimetre
+of it); for a free one, ``MujocoProbeParams.crop_margin`` around the whole travel. When the
 object is free, its contact with the table is its convex hull's (a rigid body resting on a plane
 touches it only on its hull, so this is exact too); the hull collides with the table only, the
 triangles with the tip only. The tip does not collide with the table (the in-hand scene's
