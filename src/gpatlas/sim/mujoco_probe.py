@@ -305,7 +305,7 @@ class MujocoProbe:
         servos = "".join(f'<position joint="{a}" kp="{kp!r}" kv="{kv!r}"/>' for a in "xyz")
         return f"""<mujoco model="gpatlas-fingertip">
 <compiler angle="radian"/>
-<option timestep="{ph.timestep!r}" gravity="0 0 -9.81" integrator="implicitfast"/>
+<option timestep="{ph.timestep!r}" gravity="0 0 -9.81" integrator="implicitfast" cone="elliptic"/>
 {asset}
 <worldbody>
 {table}
