@@ -261,6 +261,7 @@ class MujocoProbe:
         self._bound = np.linalg.norm(tri - self._centroids[:, None], axis=2).max(axis=1)
         self._pos = np.zeros(3)
         self._quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._far = self._vertices.max(axis=0) + 1.0  # where the lifted tip waits
         self.poses_: list[dict] = []
         self.sim_time_ = 0.0
         if self.physics.mode == "free":
@@ -360,9 +361,8 @@ class MujocoProbe:
 
     def _settle_start(self):
         """Let the free object settle on the table once: its reference pose."""
-        far = self._vertices.max(axis=0) + 1.0
-        self._build(far[None], far[None])
-        self._place_tip(far)
+        self._build(self._far[None], self._far[None])
+        self._place_tip(self._far)
         self._settle()
         self._pos0, self._quat0 = self._pos.copy(), self._quat.copy()
 
@@ -520,13 +520,14 @@ class MujocoProbe:
                 inside.append(k)
                 felt = self._inside_contact(c0[k])
             results.append((stop, felt))
-        self._retract(c0[-1])
+        self._retract()
         self.poses_.append(self._pose())
         return self._observation(tips, dirs, results, inside)
 
-    def _retract(self, centre):
+    def _retract(self):
+        """Lift the tip away (far above the object) and let a free object settle."""
         if self.physics.mode == "free":
-            self._place_tip(centre)
+            self._place_tip(self._far)
             self._settle()
 
     def _pose(self) -> dict:
