@@ -33,11 +33,16 @@ from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
+from gpatlas.sim.mujoco_probe import FreeObjectMujocoProbe, MujocoProbe
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
 __all__ = ["SESSION_FILE", "RunSpec", "evaluate_model", "logged_run", "run_simulated"]
 
-PROBES = {"ray": RayProbe, "sphere": SphereProbe}
+#: mujoco and mujoco-free (the object free on a table) need the physics extra.
+PROBES = {"ray": RayProbe, "sphere": SphereProbe, "mujoco": MujocoProbe,
+          "mujoco-free": FreeObjectMujocoProbe}
+#: The probes with a spherical tip of ``ProbeParams.tip_radius``.
+_TIPPED = ("sphere", "mujoco", "mujoco-free")
 SCENES = (None, "in-hand")
 N_GROUND_TRUTH = 20000
 N_RECONSTRUCTION = 20000
@@ -291,7 +296,7 @@ def _reachable_metrics(scene, mesh, probe, recon_mesh, rng) -> tuple[dict, np.nd
 
     points, faces = trimesh.sample.sample_surface(mesh, N_GROUND_TRUTH,
                                                   seed=int(rng.integers(2**31)))
-    tip = probe.params.tip_radius if isinstance(probe, SphereProbe) else 0.0
+    tip = probe.params.tip_radius if isinstance(probe, SphereProbe | MujocoProbe) else 0.0
     ok = reachable_mask(points, scene.gripper_boxes, scene.table_z, -mesh.face_normals[faces],
                         probe.params.approach_distance, tip_radius=tip)
     recon = reconstruction_points(recon_mesh, N_RECONSTRUCTION, rng)
@@ -312,7 +317,7 @@ def _simulated_probe(spec: RunSpec, mesh, seed, scene, touch_index):
             probe, scene.gripper_boxes, scene.table_z,
             approach_distance=base_probe.params.approach_distance,
             travel=base_probe.params.travel,
-            tip_radius=base_probe.params.tip_radius if spec.probe == "sphere" else 0.0)
+            tip_radius=base_probe.params.tip_radius if spec.probe in _TIPPED else 0.0)
     return probe, base_probe
 
 
@@ -374,6 +379,9 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     initial = history.start(explorer.model_, np.random.default_rng(seeds.metric))
     t0 = time.perf_counter()
     if resume:
+        if spec.probe == "mujoco-free":  # the replay does not move the object again
+            raise ValueError("a run with probe 'mujoco-free' cannot be resumed: the object's "
+                             "motion is not in the session log")
         explorer.replay(callback=history)
     result = explorer.run(probe, callback=history)
     wall = time.perf_counter() - t0
@@ -396,6 +404,9 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     if scene is not None:
         data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
                     reachable_error_m=metrics["reachable_error_m"])
+    if isinstance(base_probe, FreeObjectMujocoProbe):
+        # how far touches moved the object (the metrics compare with its start pose)
+        data.update(object_moved_m=base_probe.displacement(), object_poses=base_probe.poses_)
     return jsonable(data), files
 
 
