@@ -8,10 +8,15 @@ Robots drive it step by step (``docs/robot.md``)::
 
 ``run(probe)`` is exactly that loop. The explorer sees observations only, never the object.
 
-With a session log (``start(..., log=path)``) every observation is committed to the log
-*before* the model is updated; ``Explorer.resume(path)`` rebuilds the model from the log by
-re-applying the observations with the same update code, restores the random generator and the
-counters, and continues exactly where the run stopped (see ``gpatlas.explore.session``).
+``observe`` is a transaction: the observation is validated first (finite; every contact
+within ``ExplorerParams.max_reach`` of the model's frame; room under ``GPParams.max_points``),
+then committed to the session log, then the model is updated. A refused observation — or one
+whose model update fails — changes neither the model nor the accepted log (it is kept in the
+log's ``refused`` table), ``observe`` raises :class:`RefusedObservation` naming the problem,
+and the session goes on: the action stays pending, to be observed again or re-proposed.
+``Explorer.resume(path)`` rebuilds the model from the log by re-applying the accepted
+observations with the same update code, restores the random generator and the counters, and
+continues exactly where the run stopped (see ``gpatlas.explore.session``).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import gpatlas
-from gpatlas._params import POSITIVE, Boolean, Integer, Params, maybe, param
+from gpatlas._params import POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.atlas.goal import Goal
@@ -34,8 +39,8 @@ from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.band import Z95
 from gpatlas.gp.shape import GPParams, ShapeModel
 
-__all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "StopCriteria", "TimeoutProbe",
-           "TouchRecord"]
+__all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "RefusedObservation",
+           "StopCriteria", "TimeoutProbe", "TouchRecord"]
 
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
@@ -118,6 +123,13 @@ class ExplorerParams(Params):
         When the strategy fails to plan (status ``failed`` or ``budget``: e.g. no projection
         onto the predicted surface converged), plan again this many times (each attempt draws
         new random numbers) before stopping with ``stop_reason = "planner_<status>"``.
+    max_reach : float
+        ``observe`` refuses a contact farther than this from the model's frame origin, in
+        normalised units (multiples of the frame's scale, 1.3 × the initial cloud's radius in
+        the default preset; before the model is fitted, multiples of the naive probes'
+        ``workspace_radius`` around ``workspace_center``). A touch lands on the object, so a
+        contact far beyond it is a kinematics glitch or a reading in the wrong frame; a real
+        contact beyond ``renormalise_radius`` but within this reach renormalises the model.
     contradiction_depth : float
         A contact that lies deeper than this inside the predicted object (normalised units,
         i.e. a fraction of the initial cloud's radius; first-order depth −f/‖∇f‖ before the
@@ -134,13 +146,21 @@ class ExplorerParams(Params):
     renormalise_radius: float = param(1.6, POSITIVE)
     planner_retries: int = param(2, Integer(low=0))
     contradiction_depth: float = param(0.2, POSITIVE)
+    max_reach: float = param(5.0, POSITIVE)
+
+    _relations = (Ordered("renormalise_radius", "max_reach"),)
 
     @classmethod
     def paper(cls) -> ExplorerParams:
         """The original's: no free-space points (every value spelled out)."""
         return cls(use_free_space=False, free_space_per_touch=2, naive_probe_directions=14,
                    min_initial_contacts=3, renormalise_radius=1.6, planner_retries=2,
-                   contradiction_depth=0.2)
+                   contradiction_depth=0.2, max_reach=5.0)
+
+
+class RefusedObservation(ValueError):
+    """``Explorer.observe`` refused an observation; the model and the session log's accepted
+    touches are as before, the action is still pending."""
 
 
 @dataclass(frozen=True)
@@ -356,6 +376,8 @@ class Explorer:
         pts = as_points(cloud if cloud is not None else [], "initial cloud")
         start_args = {"workspace_center": None, "workspace_radius": float(workspace_radius),
                       "source": source}
+        self._start = (pts, source)
+        self._workspace = None
         if len(pts) >= _MIN_FIT_POINTS:
             self.model_.fit(pts, source=source)
         else:
@@ -367,6 +389,7 @@ class Explorer:
             dirs = fibonacci_sphere(self.params_.naive_probe_directions)
             self._naive = [Poke(centre + radius * d, -d) for d in dirs]
             self._initial_contacts = pts
+            self._workspace = (centre, radius)
             start_args["workspace_center"] = centre.tolist()
         if log is not None:
             seed = self.rng if isinstance(self.rng, int | np.integer) else None
@@ -400,7 +423,7 @@ class Explorer:
         from gpatlas.atlas.planner import AtlasParams
         from gpatlas.explore.strategies import make_strategy
 
-        log = SessionLog.open(path)
+        log = SessionLog.open(path, lock=True)
         try:
             meta = log.meta()
             logged = meta["params"]
@@ -460,27 +483,35 @@ class Explorer:
                                      "probe this explorer would not make")
                 self._naive.pop(0)
             self._target_index = entry.target_index
-            record = self._apply(action, obs, entry.plan_status, entry.max_variance,
-                                 entry.time_plan_s, entry.time_update_s)
-            if entry.completed:
+            if not entry.completed:  # killed between the observation's commit and the update's
+                try:
+                    record = self._apply_or_restore(action, obs, entry.plan_status,
+                                                    entry.max_variance, entry.time_plan_s)
+                except RefusedObservation as err:
+                    self.session_.withdraw(entry.touch, str(err))
+                    warnings.warn(f"{self.session_.path}: {err}", UserWarning, stacklevel=2)
+                    break  # the last entry: nothing after it was logged
+                self.session_.complete(record.index, record.n_points, record.renormalised,
+                                       record.time_update_s, record.extra)
+            else:
+                record = self._apply(action, obs, entry.plan_status, entry.max_variance,
+                                     entry.time_plan_s, entry.time_update_s)
                 if (record.n_points, record.renormalised) != (entry.n_points,
                                                               entry.renormalised):
                     warnings.warn(f"{self.session_.path}: replay of touch {entry.touch} gives "
                                   f"{record.n_points} training points (log: {entry.n_points})"
                                   "; the model differs from the logged run", UserWarning,
                                   stacklevel=2)
-            else:  # killed between the observation's commit and the update's
-                self.session_.complete(record.index, record.n_points, record.renormalised,
-                                       record.time_update_s, record.extra)
             if entry.failures != self._failures:
                 warnings.warn(f"{self.session_.path}: replay of touch {entry.touch} counts "
                               f"{self._failures} consecutive failures (log: {entry.failures})",
                               UserWarning, stacklevel=2)
             if callback is not None:
                 callback(self, record)
-        if entries:
-            self.rng_.bit_generator.state = entries[-1].rng_state
-            self._target_index = entries[-1].target_index
+        if self.records_:
+            last = entries[len(self.records_) - 1]
+            self.rng_.bit_generator.state = last.rng_state
+            self._target_index = last.target_index
         return self
 
     def close(self) -> None:
@@ -521,6 +552,8 @@ class Explorer:
             return self._finish("consecutive_failures")
         if not self.fitted:
             return self._propose_naive()
+        if self.model_.n_points_ + 1 > self.model_.params_.max_points:
+            return self._finish("max_points")
         t0 = time.perf_counter()
         retries = 0
         while True:
@@ -552,8 +585,13 @@ class Explorer:
     def observe(self, observation: Observation) -> TouchRecord:
         """Add what the probe felt for the last proposed action, update the model.
 
-        With a session log, the observation is committed to the log first; if that fails
-        (e.g. a full disk) the exception propagates and the action stays pending.
+        A transaction: the observation is validated (:meth:`refusal`), committed to the
+        session log (if any), and the model updated. If validation or the update fails, the
+        model and the log's accepted touches stay as they were (the reading is kept in the
+        log's ``refused`` table), :class:`RefusedObservation` names the problem and the
+        action stays pending: observe a corrected reading, or ``propose()`` returns the same
+        action again. If the log's commit itself fails (e.g. a full disk) that exception
+        propagates and the action stays pending too.
         """
         if self._to_replay:
             raise RuntimeError("observe() before replay(): the session log has observations "
@@ -563,23 +601,112 @@ class Explorer:
         if not isinstance(observation, Observation):
             raise TypeError(f"observe() needs an Observation, got {type(observation).__name__}")
         action, proposal, t_plan, rng_state, target_index, t_proposed, retries = self._pending
+        touch = len(self.records_)
+        problem = self.refusal(observation)
+        if problem is not None:
+            message = f"touch {touch} refused: {problem}"
+            if self.session_ is not None:
+                self.session_.refuse(touch, action.to_dict(), observation.to_dict(), message)
+            raise RefusedObservation(message)
         plan_status = proposal.status if proposal else "naive"
         max_variance = float(proposal.max_variance) if proposal else float("nan")
         if self.session_ is not None:
             self.session_.append(LogEntry(
-                touch=len(self.records_), action=action.to_dict(),
+                touch=touch, action=action.to_dict(),
                 observation=observation.to_dict(), plan_status=plan_status,
                 plan=_plan_summary(proposal, retries), rng_state=rng_state,
                 target_index=target_index,
                 failures=self._failures + 1 if observation.n_contacts == 0 else 0,
                 variance_target=self._targets[target_index], max_variance=max_variance,
                 time_plan_s=t_plan, t_proposed=t_proposed, t_observed=time.time()))
+        try:
+            record = self._apply_or_restore(action, observation, plan_status, max_variance,
+                                            t_plan)
+        except RefusedObservation as err:
+            if self.session_ is not None:
+                self.session_.withdraw(touch, str(err))
+            raise
         self._pending = None
-        record = self._apply(action, observation, plan_status, max_variance, t_plan)
         if self.session_ is not None:
             self.session_.complete(record.index, record.n_points, record.renormalised,
                                    record.time_update_s, record.extra)
         return record
+
+    def refusal(self, obs: Observation) -> str | None:
+        """Why ``observe`` would refuse ``obs`` before updating anything, or None.
+
+        Refused: a contact beyond ``ExplorerParams.max_reach`` of the model's frame (or, before
+        the model is fitted, of the naive probes' workspace), and a touch that could add more
+        training points than ``GPParams.max_points`` leaves room for. (NaN/inf values and
+        inconsistent shapes are refused by ``Observation`` itself.)
+        """
+        if obs.status == "error":
+            return None  # an error adds nothing to the model
+        if obs.n_contacts:
+            if self.fitted:
+                centre, unit = self.model_.frame_.centre, self.model_.frame_.scale
+                where = "the model's frame origin"
+            elif self._workspace is not None:
+                centre, unit = self._workspace
+                where = "the workspace centre"
+            else:  # not fitted, no workspace: contacts wait for the fit, nothing to compare
+                centre = None
+            if centre is not None:
+                dist = np.linalg.norm(obs.contacts - centre, axis=1)
+                far = int(np.argmax(dist))
+                reach = self.params_.max_reach * unit
+                if dist[far] > reach:
+                    return (f"contact {np.round(obs.contacts[far], 4).tolist()} lies "
+                            f"{dist[far]:.3g} m from {where} {np.round(centre, 4).tolist()}, "
+                            f"beyond ExplorerParams.max_reach = {self.params_.max_reach:g} "
+                            f"x {unit:.3g} m = {reach:.3g} m (a kinematics glitch or a "
+                            "reading in another frame?)")
+        if self.fitted:
+            room = self.model_.params_.max_points - self.model_.n_points_
+            needed = self._points_added_at_most(obs)
+            if needed > room:
+                return (f"it could add {needed} training points, the model has room for "
+                        f"{room} under GPParams.max_points = {self.model_.params_.max_points}")
+        return None
+
+    def _points_added_at_most(self, obs: Observation) -> int:
+        """Training points ``obs`` may add (duplicates merged away are not subtracted)."""
+        free = 0
+        if self.params_.use_free_space and len(obs.free_space):
+            k = self.params_.free_space_per_touch
+            free = len(obs.free_space) if k == 0 else min(k, len(obs.free_space))
+        return obs.n_contacts + free
+
+    def _apply_or_restore(self, action, obs: Observation, plan_status: str,
+                          max_variance: float, t_plan: float) -> TouchRecord:
+        """:meth:`_apply`, or, if the model update fails, the model rebuilt as it was and
+        :class:`RefusedObservation` naming the failure."""
+        try:
+            return self._apply(action, obs, plan_status, max_variance, t_plan)
+        except MemoryError:
+            # Not the reading's fault, and the process is about to die: leave the touch in
+            # the log uncompleted, so that a resume replays it.
+            raise
+        except Exception as err:
+            self._rebuild_model()
+            raise RefusedObservation(
+                f"touch {len(self.records_)} refused: the model update failed "
+                f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+                "the model is as before the touch") from err
+
+    def _rebuild_model(self) -> None:
+        """The model as the accepted touches made it: fitted from the start cloud again and
+        every record's observation re-applied with the update code (as ``replay`` does; the
+        update is deterministic, so the result is the model before the failed touch)."""
+        cloud, source = self._start
+        self.model_ = ShapeModel(self.gp_params)
+        self._initial_contacts = cloud if len(cloud) < _MIN_FIT_POINTS else np.zeros((0, 3))
+        with warnings.catch_warnings():  # they were shown the first time
+            warnings.simplefilter("ignore")
+            if len(cloud) >= _MIN_FIT_POINTS:
+                self.model_.fit(cloud, source=source)
+            for record in self.records_:
+                self._update(record.observation)
 
     def _apply(self, action, obs: Observation, plan_status: str, max_variance: float,
                t_plan: float, time_update_s: float | None = None) -> TouchRecord:
@@ -663,7 +790,10 @@ class Explorer:
                 obs = probe.execute(action)
             except Exception as err:  # a real probe may fail in any way: record, go on
                 obs = Observation(status="error", message=f"{type(err).__name__}: {err}")
-            record = self.observe(obs)
+            try:
+                record = self.observe(obs)
+            except RefusedObservation as err:  # the reading is kept as refused: go on
+                record = self.observe(Observation(status="error", message=str(err)))
             if callback is not None:
                 callback(self, record)
         return self.result()

@@ -22,6 +22,22 @@ kill or a power cut. It is one SQLite database (standard library ``sqlite3``) in
     and ``t_observed`` (Unix seconds); and, written by a second commit once the model has been
     updated: ``n_points``, ``renormalised``, ``time_update_s``, ``t_updated`` and ``extra``
     (JSON: the record's flags, e.g. ``contradicts_model``).
+``refused`` (one row per refused observation; created at the first refusal)
+    ``id``, ``touch`` (the touch number it was offered as), ``action``, ``observation``
+    (JSON), ``reason`` (the one-line error ``Explorer.observe`` raised) and ``t_refused``.
+    A refused reading is kept for audit (no data is lost) and is never replayed.
+
+Transactions. ``Explorer.observe`` validates an observation before it touches anything; a
+refused one goes to ``refused`` only. An accepted one is committed to ``observations``, the
+model is updated, and the update's outcome is committed; if the update fails, one
+transaction moves the row to ``refused`` (:meth:`SessionLog.withdraw`) and the explorer
+rebuilds its model from the accepted touches, so model and log always agree.
+
+Locking. A writer (``SessionLog.create``, ``SessionLog.open(path, lock=True)``) holds an
+exclusive lock on ``<log>.lock`` (the ``filelock`` library: an OS file lock, released by the
+operating system when the process dies, so a killed run never leaves a stale lock) and writes
+its process id to ``<log>.owner``; a second writer is refused with
+``"<folder>: in use by process N"`` (:class:`SessionInUseError`).
 
 Durability. Every write is one transaction. The database is in WAL mode with
 ``synchronous=FULL``: each commit appends the transaction to the write-ahead log and fsyncs it
@@ -38,18 +54,21 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from filelock import FileLock, Timeout
 
-from gpatlas._files import json_dumps
+from gpatlas._files import json_dumps, write_text_atomic
 from gpatlas._validate import as_points
 
-__all__ = ["FILENAME", "SCHEMA_VERSION", "LogEntry", "SessionLog", "differences", "json_dumps",
-           "refuse_resume"]
+__all__ = ["FILENAME", "SCHEMA_VERSION", "LogEntry", "SessionInUseError", "SessionLock",
+           "SessionLog",
+           "differences", "json_dumps", "lock_session", "refuse_resume", "remove_session"]
 
 #: Name of the log in a run folder.
 FILENAME = "session.sqlite"
@@ -82,6 +101,12 @@ _SCHEMA = (
     " t_updated REAL,"
     " extra TEXT)",
 )
+_REFUSED_SCHEMA = (
+    "CREATE TABLE IF NOT EXISTS refused (id INTEGER PRIMARY KEY AUTOINCREMENT,"
+    " touch INTEGER NOT NULL, action TEXT NOT NULL, observation TEXT NOT NULL,"
+    " reason TEXT NOT NULL, t_refused REAL NOT NULL)")
+#: Files beside the log that belong to it (SQLite's write-ahead log and index, the lock).
+_COMPANIONS = ("-wal", "-shm", "-journal", ".owner")
 _COLUMNS = ("touch", "action", "observation", "plan_status", "plan", "rng_state",
             "target_index", "failures", "variance_target", "max_variance", "time_plan_s",
             "t_proposed", "t_observed", "n_points", "renormalised", "time_update_s",
@@ -147,6 +172,80 @@ def refuse_resume(where, conflicts: list[str], what: str = "parameters",
     if conflicts:
         raise ValueError(f"{where}: refusing to resume with different {what}: "
                          + "; ".join(conflicts) + (f". {advice}" if advice else ""))
+
+
+class SessionInUseError(ValueError):
+    """The session log is held by another process (one line: ``"<folder>: in use by process
+    N ..."``)."""
+
+
+def _owner_file(path: Path) -> Path:
+    return Path(f"{path}.owner")
+
+
+class SessionLock:
+    """The writer's hold on a session log (see :func:`lock_session`); ``release()`` it, or use
+    it as a context manager."""
+
+    def __init__(self, path: Path, lock: FileLock):
+        self.path, self._lock, self._held = path, lock, True
+
+    @property
+    def is_locked(self) -> bool:
+        return self._lock.is_locked
+
+    def release(self) -> None:
+        if not self._held:
+            return
+        self._held = False
+        if self._lock.lock_counter == 1:  # the last hold in this process
+            _owner_file(self.path).unlink(missing_ok=True)
+        self._lock.release()
+
+    def __enter__(self) -> SessionLock:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def lock_session(path) -> SessionLock:
+    """Take the writer's lock of the session log ``path`` (which need not exist yet).
+
+    The lock is re-entrant within a process (one lock object per path), so a command may hold
+    it around a whole run while the explorer takes it again for the log.
+
+    Raises
+    ------
+    SessionInUseError
+        Another process holds it: ``"<folder>: in use by process N (since ...)"``.
+    """
+    path = Path(path)
+    lock = FileLock(f"{path}.lock", timeout=0, is_singleton=True)
+    try:
+        lock.acquire()
+    except Timeout:
+        try:
+            info = json.loads(_owner_file(path).read_text())
+            who = f"process {info['pid']} (since {info['since']})"
+        except (OSError, ValueError, KeyError, TypeError):
+            who = "another process"
+        raise SessionInUseError(f"{path.parent}: in use by {who}; wait for it to finish or "
+                                "stop it first") from None
+    if lock.lock_counter == 1:  # the first hold in this process: say who holds it
+        write_text_atomic(_owner_file(path), json_dumps({
+            "pid": os.getpid(),
+            "since": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}))
+    return SessionLock(path, lock)
+
+
+def remove_session(path) -> None:
+    """Delete the session log ``path`` and its companion files, refusing (
+    :class:`SessionInUseError`) while another process writes it."""
+    path = Path(path)
+    with lock_session(path):
+        for suffix in ("", *_COMPANIONS):
+            Path(f"{path}{suffix}").unlink(missing_ok=True)
 
 
 def _nan(value) -> float:
@@ -226,15 +325,17 @@ class SessionLog:
         SessionLog (open)
         """
         log = cls(path)
-        if log.path.exists():
-            raise ValueError(f"{log.path}: a session log exists already; resume it "
-                             "(Explorer.resume / gpatlas explore --resume) or delete it")
         if not log.path.parent.is_dir():
             raise ValueError(f"{log.path}: folder {str(log.path.parent)!r} does not exist")
         cloud = np.ascontiguousarray(as_points(initial_cloud, "initial cloud"), dtype="<f8")
         values = {**meta, "schema_version": SCHEMA_VERSION,
                   "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
         rows = [(k, json_dumps(v)) for k, v in values.items()]
+        log.lock_ = lock_session(log.path)
+        if log.path.exists():
+            log.close()
+            raise ValueError(f"{log.path}: a session log exists already; resume it "
+                             "(Explorer.resume / gpatlas explore --resume) or delete it")
         log._connect()
         con = log.connection_
         con.execute("BEGIN IMMEDIATE")
@@ -247,16 +348,23 @@ class SessionLog:
             con.execute("COMMIT")
         except BaseException:
             con.execute("ROLLBACK")
+            log.close()
             raise
         return log
 
     @classmethod
-    def open(cls, path) -> SessionLog:
+    def open(cls, path, lock: bool = False) -> SessionLog:
         """Open an existing log (``ValueError`` naming the file if it is missing, not a
-        session log, unfinished — killed before its first commit — or of another schema)."""
+        session log, unfinished — killed before its first commit — or of another schema).
+
+        ``lock=True`` opens it to write (to resume it): the writer's lock is taken first
+        (:class:`SessionInUseError` while another process holds it). Readers need no lock
+        (SQLite's write-ahead log lets them read while a writer writes)."""
         log = cls(path)
         if not log.path.is_file():
             raise ValueError(f"{log.path}: no session log (no such file)")
+        if lock:
+            log.lock_ = lock_session(log.path)
         try:
             log._connect()
             names = {r[0] for r in log.connection_.execute(
@@ -276,10 +384,15 @@ class SessionLog:
         return log
 
     def close(self) -> None:
+        """Close the connection and release the writer's lock (if held)."""
         con = getattr(self, "connection_", None)
         if con is not None:
             con.close()
             del self.connection_
+        lock = getattr(self, "lock_", None)
+        if lock is not None:
+            lock.release()
+            self.lock_ = None
 
     def __enter__(self) -> SessionLog:
         return self
@@ -330,6 +443,18 @@ class SessionLog:
                 extra=None if r["extra"] is None else json.loads(r["extra"])))
         return out
 
+    def refused(self) -> list[dict]:
+        """Every refused observation, in order: ``touch``, ``action``, ``observation``
+        (decoded JSON), ``reason``, ``t_refused``."""
+        if not self.con_.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND "
+                                 "name = 'refused'").fetchone():
+            return []
+        return [{"touch": t, "action": json.loads(a), "observation": json.loads(o),
+                 "reason": r, "t_refused": float(when)}
+                for t, a, o, r, when in self.con_.execute(
+                    "SELECT touch, action, observation, reason, t_refused FROM refused "
+                    "ORDER BY id")]
+
     def last_plan(self) -> dict | None:
         """The atlas (``Plan.to_dict()``) of the last logged touch that had one, or None."""
         for (text,) in self.con_.execute(
@@ -360,6 +485,42 @@ class SessionLog:
         self.con_.execute(
             f"INSERT INTO observations ({', '.join(_COLUMNS[:13])}) "
             f"VALUES ({', '.join('?' * 13)})", values)
+
+    def refuse(self, touch: int, action: dict, observation: dict, reason: str) -> None:
+        """Commit a refused observation to ``refused`` (it never enters ``observations``)."""
+        con = self.con_
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            self._insert_refused(touch, action, observation, reason)
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+
+    def withdraw(self, touch: int, reason: str) -> None:
+        """Move the last observation (``touch``), whose model update failed, to ``refused``
+        in one transaction."""
+        con = self.con_
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            row = con.execute("SELECT action, observation FROM observations WHERE touch = ? "
+                              "AND touch = (SELECT MAX(touch) FROM observations)",
+                              (int(touch),)).fetchone()
+            if row is None:
+                raise ValueError(f"{self.path}: touch {touch} is not the last logged touch")
+            self._insert_refused(touch, json.loads(row[0]), json.loads(row[1]), reason)
+            con.execute("DELETE FROM observations WHERE touch = ?", (int(touch),))
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+
+    def _insert_refused(self, touch, action, observation, reason) -> None:
+        self.con_.execute(_REFUSED_SCHEMA)
+        self.con_.execute(
+            "INSERT INTO refused (touch, action, observation, reason, t_refused) "
+            "VALUES (?, ?, ?, ?, ?)", (int(touch), json_dumps(action), json_dumps(observation),
+                                       str(reason), time.time()))
 
     def complete(self, touch: int, n_points: int, renormalised: bool, time_update_s: float,
                  extra: dict | None = None) -> None:
