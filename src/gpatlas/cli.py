@@ -1,7 +1,7 @@
 """The ``gpatlas`` command line.
 
 Every command exits 0 on success and 2 on bad input, printing one line that names the bad
-value (never a traceback).
+value (never a traceback); usage errors (an unknown option, a missing value) are one line too.
 """
 
 from __future__ import annotations
@@ -15,11 +15,46 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-
-app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasRRT).",
-                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+from typer.core import TyperGroup
 
 BAD_INPUT = 2
+
+
+def _is(err: BaseException, name: str) -> bool:
+    """Whether ``err`` is a click exception called ``name`` (typer vendors its own click, so
+    the classes are compared by name, as ``_given_on_command_line`` does)."""
+    return any(cls.__name__ == name for cls in type(err).__mro__)
+
+
+class _OneLineErrors(TyperGroup):
+    """The command group, with usage errors as one line on stderr (exit code 2) instead of
+    the usage text and a framed message."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+             **extra):
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False,
+                                **extra)
+        except Exception as err:
+            if _is(err, "NoArgsIsHelpError"):
+                err.show()  # no arguments at all: the help, as before
+            elif _is(err, "ClickException"):
+                ctx = getattr(err, "ctx", None)
+                hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+                typer.echo(f"gpatlas: error: {err.format_message()}{hint}", err=True)
+            elif _is(err, "Abort"):
+                typer.echo("gpatlas: aborted", err=True)
+            else:
+                raise
+            code = getattr(err, "exit_code", 1)
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasRRT).",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  cls=_OneLineErrors)
 
 # The goal options of explore, plan and benchmark (one declaration, one help text).
 VarianceTargetOption = Annotated[float | None, typer.Option(
@@ -44,8 +79,11 @@ def handles_bad_input(command):
     def wrapper(*args, **kwargs):
         try:
             return command(*args, **kwargs)
-        except (ValueError, FileNotFoundError, IsADirectoryError) as err:
+        except ValueError as err:
             raise _fail(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+        except OSError as err:  # an unwritable --out, a file where a folder should be, ...
+            where = f"{err.filename}: " if err.filename else ""
+            raise _fail(f"{where}{err.strerror or type(err).__name__}") from None
 
     return wrapper
 
@@ -149,10 +187,18 @@ def explore(
              "from the log; any option given must equal the logged one.")] = None,
     report: Annotated[bool, typer.Option(
         help="Write DIR/report.html (--no-report skips it, e.g. for batch runs).")] = True,
+    overwrite: Annotated[bool, typer.Option(
+        help="Replace the run in --out DIR (without it, a folder that holds a run is "
+             "refused: --resume it or pass --overwrite).")] = False,
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
-    (session.sqlite) and a report."""
+    (session.sqlite) and a report.
+
+    The run folder is locked while the run goes: a second command on it is refused with
+    "in use by process N"."""
     from gpatlas.eval.options import FLAGS, ExploreOptions, explore_folder, prepare_run
+    from gpatlas.explore.session import FILENAME, lock_session
+    from gpatlas.folders.run import clear_run
 
     values = {"object_name": object_name, "mesh": mesh, "units": units,
               "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
@@ -160,20 +206,24 @@ def explore(
               "max_touches": max_touches, "probe": probe, "seed": seed,
               "history_resolution": history_resolution, "resolution": resolution,
               "scene": scene}
-    folder = explore_folder(out, resume)
+    folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)
+        folder.mkdir(parents=True, exist_ok=True)
     else:
         options = ExploreOptions.resumed(folder, {k: values[k] for k in FLAGS
                                                   if _given_on_command_line(ctx, k)})
-    run = prepare_run(options, folder, resume=resume is not None)
-    with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
-                         run.spec.preset.stop.max_touches) as progress:
-        result = run.run(progress)
-    if report:
-        from gpatlas.report import write_run_report
+    with lock_session(folder / FILENAME):  # held until the report is written
+        run = prepare_run(options, folder, resume=resume is not None)
+        if resume is None:
+            clear_run(folder)  # --overwrite: no file of the old run survives
+        with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
+                             run.spec.preset.stop.max_touches) as progress:
+            result = run.run(progress)
+        if report:
+            from gpatlas.report import write_run_report
 
-        write_run_report(folder)
+            write_run_report(folder)
     summary = {k: result[k] for k in ("object", "strategy", "touches", "converged",
                                       "stop_reason", "max_variance", "paper_rmse_m")}
     typer.echo(json.dumps(summary))

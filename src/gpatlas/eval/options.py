@@ -17,6 +17,7 @@ import numpy as np
 
 from gpatlas.eval.run import RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import refuse_resume
+from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams
 from gpatlas.perception.clean import clean_cloud
 from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE, read_cloud
@@ -195,13 +196,22 @@ def _absolute_paths(options: dict) -> dict:
             for k, v in options.items()}
 
 
-def explore_folder(out=None, resume=None) -> Path:
+def explore_folder(out=None, resume=None, overwrite: bool = False) -> Path:
     """The run folder of ``gpatlas explore``: ``--out DIR``, or ``--resume DIR`` (where
-    ``--out``, if given too, must be the same folder)."""
+    ``--out``, if given too, must be the same folder).
+
+    A fresh ``--out`` must be a folder that can be written and holds no run yet, unless
+    ``overwrite`` (``--overwrite``: the old run's files are replaced)."""
     if resume is None:
         if out is None:
             raise ValueError("give --out DIR (or --resume DIR to continue an interrupted run)")
-        return Path(out)
+        folder = run_folder.check_run_target(out)
+        if run_folder.holds_run(folder) and not overwrite:
+            raise ValueError(f"--out {folder} holds a run already: continue it with --resume "
+                             f"{folder}, or replace it with --overwrite")
+        return folder
+    if overwrite:
+        raise ValueError("--overwrite replaces a run, --resume continues it: give one")
     if out is not None and Path(out).resolve() != Path(resume).resolve():
         raise ValueError(f"--out {out} and --resume {resume} differ: a run is resumed in "
                          "its own folder")

@@ -26,7 +26,7 @@ from gpatlas.eval.metrics import (
 )
 from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME as SESSION_FILE
-from gpatlas.explore.session import SessionLog, differences, refuse_resume
+from gpatlas.explore.session import SessionLog, differences, refuse_resume, remove_session
 from gpatlas.explore.strategies import make_strategy
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.run import SurfaceSnapshot
@@ -128,11 +128,6 @@ class _PerTouchNoise:
             np.random.SeedSequence(self.seed.entropy, spawn_key=key,
                                    pool_size=self.seed.pool_size))
         return self.probe.execute(action)
-
-
-def _remove_log(path: Path) -> None:
-    for suffix in ("", "-wal", "-shm", "-journal"):
-        Path(f"{path}{suffix}").unlink(missing_ok=True)
 
 
 def _run_meta(spec: RunSpec, run_info: dict | None) -> dict:
@@ -257,7 +252,7 @@ def _started_explorer(spec: RunSpec, strategy, initial_cloud, log_path: Path | N
     """A new explorer on ``initial_cloud``, logging to ``log_path`` (an old log is removed)."""
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        _remove_log(log_path)
+        remove_session(log_path)  # refused while another process writes it
     preset = spec.preset
     return Explorer(strategy, preset.gp, preset.stop, preset.explorer,
                     np.random.default_rng(seed)).start(

@@ -32,6 +32,7 @@ that is absent and raise a one-line ``ValueError`` naming a file that cannot be 
 
 from __future__ import annotations
 
+import os
 import re
 import warnings
 from collections.abc import Sequence
@@ -46,11 +47,12 @@ from gpatlas.perception.io import read_cloud, read_mesh, write_cloud, write_mesh
 __all__ = [
     "CONVERGENCE_PNG", "ERROR", "FRAMES", "GROUND_TRUTH", "INITIAL_CLOUD", "PLAN", "REPORT",
     "RESULT", "SCENE", "SURFACE", "SURFACE_PNG", "TOUCHES", "UNREACHABLE", "SurfaceSnapshot",
-    "has_result", "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan",
+    "SESSION", "check_run_target", "clear_run", "has_result", "holds_run", "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan",
     "read_result", "read_scene", "read_surface", "read_touches", "read_unreachable",
     "write_error", "write_frames", "write_run",
 ]
 
+SESSION = "session.sqlite"
 RESULT = "result.json"
 TOUCHES = "touches.json"
 PLAN = "plan.json"
@@ -104,7 +106,41 @@ def has_result(folder) -> bool:
     return (Path(folder) / RESULT).is_file()
 
 
+def holds_run(folder) -> bool:
+    """Whether ``folder`` holds a run, finished or not (a session log or a result)."""
+    folder = Path(folder)
+    return (folder / SESSION).is_file() or has_result(folder)
+
+
+def check_run_target(folder) -> Path:
+    """``folder`` as a place to write a run: refused (one-line ``ValueError``) if it is a
+    file, is under a file, or is an existing folder this process may not write into."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{folder}: exists and is not a folder")
+    for parent in folder.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{folder}: {parent} is a file, not a folder")
+            break
+    if folder.is_dir() and not _writable(folder):
+        raise ValueError(f"{folder}: folder is not writable")
+    return folder
+
+
+def _writable(folder: Path) -> bool:
+    return os.access(folder, os.W_OK | os.X_OK)
+
+
 # ----------------------------------------------------------------------------- writing
+def clear_run(folder) -> None:
+    """Delete the files of a finished run from ``folder`` (before a run replaces it; the
+    session log is the explorer's to remove)."""
+    for name in (RESULT, TOUCHES, PLAN, FRAMES, SURFACE, INITIAL_CLOUD, GROUND_TRUTH,
+                 UNREACHABLE, SCENE, ERROR, REPORT, CONVERGENCE_PNG, SURFACE_PNG):
+        (Path(folder) / name).unlink(missing_ok=True)
+
+
 def write_run(folder, *, result: dict, touches: list, initial_cloud, ground_truth,
               surface=None, frames: Sequence[SurfaceSnapshot] = (), plan: dict | None = None,
               unreachable=None, scene: dict | None = None) -> None:
