@@ -10,6 +10,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from test_session import FreeSpaceSphere, cap_cloud, make_strategy, new_explorer, queries
 
 from gpatlas.actions import Observation
 from gpatlas.explore.loop import Explorer, ExplorerParams, RefusedObservation
@@ -21,8 +22,6 @@ from gpatlas.explore.session import (
     remove_session,
 )
 from gpatlas.gp.shape import GPParams
-
-from test_session import FreeSpaceSphere, cap_cloud, make_strategy, new_explorer, queries
 
 
 def _far(obs: Observation, offset=1e6) -> Observation:
@@ -138,10 +137,9 @@ def test_a_touch_beyond_the_point_cap_is_refused_and_a_full_model_stops(tmp_path
                         rng=3).start(cloud, log=tmp_path / FILENAME)
     action = explorer.propose()
     obs = FreeSpaceSphere().execute(action)
-    three = Observation(contacts=np.vstack([obs.contacts] * 3) + [[0, 0, 0], [1e-3, 0, 0],
-                                                                  [0, 1e-3, 0]])
-    with pytest.raises(RefusedObservation, match="add 3 training points, the model has room "
-                       "for 2 under GPParams.max_points"):
+    three = Observation(contacts=obs.contacts + np.array([[0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0]]))
+    with pytest.raises(RefusedObservation, match=r"add 3 training points, the model has room "
+                       r"for 2 under GPParams\.max_points"):
         explorer.observe(three)
     explorer.observe(obs)
     explorer.observe(FreeSpaceSphere().execute(explorer.propose()))

@@ -46,10 +46,11 @@ from gpatlas.perception.io import read_cloud, read_mesh, write_cloud, write_mesh
 
 __all__ = [
     "CONVERGENCE_PNG", "ERROR", "FRAMES", "GROUND_TRUTH", "INITIAL_CLOUD", "PLAN", "REPORT",
-    "RESULT", "SCENE", "SURFACE", "SURFACE_PNG", "TOUCHES", "UNREACHABLE", "SurfaceSnapshot",
-    "SESSION", "check_run_target", "clear_run", "has_result", "holds_run", "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan",
-    "read_result", "read_scene", "read_surface", "read_touches", "read_unreachable",
-    "write_error", "write_frames", "write_run",
+    "RESULT", "SCENE", "SESSION", "SURFACE", "SURFACE_PNG", "TOUCHES", "UNREACHABLE",
+    "SurfaceSnapshot", "check_run_target", "clear_run", "has_result", "holds_run",
+    "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan", "read_result",
+    "read_scene", "read_surface", "read_touches", "read_unreachable", "write_error",
+    "write_frames", "write_run",
 ]
 
 SESSION = "session.sqlite"
