@@ -364,3 +364,54 @@ def test_read_real_scanned_stl_in_mm():
         mesh = io.read_mesh(SCANNED / "small_container.stl", units="mm")
     assert len(mesh.faces) > 1000
     assert 0.05 < mesh.extents.max() < 0.5
+
+
+# ----------------------------------------------------------------------------- PCD sizes
+def _rewrite_header(path: Path, key: str, value: str) -> None:
+    raw = path.read_bytes()
+    end = raw.index(b"\nDATA ")
+    end = raw.index(b"\n", end + 1) + 1
+    lines = raw[:end].decode().splitlines()
+    lines = [f"{key} {value}" if line.split(" ", 1)[0] == key else line for line in lines]
+    path.write_bytes(("\n".join(lines) + "\n").encode() + raw[end:])
+
+
+@pytest.mark.parametrize("encoding", ["binary", "binary_compressed"])
+def test_pcd_with_fewer_points_in_the_header_than_in_the_body_is_refused(tmp_path, encoding):
+    # 1000 points written, the header then claims 999: read silently with scrambled
+    # columns before (binary_compressed) or with a point ignored (binary)
+    path = tmp_path / "c.pcd"
+    pts = _grid()
+    PointCloud.from_xyz_points(pts.astype(np.float32)).save(path, Encoding(encoding))
+    _rewrite_header(path, "WIDTH", "999")
+    _rewrite_header(path, "POINTS", "999")
+    with pytest.raises(ValueError, match=r"c\.pcd: .*(POINTS 999|trailing bytes)") as err:
+        io.read_cloud(path)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("encoding", ["binary", "binary_compressed"])
+def test_pcd_with_trailing_bytes_is_refused(tmp_path, encoding):
+    path = tmp_path / "t.pcd"
+    PointCloud.from_xyz_points(_grid().astype(np.float32)).save(path, Encoding(encoding))
+    _put(path, path.read_bytes() + b"\x00" * 12)
+    with pytest.raises(ValueError, match=r"t\.pcd: .*12 trailing bytes"):
+        io.read_cloud(path)
+
+
+def test_pcd_whose_width_times_height_is_not_points_is_refused(tmp_path):
+    path = tmp_path / "o.pcd"
+    io.write_cloud(path, _grid(), encoding="binary")
+    _rewrite_header(path, "HEIGHT", "2")
+    with pytest.raises(ValueError, match=r"o\.pcd: PCD header says WIDTH 1000 x HEIGHT 2 = "
+                       r"2000 but POINTS 1000"):
+        io.read_cloud(path)
+
+
+def test_an_organised_pcd_of_the_right_size_is_read(tmp_path):
+    path = tmp_path / "org.pcd"
+    pts = _grid().astype(np.float32)  # 1000 = 40 x 25
+    PointCloud.from_xyz_points(pts).save(path, Encoding("binary_compressed"))
+    _rewrite_header(path, "WIDTH", "40")
+    _rewrite_header(path, "HEIGHT", "25")
+    np.testing.assert_array_equal(io.read_cloud(path), pts.astype(float))

@@ -158,7 +158,69 @@ def _finite_rows(p: Path, pts: np.ndarray, drop_invalid: bool) -> np.ndarray:
     return pts
 
 
+def _pcd_layout(p: Path) -> tuple[dict[str, list[str]], int]:
+    """The PCD header (keyword -> values) and the offset of the data, read independently of
+    pypcd4 so that the sizes can be checked before it parses the body."""
+    header: dict[str, list[str]] = {}
+    with p.open("rb") as fh:
+        for _ in range(64):  # a header has about 11 lines; comments may add a few
+            line = fh.readline()
+            if not line:
+                break
+            words = line.decode("ascii", errors="replace").split()
+            if not words or words[0].startswith("#"):
+                continue
+            header[words[0].upper()] = words[1:]
+            if words[0].upper() == "DATA":
+                return header, fh.tell()
+    raise _FileProblem("corrupt PCD header (no DATA line)")
+
+
+def _check_pcd_sizes(p: Path) -> None:
+    """Refuse a PCD whose header and body disagree in size (pypcd4 would read some of them
+    silently wrong: a binary_compressed body holding more points than POINTS comes out with
+    its columns scrambled)."""
+    header, offset = _pcd_layout(p)
+    try:
+        width, height = int(header["WIDTH"][0]), int(header.get("HEIGHT", ["1"])[0])
+        points = int(header.get("POINTS", [str(width * height)])[0])
+        sizes = [int(v) for v in header["SIZE"]]
+        counts = [int(v) for v in header.get("COUNT", ["1"] * len(sizes))]
+        encoding = header["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError):
+        raise _FileProblem("corrupt PCD header (WIDTH, HEIGHT, POINTS, SIZE, COUNT or DATA "
+                           "missing or not a number)") from None
+    if width * height != points:
+        raise _FileProblem(f"PCD header says WIDTH {width} x HEIGHT {height} = "
+                           f"{width * height} but POINTS {points}")
+    if len(counts) != len(sizes):
+        raise _FileProblem(f"PCD header has {len(sizes)} SIZE and {len(counts)} COUNT values")
+    point_bytes = sum(a * b for a, b in zip(sizes, counts, strict=True))
+    body = p.stat().st_size - offset
+    if encoding == "binary":
+        expected = points * point_bytes
+        if body > expected:
+            raise _FileProblem(f"binary PCD body is {body} bytes, POINTS {points} x "
+                               f"{point_bytes} bytes = {expected}: {body - expected} trailing "
+                               "bytes (POINTS too small?)")
+    elif encoding == "binary_compressed":
+        with p.open("rb") as fh:
+            fh.seek(offset)
+            sizes_raw = fh.read(8)
+        if len(sizes_raw) < 8:
+            raise _FileProblem("truncated binary_compressed PCD (no size words)")
+        compressed, uncompressed = np.frombuffer(sizes_raw, dtype="<u4").tolist()
+        if uncompressed != points * point_bytes:
+            raise _FileProblem(f"binary_compressed PCD holds {uncompressed} bytes of points, "
+                               f"POINTS {points} x {point_bytes} bytes = "
+                               f"{points * point_bytes}")
+        if body > compressed + 8:
+            raise _FileProblem(f"binary_compressed PCD has {body - compressed - 8} trailing "
+                               "bytes after its compressed data")
+
+
 def _read_pcd(p: Path) -> np.ndarray:
+    _check_pcd_sizes(p)
     cloud = PointCloud.from_path(p)
     missing = [f for f in ("x", "y", "z") if f not in cloud.fields]
     if missing:
