@@ -359,8 +359,19 @@ def benchmark(
     probe: Annotated[str, typer.Option(help="ray or sphere (2 cm tip).")] = "ray",
     workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
     dask_scheduler: Annotated[str | None, typer.Option(
-        help="Submit the runs to this Dask scheduler (e.g. tcp://host:8786); needs the "
-             "'cluster' extra and an --out folder the workers share.")] = None,
+        help="Submit the runs to this Dask scheduler (tcp://host:8786, or tls://host:8786 "
+             "with the --dask-tls-* certificates); needs the 'cluster' extra and an --out "
+             "folder the workers share. The scheduler must be TRUSTED: Dask sends pickled "
+             "tasks and results, which run code. An address that does not answer as a Dask "
+             "scheduler is refused.")] = None,
+    dask_tls_ca: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: the certificate authority (PEM) that signed its "
+             "certificate.")] = None,
+    dask_tls_cert: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: this client's certificate (PEM).")] = None,
+    dask_tls_key: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: this client's private key (PEM; omit if it is in "
+             "--dask-tls-cert).")] = None,
     history_resolution: Annotated[int | None, typer.Option(
         help="Grid of the per-touch metrics (0: none, much faster; default: the "
              "preset's).")] = None,
@@ -384,6 +395,8 @@ def benchmark(
         raise ValueError(f"--workers must be >= 1, got {workers!r}")
     if workers > 1 and dask_scheduler is not None:
         raise ValueError("give either --workers N or --dask-scheduler ADDRESS, not both")
+    if dask_scheduler is None and (dask_tls_ca, dask_tls_cert, dask_tls_key) != (None,) * 3:
+        raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
     campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
     preset_arg = preset
@@ -406,11 +419,17 @@ def benchmark(
         "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution,
-        "dask-scheduler": dask_scheduler, "out": out})
+        "dask-scheduler": dask_scheduler, "dask-tls-ca": dask_tls_ca,
+        "dask-tls-cert": dask_tls_cert, "dask-tls-key": dask_tls_key, "out": out})
     columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
                TextColumn("runs  {task.fields[errors]} failed  {task.fields[last]}"),
                TimeElapsedColumn(), TimeRemainingColumn()]
     failed = []
+    scheduler = None
+    if dask_scheduler is not None:  # refused in one line unless it greets as Dask does
+        from gpatlas.eval.cluster import connect, security
+
+        scheduler = connect(dask_scheduler, security(dask_tls_ca, dask_tls_cert, dask_tls_key))
     with Progress(*columns, transient=True) as bar:
         task = bar.add_task("campaign", total=None, errors=0, last="")
 
@@ -420,8 +439,12 @@ def benchmark(
             bar.update(task, completed=done, total=total, errors=len(failed),
                        last=row["run_id"])
 
-        rows = run_campaign(spec, out, workers=workers, dask_scheduler=dask_scheduler,
-                            progress=progress, command=command)
+        try:
+            rows = run_campaign(spec, out, workers=workers, dask_scheduler=scheduler,
+                                progress=progress, command=command)
+        finally:
+            if scheduler is not None:
+                scheduler.close()
     _write_campaign_report(out)
     results, summary = out / campaign_folder.RESULTS, out / campaign_folder.SUMMARY
     typer.echo(summary.read_text().split("## Details")[0].rstrip())

@@ -424,12 +424,10 @@ def _dask_client(scheduler):
             from None
     if isinstance(scheduler, distributed.Client):
         return scheduler, False
-    if isinstance(scheduler, str | os.PathLike):
-        try:
-            return distributed.Client(str(scheduler)), True
-        except (OSError, TimeoutError) as err:
-            raise ValueError(f"cannot connect to the Dask scheduler {str(scheduler)!r} "
-                             f"({err})") from None
+    if isinstance(scheduler, str | os.PathLike):  # checked to be a Dask scheduler first
+        from gpatlas.eval.cluster import connect
+
+        return connect(str(scheduler)), True
     if hasattr(scheduler, "scheduler_address"):  # a cluster object (LocalCluster, ...)
         return distributed.Client(scheduler), True
     raise ValueError(f"dask_scheduler must be an address, a distributed.Client or a cluster, "
