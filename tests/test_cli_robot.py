@@ -4,6 +4,7 @@ that refuse to be clobbered or shared, sensor clouds, surfaces and reports from 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -131,3 +132,106 @@ def test_a_second_resume_of_a_folder_in_use_exits_2(quick_run):
     finally:
         proc.kill()
         proc.wait()
+
+
+# ------------------------------------------------------------------ camera clouds
+def _organised_pcd(path, width=64, height=48, valid=220, seed=0):
+    """A RealSense-like organised cloud: WIDTH x HEIGHT pixels, NaN where depth is missing,
+    the valid pixels on a 5 cm sphere's visible cap (metres)."""
+    import numpy as np
+    from pypcd4 import Encoding, PointCloud
+
+    rng = np.random.default_rng(seed)
+    pts = np.full((width * height, 3), np.nan, dtype=np.float32)
+    d = rng.normal(size=(valid, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d[:, 2] = -np.abs(d[:, 2])  # the half facing the camera
+    pts[rng.choice(width * height, valid, replace=False)] = 0.05 * d + [0.0, 0.0, 0.5]
+    cloud = PointCloud.from_xyz_points(pts)
+    cloud.metadata.width, cloud.metadata.height = width, height
+    cloud.save(path, Encoding("binary_compressed"))
+    return path
+
+
+def _lines(output: str) -> list[str]:
+    return [line for line in output.strip().splitlines() if line.strip()]
+
+
+def test_fit_and_plan_drop_the_nan_pixels_of_an_organised_cloud_in_one_line(tmp_path):
+    cloud = _organised_pcd(tmp_path / "realsense.pcd")
+    out = _ok(["fit", "--cloud", cloud, "--out", tmp_path / "s.ply", "--resolution", "24"])
+    warning, summary = _lines(out)
+    assert warning.startswith("gpatlas: warning: ") and "kept 220 of 3072 points" in warning
+    assert "dropped 2852 of 3072 points with NaN/inf coordinates" in warning
+    assert json.loads(summary)["kept"] == 220
+    out = _ok(["plan", "--cloud", cloud, "--json"])
+    warning, data = _lines(out)
+    assert "kept 220 of 3072 points" in warning  # the same cleaning step
+    data = json.loads(data)
+    assert data["cloud"]["cleaning"]["nonfinite"] == 2852 and data["frame_id"] is None
+
+
+def test_too_few_points_after_cleaning_is_refused(tmp_path):
+    cloud = _organised_pcd(tmp_path / "sparse.pcd", valid=6)
+    line = _bad(["plan", "--cloud", cloud])
+    assert "6 of 3072 points remain after cleaning" in line and "at least 10" in line
+
+
+def test_a_millimetre_cloud_needs_units_mm(tmp_path):
+    import numpy as np
+
+    from gpatlas.perception.io import write_cloud
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(600, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cloud = tmp_path / "mm.xyz"
+    # the seen half of a 5 cm sphere, in millimetres
+    write_cloud(cloud, 50.0 * d[d[:, 0] > 0] + [400.0, 20.0, 300.0])
+    for command in ("fit", "plan"):
+        args = [command, "--cloud", cloud] + (["--out", tmp_path / "m.ply"]
+                                              if command == "fit" else [])
+        line = _bad(args)
+        assert re.search(r"the cloud is (99\.\d|100) m across with --units m;", line)
+        assert "--units mm" in line
+    assert not (tmp_path / "m.ply").exists()
+    _ok(["fit", "--cloud", cloud, "--units", "mm", "--out", tmp_path / "m.ply",
+         "--resolution", "24"])
+    import trimesh
+
+    mesh = trimesh.load(tmp_path / "m.ply")
+    assert 0.08 < mesh.extents.max() < 0.15  # metres
+    data = json.loads(_ok(["plan", "--cloud", cloud, "--units", "mm", "--json"]))
+    points = np.asarray(data["path"]["points"])
+    assert data["status"] == "solution" and len(points)
+    assert np.all(np.abs(np.linalg.norm(points - [0.4, 0.02, 0.3], axis=1) - 0.05) < 0.02)
+    assert "cm" in _bad(["plan", "--cloud", cloud, "--units", "cm"])
+
+
+def test_fit_models_a_large_cloud_as_plan_does(tmp_path):
+    import numpy as np
+
+    from gpatlas.perception.io import write_cloud
+
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cloud = tmp_path / "big.npy"
+    write_cloud(cloud, 0.05 * d)
+    out = _ok(["fit", "--cloud", cloud, "--out", tmp_path / "big.ply", "--resolution", "24"])
+    warning, summary = _lines(out)
+    assert "voxel-downsampled" in warning
+    assert json.loads(summary)["kept"] <= 3000 and json.loads(summary)["faces"] > 0
+
+
+def test_plan_writes_plan_json(tmp_path):
+    cloud = _organised_pcd(tmp_path / "c.pcd")
+    _ok(["plan", "--cloud", cloud, "--out", tmp_path / "plan.json"])
+    data = json.loads((tmp_path / "plan.json").read_text())
+    assert data["charts"] and "frame_id" in data and data["cloud"]["source"]["units"] == "m"
+
+
+def test_topic_options_are_for_bags_only(tmp_path):
+    cloud = _organised_pcd(tmp_path / "c.pcd")
+    assert "are for ROS bags" in _bad(["plan", "--cloud", cloud, "--topic", "/points"])
+    assert "not both" in _bad(["plan", "--cloud", cloud, "--index", "0", "--time", "1"])

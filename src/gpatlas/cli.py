@@ -66,6 +66,36 @@ ToleranceOption = Annotated[str | None, typer.Option(
     help="Make the goal a tolerance: the surface known to within this length everywhere, "
          "its 95 % band included (e.g. 5mm; a bare number is metres).")]
 
+# The cloud options of fit and plan (one declaration, one help text): a file or a ROS bag.
+CloudOption = Annotated[Path, typer.Option(
+    "--cloud", help="Point cloud: a PCD, PLY, XYZ, CSV or NPY file, or a ROS bag (.mcap, a "
+    "ROS 2 bag folder or its .db3, a ROS 1 .bag) with --topic. NaN/inf points (missing "
+    "depth), duplicates and outliers are dropped, saying how many.")]
+UnitsOption = Annotated[str, typer.Option(
+    "--units", help="Units of the cloud: m or mm (a cloud more than 5 m across is refused "
+    "as millimetres read as metres).")]
+TopicOption = Annotated[str | None, typer.Option(
+    "--topic", help="ROS bag: the sensor_msgs/PointCloud2 topic (optional if there is one).")]
+IndexOption = Annotated[int | None, typer.Option(
+    "--index", help="ROS bag: the message's position on the topic (0 first, -1 last; "
+    "default 0).")]
+TimeOption = Annotated[float | None, typer.Option(
+    "--time", help="ROS bag: take the message whose header stamp is nearest this time "
+    "(seconds).")]
+
+
+def _sensor_cloud(cloud: Path, units: str, topic, index, time):
+    """The cloud of ``--cloud`` read, in metres and cleaned as explore cleans it
+    (``gpatlas.perception.sensor``); what was dropped is said in one warning line."""
+    from gpatlas.perception.sensor import read_sensor_cloud
+
+    if index is not None and time is not None:
+        raise ValueError("give --index N or --time T, not both")
+    sensor = read_sensor_cloud(cloud, units, topic=topic, index=index, time=time)
+    if sensor.cleaning.n_out < sensor.cleaning.n_in or sensor.cleaning.messages:
+        warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
+    return sensor
+
 
 def _fail(message: str) -> typer.Exit:
     typer.echo(f"gpatlas: error: {message}", err=True)
@@ -110,26 +140,34 @@ def main() -> None:
 @app.command()
 @handles_bad_input
 def fit(
-    cloud: Annotated[Path, typer.Option(help="Point cloud (PCD, PLY, XYZ, CSV, NPY), metres.")],
+    cloud: CloudOption,
     out: Annotated[Path, typer.Option(help="Output mesh (PLY, STL or OBJ), metres.")],
-    resolution: Annotated[int, typer.Option(help="Marching-cubes grid points per axis.")] = 64,
-    preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
+    resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid points per axis. Default: the preset's (64).")] = None,
+    preset: Annotated[str, typer.Option(help="paper or default (the model and surface "
+                                        "settings plan and explore use).")] = "default",
+    units: UnitsOption = "m",
+    topic: TopicOption = None,
+    index: IndexOption = None,
+    time: TimeOption = None,
 ) -> None:
-    """Fit the GP shape model to a cloud and write the reconstructed surface."""
+    """Fit the GP shape model to a cloud and write the reconstructed surface (metres, in the
+    cloud's frame)."""
     from gpatlas.gp.shape import ShapeModel
-    from gpatlas.gp.surface import SurfaceParams, extract_surface
-    from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
+    from gpatlas.gp.surface import extract_surface
+    from gpatlas.perception.io import write_mesh
     from gpatlas.presets import get_preset
 
-    params = get_preset(preset).gp
-    surface_params = SurfaceParams(resolution=resolution)
-    points = read_cloud(cloud)
-    check_cloud_units(points, str(cloud))
-    model = ShapeModel(params).fit(points)
+    p = get_preset(preset)
+    surface_params = p.surface if resolution is None else p.surface.with_(resolution=resolution)
+    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    model = ShapeModel(p.gp).fit(sensor.points)
     mesh = extract_surface(model, surface_params)
     write_mesh(out, mesh)
-    typer.echo(json.dumps({"cloud": str(cloud), "points": len(points), "out": str(out),
-                           "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))
+    typer.echo(json.dumps({"cloud": str(cloud), "points": sensor.cleaning.n_in,
+                           "kept": len(sensor.points), "frame_id": sensor.frame_id,
+                           "out": str(out), "vertices": len(mesh.vertices),
+                           "faces": len(mesh.faces)}))
 
 
 def run() -> None:  # pragma: no cover - console entry point for `python -m gpatlas`
@@ -209,12 +247,12 @@ def explore(
     folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)
-        folder.mkdir(parents=True, exist_ok=True)
     else:
         options = ExploreOptions.resumed(folder, {k: values[k] for k in FLAGS
                                                   if _given_on_command_line(ctx, k)})
+    run = prepare_run(options, folder, resume=resume is not None)  # reads, checks
+    folder.mkdir(parents=True, exist_ok=True)
     with lock_session(folder / FILENAME):  # held until the report is written
-        run = prepare_run(options, folder, resume=resume is not None)
         if resume is None:
             clear_run(folder)  # --overwrite: no file of the old run survives
         with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
@@ -256,33 +294,42 @@ def _touch_progress(description: str, total: int):
 @app.command()
 @handles_bad_input
 def plan(
-    cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
+    cloud: CloudOption,
     variance_target: VarianceTargetOption = None,
     tolerance: ToleranceOption = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+    units: UnitsOption = "m",
+    topic: TopicOption = None,
+    index: IndexOption = None,
+    time: TimeOption = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Also write the whole plan (with its charts) as JSON to this file "
+             "(plan.json).")] = None,
 ) -> None:
     """Plan the next-best touch for a cloud (what a robot integrator calls).
 
-    The path is in the cloud's frame and units, root first; normals point out of the object
-    (approach along the negative normal).
+    The path is in the cloud's frame (a ROS message's frame_id, recorded as "frame_id"), in
+    metres, root first; normals point out of the object (approach along the negative
+    normal). See docs/robot.md, "Frames".
     """
     import numpy as np
 
+    from gpatlas._files import write_json_atomic
     from gpatlas.atlas.planner import AtlasRRT
     from gpatlas.eval.options import stop_with
     from gpatlas.gp.shape import ShapeModel
-    from gpatlas.perception.io import check_cloud_units, read_cloud
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
     stop = stop_with(p.stop, variance_target, tolerance=tolerance)
-    points = read_cloud(cloud)
-    check_cloud_units(points, str(cloud))
-    model = ShapeModel(p.gp).fit(points)
+    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    model = ShapeModel(p.gp).fit(sensor.points)
     result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.goal())
-    data = result.to_dict()
+    data = {**result.to_dict(), "frame_id": sensor.frame_id, "cloud": sensor.to_dict()}
+    if out is not None:
+        write_json_atomic(out, data)
     if as_json:
         data.pop("charts")
         typer.echo(json.dumps(data))

@@ -19,8 +19,8 @@ from gpatlas.eval.run import RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import refuse_resume
 from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams
-from gpatlas.perception.clean import clean_cloud
-from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE, read_cloud
+from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE
+from gpatlas.perception.sensor import read_sensor_cloud
 from gpatlas.presets import get_preset
 from gpatlas.sim.objects import load_object
 
@@ -250,15 +250,13 @@ def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"
 
 
 def _read_initial_cloud(path, units: str):
-    """The initial cloud file in metres, cleaned (a warning says what was dropped), and the
-    cleaning report."""
-    path = Path(path)
-    cloud = read_cloud(path, drop_invalid=True) * UNIT_SCALE[units]
-    cloud, cleaning = clean_cloud(cloud, name=str(path))
-    if cleaning.n_out < cleaning.n_in:
-        warnings.warn(f"{path}: kept {cleaning.n_out} of {cleaning.n_in} points ("
-                      + "; ".join(cleaning.messages) + ")", UserWarning, stacklevel=2)
-    return cloud, cleaning
+    """The initial cloud file in metres, cleaned as ``gpatlas fit`` and ``plan`` clean theirs
+    (``gpatlas.perception.sensor``; a warning says what was dropped), and the cleaning
+    report."""
+    sensor = read_sensor_cloud(path, units)
+    if sensor.cleaning.n_out < sensor.cleaning.n_in or sensor.cleaning.messages:
+        warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
+    return sensor.points, sensor.cleaning
 
 
 def _sha256(path) -> str | None:

@@ -35,6 +35,7 @@ __all__ = [
     "check_cloud_units",
     "read_cloud",
     "read_mesh",
+    "read_raw_cloud",
     "write_cloud",
     "write_mesh",
 ]
@@ -81,17 +82,23 @@ def read_cloud(path, *, drop_invalid: bool = False) -> np.ndarray:
         One line naming the file and the problem (missing, empty, unknown extension, corrupt or
         truncated data, fewer than 3 columns, no points, non-finite points).
     """
+    return _finite_rows(Path(path), read_raw_cloud(path), drop_invalid)
+
+
+def read_raw_cloud(path) -> np.ndarray:
+    """Every point of a cloud file, NaN/inf rows included (invalid pixels of an organised
+    cloud), as (n, 3) float: :func:`read_cloud` without its NaN check, for callers that count
+    and report what they drop (``gpatlas.perception.sensor``)."""
     p, ext = _check_source(path, CLOUD_EXTENSIONS, "point cloud")
     try:
         raw = _CLOUD_READERS[ext](p)
-        pts = np.asarray(raw, dtype=float)
+        return np.asarray(raw, dtype=float).reshape(-1, 3)
     except _FileProblem as err:
         raise ValueError(f"{p}: {err}") from None
     except Exception as err:
         raise ValueError(
             f"{p}: corrupt or unreadable {ext[1:].upper()} file ({_describe(err)})"
         ) from err
-    return _finite_rows(p, pts, drop_invalid)
 
 
 def write_cloud(path, points, encoding: str = "binary") -> None:
