@@ -603,10 +603,46 @@ def scene(
 @app.command()
 @handles_bad_input
 def report(
-    folder: Annotated[Path, typer.Argument(help="A run folder (with result.json) or a campaign "
+    folder: Annotated[Path, typer.Argument(help="A run folder (with result.json, or only the "
+                                           "session.sqlite a robot run leaves) or a campaign "
                                            "folder (with results.csv).")],
 ) -> None:
-    """Write report.html (and, for a run, convergence.png and surface.png) into a folder."""
+    """Write report.html (and, for a run, convergence.png and surface.png) into a folder.
+
+    A robot's folder holding only session.sqlite is reported from the log: the model is
+    replayed and surface.ply, touches.json, initial_cloud.ply, plan.json and a result.json
+    without error metrics (no ground truth) are written first."""
+    from gpatlas.folders.run import SESSION, has_result
     from gpatlas.report import write_report
 
+    if Path(folder).is_dir() and not has_result(folder) and (Path(folder) / SESSION).is_file():
+        from gpatlas.eval.session_run import write_session_files
+
+        write_session_files(folder)
     typer.echo(str(write_report(folder)))
+
+
+@app.command()
+@handles_bad_input
+def surface(
+    folder: Annotated[Path, typer.Argument(help="A run folder with its session.sqlite (a "
+                                           "robot's, or a simulated run's).")],
+    out: Annotated[Path, typer.Option(help="Mesh to write (PLY keeps the per-vertex variance; "
+                                      "STL, OBJ).")],
+    resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid points per axis. Default: the default preset's (64).")
+    ] = None,
+) -> None:
+    """Rebuild the model from a run's session log and write its reconstructed surface (metres,
+    in the frame of the touches), without ground truth."""
+    from gpatlas.eval.session_run import replay_session, session_surface
+    from gpatlas.perception.io import write_mesh
+
+    session = replay_session(folder)
+    mesh = session_surface(session.explorer, resolution)
+    if not len(mesh.faces):
+        raise ValueError(f"{folder}: the model's surface is empty at this resolution")
+    write_mesh(out, mesh)
+    typer.echo(json.dumps({"folder": str(folder), "touches": len(session.explorer.records_),
+                           "refused": len(session.refused), "out": str(out),
+                           "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))

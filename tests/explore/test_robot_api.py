@@ -14,8 +14,6 @@ from gpatlas.actions import Observation, Poke, Probe, Slide, action_from_dict
 from gpatlas.explore.loop import Explorer, TimeoutProbe
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.sim import probe as sim_probe
-from gpatlas.sim.camera import DepthCamera
-from gpatlas.sim.objects import make_object
 from gpatlas.sim.probe import RayProbe, SphereProbe
 
 REPO = Path(__file__).resolve().parents[2]
@@ -122,19 +120,35 @@ def test_the_robot_reports_contacts_in_the_action_frame(ball, example):
     assert below.status == "infeasible" and "below the table" in below.message
 
 
-def test_the_docs_loop_runs_as_written(tmp_path, monkeypatch, example):
-    blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
-    loop, resume = blocks[0], blocks[1]
-    assert "propose()" in loop and "observe(" in loop and "max_touches=50" in loop
-    mesh = make_object("bowl")
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "run").mkdir()
-    namespace = {"camera_points_in_metres": DepthCamera().capture(mesh,
-                                                                   np.random.default_rng(0)),
-                 "my_robot": example["SimulatedRobot"](mesh)}
-    exec(loop.replace("max_touches=50", "max_touches=2"), namespace)
+def test_the_docs_path_runs_as_written(tmp_path, monkeypatch):
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from gpatlas.cli import app
+    from gpatlas.folders.run import read_result, read_surface
+
+    text = DOC.read_text()
+    loop, resume = re.findall(r"```python\n(.*?)```", text, flags=re.S)[:2]
+    shell = re.findall(r"```bash\n(.*?)```", text, flags=re.S)[0]
+    assert "propose()" in loop and "observe(" in loop and 'get_preset("default")' in loop
+    monkeypatch.chdir(tmp_path)  # an empty folder: nothing made or given beforehand
+    namespace = {"__name__": "__main__"}
+    exec(loop, namespace)  # as written
     explorer = namespace["explorer"]
-    assert len(explorer.records_) == 2 and explorer.stop_reason_ == "max_touches"
+    assert 1 <= len(explorer.records_) <= 5 and explorer.stop_reason_ is not None
+    commands = [line.split("#")[0].strip() for line in shell.splitlines()]
+    commands = [shlex.split(c) for c in commands if c]
+    assert [c[:2] for c in commands] == [["gpatlas", "surface"], ["gpatlas", "report"]]
+    for words in commands:
+        result = CliRunner().invoke(app, words[1:])
+        assert result.exit_code == 0, result.output
+    surface = read_surface(tmp_path)  # surface.ply, with its variance
+    assert surface is not None and len(surface.faces) and surface.variance.max() > 0
+    assert (tmp_path / "run" / "report.html").is_file()
+    result = read_result(tmp_path / "run")
+    assert result["source"] == "session log" and result["touches"] == len(explorer.records_)
+    assert "mean_nn_m" not in result  # no ground truth, no error metric
     exec(resume, {"Explorer": Explorer})  # resumes the log the loop wrote
     with SessionLog.open(tmp_path / "run" / FILENAME) as log:
-        assert len(log) == 2
+        assert len(log) == len(explorer.records_)
