@@ -141,7 +141,9 @@ def main() -> None:
 @handles_bad_input
 def fit(
     cloud: CloudOption,
-    out: Annotated[Path, typer.Option(help="Output mesh (PLY, STL or OBJ), metres.")],
+    out: Annotated[Path, typer.Option(help="Output mesh (PLY, STL or OBJ), metres; a PLY "
+                                      "carries the GP variance per vertex (property and "
+                                      "colours).")],
     resolution: Annotated[int | None, typer.Option(
         help="Marching-cubes grid points per axis. Default: the preset's (64).")] = None,
     preset: Annotated[str, typer.Option(help="paper or default (the model and surface "
@@ -155,7 +157,7 @@ def fit(
     cloud's frame)."""
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import extract_surface
-    from gpatlas.perception.io import write_mesh
+    from gpatlas.perception.io import write_surface_mesh
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
@@ -163,7 +165,7 @@ def fit(
     sensor = _sensor_cloud(cloud, units, topic, index, time)
     model = ShapeModel(p.gp).fit(sensor.points)
     mesh = extract_surface(model, surface_params)
-    write_mesh(out, mesh)
+    write_surface_mesh(out, mesh)
     typer.echo(json.dumps({"cloud": str(cloud), "points": sensor.cleaning.n_in,
                            "kept": len(sensor.points), "frame_id": sensor.frame_id,
                            "out": str(out), "vertices": len(mesh.vertices),
@@ -636,13 +638,13 @@ def surface(
     """Rebuild the model from a run's session log and write its reconstructed surface (metres,
     in the frame of the touches), without ground truth."""
     from gpatlas.eval.session_run import replay_session, session_surface
-    from gpatlas.perception.io import write_mesh
+    from gpatlas.perception.io import write_surface_mesh
 
     session = replay_session(folder)
     mesh = session_surface(session.explorer, resolution)
     if not len(mesh.faces):
         raise ValueError(f"{folder}: the model's surface is empty at this resolution")
-    write_mesh(out, mesh)
+    write_surface_mesh(out, mesh)
     typer.echo(json.dumps({"folder": str(folder), "touches": len(session.explorer.records_),
                            "refused": len(session.refused), "out": str(out),
                            "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))

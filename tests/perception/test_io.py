@@ -415,3 +415,21 @@ def test_an_organised_pcd_of_the_right_size_is_read(tmp_path):
     _rewrite_header(path, "WIDTH", "40")
     _rewrite_header(path, "HEIGHT", "25")
     np.testing.assert_array_equal(io.read_cloud(path), pts.astype(float))
+
+
+# ----------------------------------------------------------------------------- surfaces
+def test_a_surface_ply_shows_its_variance_as_property_quality_and_colours(tmp_path):
+    from plyfile import PlyData
+
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    variance = np.linspace(0.0, 2e-4, len(mesh.vertices))
+    mesh.vertex_attributes["variance"] = variance
+    io.write_surface_mesh(tmp_path / "s.ply", mesh)
+    vertex = PlyData.read(str(tmp_path / "s.ply"))["vertex"].data
+    np.testing.assert_array_equal(vertex["variance"], variance)
+    np.testing.assert_array_equal(vertex["quality"], variance)
+    colours = np.column_stack([vertex["red"], vertex["green"], vertex["blue"]]).astype(int)
+    assert len({tuple(c) for c in colours}) > 10  # a colour scale, not one colour
+    # the lowest variance is the colour map's start, the highest its end (viridis)
+    assert colours[0].tolist() == [68, 1, 84] and colours[-1].tolist() == [253, 231, 37]
+    assert "variance" in mesh.vertex_attributes and not mesh.visual.defined  # input unchanged

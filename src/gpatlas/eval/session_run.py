@@ -25,7 +25,7 @@ from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams, extract_surface
-from gpatlas.perception.io import write_cloud, write_mesh
+from gpatlas.perception.io import write_cloud, write_surface_mesh
 
 __all__ = ["ReplayedSession", "replay_session", "session_result", "session_surface",
            "write_session_files"]
@@ -127,7 +127,7 @@ def write_session_files(folder, resolution: int | None = None) -> dict:
     surface = session_surface(session.explorer, resolution)
     result = session_result(session, surface, folder.resolve().name)
     if len(surface.faces):
-        write_mesh(folder / run_folder.SURFACE, surface)
+        write_surface_mesh(folder / run_folder.SURFACE, surface)
     if len(session.initial_cloud):
         write_cloud(folder / run_folder.INITIAL_CLOUD, session.initial_cloud)
     write_json_atomic(folder / run_folder.TOUCHES,

@@ -7,7 +7,8 @@ finished run (:func:`has_result`). Lengths are in metres.
 
 =====================  ======================================================================
 ``session.sqlite``     The session log, written while the run goes (``gpatlas.explore.session``
-                       owns it; it is not read here).
+                       owns it; it is not read here), with its writer's lock
+                       ``session.sqlite.lock`` and ``session.sqlite.owner`` (the process id).
 ``result.json``        The result: the fields of ``docs/design.md``, ``params``, ``history``.
 ``touches.json``       Every touch record (``TouchRecord.to_dict()``: action, observation,
                        plan status, variance target, ...).
@@ -15,7 +16,8 @@ finished run (:func:`has_result`). Lengths are in metres.
 ``frames.npz``         The surface after each touch k (k = 0: the initial model):
                        ``vertices_k`` (n, 3) float32, ``faces_k`` (m, 3) int32, ``variance_k``
                        (n,) float32.
-``surface.ply``        The final reconstruction, with a ``variance`` vertex property.
+``surface.ply``        The final reconstruction, with a ``variance`` vertex property (also as
+                       ``quality`` and as viridis vertex colours, for mesh viewers).
 ``initial_cloud.ply``  The initial partial view.
 ``ground_truth.ply``   The object.
 ``unreachable.ply``    In-hand scenes: ground-truth points no probe reaches past the gripper
@@ -42,7 +44,13 @@ from pathlib import Path
 import numpy as np
 
 from gpatlas._files import atomic_file, read_json, write_json_atomic, write_text_atomic
-from gpatlas.perception.io import read_cloud, read_mesh, write_cloud, write_mesh
+from gpatlas.perception.io import (
+    read_cloud,
+    read_mesh,
+    write_cloud,
+    write_mesh,
+    write_surface_mesh,
+)
 
 __all__ = [
     "CONVERGENCE_PNG", "ERROR", "FRAMES", "GROUND_TRUTH", "INITIAL_CLOUD", "PLAN", "REPORT",
@@ -169,7 +177,7 @@ def write_run(folder, *, result: dict, touches: list, initial_cloud, ground_trut
     folder.mkdir(parents=True, exist_ok=True)
     write_cloud(folder / INITIAL_CLOUD, initial_cloud)
     if surface is not None and len(surface.faces):
-        write_mesh(folder / SURFACE, surface)
+        write_surface_mesh(folder / SURFACE, surface)
     write_json_atomic(folder / TOUCHES, touches)
     write_mesh(folder / GROUND_TRUTH, ground_truth)
     if unreachable is not None:

@@ -38,6 +38,7 @@ __all__ = [
     "read_raw_cloud",
     "write_cloud",
     "write_mesh",
+    "write_surface_mesh",
 ]
 
 CLOUD_EXTENSIONS = (".pcd", ".ply", ".xyz", ".txt", ".csv", ".npy")
@@ -392,6 +393,28 @@ def write_mesh(path, mesh: trimesh.Trimesh) -> None:
         raise ValueError(f"{p}: mesh to write has no faces")
     with atomic_file(p) as fh:
         mesh.export(file_obj=fh, file_type=ext[1:])
+
+
+def write_surface_mesh(path, mesh: trimesh.Trimesh, colormap: str = "viridis") -> None:
+    """Write a reconstructed surface as :func:`write_mesh` does, with its uncertainty shown.
+
+    A ``variance`` vertex attribute (``gpatlas.gp.surface.extract_surface``) is written as a
+    PLY vertex property, again as ``quality`` (the per-vertex scalar MeshLab and CloudCompare
+    show) and as vertex colours (``colormap`` from 0 to the largest variance), so that any
+    viewer shows where the surface is uncertain. Without the attribute, as :func:`write_mesh`.
+    """
+    variance = getattr(mesh, "vertex_attributes", {}).get("variance")
+    if variance is not None and len(variance) == len(mesh.vertices):
+        import matplotlib
+
+        variance = np.asarray(variance, dtype=float)
+        top = float(np.max(variance)) if len(variance) else 0.0
+        rgba = matplotlib.colormaps[colormap](variance / top if top > 0 else variance)
+        mesh = mesh.copy()
+        mesh.visual.vertex_colors = np.round(255 * rgba).astype(np.uint8)
+        mesh.vertex_attributes["variance"] = variance
+        mesh.vertex_attributes["quality"] = variance
+    write_mesh(path, mesh)
 
 
 def _warn_mesh_units(extent: float, units: str, p: Path) -> None:
