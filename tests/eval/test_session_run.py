@@ -28,7 +28,8 @@ def robot_folder(tmp_path_factory):
     cloud = 0.05 * d[d[:, 2] > 0.3]  # the top cap only
     probe = RayProbe(ball)
     explorer = Explorer(make_strategy("random"), stop=StopCriteria(max_touches=3),
-                        params=ExplorerParams(), rng=0).start(cloud, log=folder / FILENAME)
+                        params=ExplorerParams(), rng=0).start(cloud, log=folder / FILENAME,
+                                                              log_meta={"frame_id": "base"})
     action = explorer.propose()
     with pytest.raises(RefusedObservation):
         explorer.observe(Observation(contacts=[[1e3, 0.0, 0.0]]))  # a glitch
@@ -63,7 +64,7 @@ def test_session_files_report_what_the_log_knows(robot_folder, tmp_path):
     result = write_session_files(folder, resolution=24)
     assert result == read_result(folder)
     assert result["source"] == "session log" and result["object"] == "run"
-    assert result["touches"] == 3 and result["refused"] == 1
+    assert result["touches"] == 3 and result["refused"] == 1 and result["frame_id"] == "base"
     assert not {"mean_nn_m", "paper_rmse_m", "rmse_m"} & set(result)
     assert not (folder / "ground_truth.ply").exists()
     assert len(read_touches(folder)) == 3

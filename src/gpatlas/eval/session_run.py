@@ -34,12 +34,15 @@ __all__ = ["ReplayedSession", "replay_session", "session_result", "session_surfa
 @dataclass(frozen=True, eq=False)
 class ReplayedSession:
     """A session log replayed: the explorer (its log closed), the initial cloud, the refused
-    readings (``SessionLog.refused()``) and the last atlas (``Plan.to_dict()`` or None)."""
+    readings (``SessionLog.refused()``), the last atlas (``Plan.to_dict()`` or None) and the
+    frame the log says its coordinates are in (``meta["frame_id"]``, if the writer stored
+    one: ``Explorer.start(..., log_meta={"frame_id": ...})``)."""
 
     explorer: Explorer
     initial_cloud: np.ndarray
     refused: list
     plan: dict | None
+    frame_id: str | None = None
 
 
 class _LoggedStrategy:
@@ -80,13 +83,14 @@ def replay_session(folder) -> ReplayedSession:
             finally:
                 dst.close()
         with SessionLog.open(copy) as log:
-            params = log.meta()["params"]
+            meta = log.meta()
+            params = meta["params"]
         with warnings.catch_warnings():  # what the run warned about, it warned then
             warnings.simplefilter("ignore")
             explorer = Explorer.resume(copy, _LoggedStrategy(params))
         log = explorer.session_
         replayed = ReplayedSession(explorer, log.initial_cloud(), log.refused(),
-                                   log.last_plan())
+                                   log.last_plan(), meta.get("frame_id"))
         explorer.close()
     return replayed
 
@@ -107,7 +111,8 @@ def session_result(session: ReplayedSession, surface, name: str = "robot") -> di
     result = explorer.result()
     variance = surface.vertex_attributes.get("variance")
     return jsonable({
-        "source": "session log", "object": name, "strategy": result.strategy,
+        "source": "session log", "object": name, "frame_id": session.frame_id,
+        "strategy": result.strategy,
         "touches": result.touches, "contacts": result.contacts,
         "refused": len(session.refused), "converged": result.converged,
         "stop_reason": result.stop_reason,
