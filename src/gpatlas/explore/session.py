@@ -67,8 +67,8 @@ from gpatlas._files import json_dumps, write_text_atomic
 from gpatlas._validate import as_points
 
 __all__ = ["FILENAME", "SCHEMA_VERSION", "LogEntry", "SessionInUseError", "SessionLock",
-           "SessionLog",
-           "differences", "json_dumps", "lock_session", "refuse_resume", "remove_session"]
+           "SessionLog", "differences", "json_dumps", "lock_session", "refuse_resume",
+           "remove_session"]
 
 #: Name of the log in a run folder.
 FILENAME = "session.sqlite"
@@ -105,7 +105,8 @@ _REFUSED_SCHEMA = (
     "CREATE TABLE IF NOT EXISTS refused (id INTEGER PRIMARY KEY AUTOINCREMENT,"
     " touch INTEGER NOT NULL, action TEXT NOT NULL, observation TEXT NOT NULL,"
     " reason TEXT NOT NULL, t_refused REAL NOT NULL)")
-#: Files beside the log that belong to it (SQLite's write-ahead log and index, the lock).
+#: Files beside the log that belong to it: SQLite's write-ahead log, its index and journal,
+#: the lock holder's pid (the lock file itself stays: waiters must share its inode).
 _COMPANIONS = ("-wal", "-shm", "-journal", ".owner")
 _COLUMNS = ("touch", "action", "observation", "plan_status", "plan", "rng_state",
             "target_index", "failures", "variance_target", "max_variance", "time_plan_s",

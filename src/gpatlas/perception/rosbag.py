@@ -154,23 +154,28 @@ def read_bag_cloud(path, topic: str | None = None, index: int | None = None,
             if topic not in clouds:
                 raise ValueError(f"{path}: topic {topic!r} is {connections[0].msgtype}, not "
                                  "sensor_msgs/PointCloud2")
-            messages = list(reader.messages(connections=connections))
-            if not messages:
+            count = sum(c.msgcount for c in connections)
+            if count == 0:
                 raise ValueError(f"{path}: topic {topic!r} has no messages")
+            # one message in memory at a time: a recording may hold thousands of clouds
+            stream = reader.messages(connections=connections)
             if time is None:
                 k = 0 if index is None else int(index)
-                if not -len(messages) <= k < len(messages):
+                if not -count <= k < count:
                     raise ValueError(f"{path}: --index {k} out of range: topic {topic!r} "
-                                     f"has {len(messages)} messages")
-                k %= len(messages)
-                conn, _, raw = messages[k]
-                msg = reader.deserialize(raw, conn.msgtype)
+                                     f"has {count} messages")
+                k %= count
+                for i, (conn, _, raw) in enumerate(stream):
+                    if i == k:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                        break
             else:
-                decoded = [reader.deserialize(raw, conn.msgtype)
-                           for conn, _, raw in messages]
-                stamps = np.array([_stamp_ns(m) for m in decoded], dtype=float)
-                k = int(np.argmin(np.abs(stamps - float(time) * 1e9)))
-                conn, msg = messages[k][0], decoded[k]
+                target, best = float(time) * 1e9, None
+                for i, (conn, _, raw) in enumerate(stream):
+                    candidate = reader.deserialize(raw, conn.msgtype)
+                    gap = abs(_stamp_ns(candidate) - target)
+                    if best is None or gap < best:
+                        best, k, msg = gap, i, candidate
     except ValueError:
         raise
     except Exception as err:  # rosbags' own errors: unreadable, corrupt, unknown type
