@@ -152,8 +152,9 @@ def test_cli_explore_cleans_the_initial_cloud(tmp_path):
          "--max-touches", "0", "--history-resolution", "0", "--resolution", "16",
          "--no-report"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "dropped 1 of 307 points with NaN/inf" in proc.stderr
-    assert "kept 300 of 306 points" in proc.stderr
+    # one line, as gpatlas fit and plan say it (the same cleaning step)
+    (line,) = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert "kept 300 of 307 points" in line and "dropped 1 of 307 points with NaN/inf" in line
     assert json.loads((out / "result.json").read_text())["n_initial_points"] == 300
     with SessionLog.open(out / FILENAME) as log:
         cleaning = log.meta()["run"]["initial_cloud_cleaning"]
