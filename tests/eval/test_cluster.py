@@ -144,3 +144,13 @@ def test_tls_to_a_garbage_server_is_refused(certificates):
             check_scheduler(f"tls://127.0.0.1:{server.port}", security(cert, cert, key))
     finally:
         server.close()
+
+
+def test_without_distributed_the_cli_says_install_the_extra(monkeypatch, garbage, tmp_path):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(ValueError, match=r"gpatlas\[cluster\]"):
+        connect(f"tcp://127.0.0.1:{garbage.port}")
+    with pytest.raises(ValueError, match=r"gpatlas\[cluster\]"):
+        security(__file__, __file__)

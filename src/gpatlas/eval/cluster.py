@@ -28,6 +28,15 @@ TIMEOUT_S = 10.0
 _DEFAULT_PORT = 8786
 
 
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ValueError("--dask-scheduler needs dask.distributed: install "
+                         "gpatlas[cluster]") from None
+    return distributed
+
+
 def security(ca_file=None, cert_file=None, key_file=None):
     """A ``distributed.Security`` for a ``tls://`` scheduler, or None without certificates.
 
@@ -47,6 +56,7 @@ def security(ca_file=None, cert_file=None, key_file=None):
     if ca_file is None or cert_file is None:
         raise ValueError("a tls:// scheduler needs --dask-tls-ca and --dask-tls-cert "
                          "(and --dask-tls-key unless the key is in the certificate file)")
+    _distributed()
     from distributed.security import Security
 
     return Security(tls_ca_file=str(ca_file), tls_client_cert=str(cert_file),
@@ -136,9 +146,8 @@ def _read_exactly(sock, n: int) -> bytes:
 def connect(address: str, security=None, timeout: float = TIMEOUT_S):
     """A ``distributed.Client`` of the scheduler at ``address``, after :func:`check_scheduler`
     (one-line ``ValueError`` if it is not a reachable Dask scheduler)."""
+    distributed = _distributed()
     check_scheduler(address, security, timeout)
-    import distributed
-
     try:
         return distributed.Client(address, security=security, timeout=timeout)
     except (OSError, TimeoutError) as err:
