@@ -201,8 +201,9 @@ def explore(
     units: Annotated[str, typer.Option(help="Units of --mesh and --initial-cloud: m or mm.")
                      ] = "m",
     initial_cloud: Annotated[Path | None, typer.Option(
-        help="Initial partial cloud (else a simulated depth camera view). NaN/inf points, "
-             "duplicates and far outliers are dropped with a warning.")] = None,
+        help="Initial partial cloud (else a simulated depth camera view), read and cleaned "
+             "as fit and plan read theirs: NaN/inf points, duplicates and far outliers are "
+             "dropped, said in one warning line.")] = None,
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
