@@ -235,3 +235,10 @@ def test_topic_options_are_for_bags_only(tmp_path):
     cloud = _organised_pcd(tmp_path / "c.pcd")
     assert "are for ROS bags" in _bad(["plan", "--cloud", cloud, "--topic", "/points"])
     assert "not both" in _bad(["plan", "--cloud", cloud, "--index", "0", "--time", "1"])
+
+
+def test_the_run_folder_and_the_explorer_name_the_session_log_alike():
+    from gpatlas.explore.session import FILENAME
+    from gpatlas.folders.run import SESSION
+
+    assert SESSION == FILENAME  # folders may not import explore: one name, checked here

@@ -91,10 +91,7 @@ def _sensor_cloud(cloud: Path, units: str, topic, index, time):
 
     if index is not None and time is not None:
         raise ValueError("give --index N or --time T, not both")
-    sensor = read_sensor_cloud(cloud, units, topic=topic, index=index, time=time)
-    if sensor.cleaning.n_out < sensor.cleaning.n_in or sensor.cleaning.messages:
-        warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
-    return sensor
+    return read_sensor_cloud(cloud, units, topic=topic, index=index, time=time, warn=True)
 
 
 def _fail(message: str) -> typer.Exit:

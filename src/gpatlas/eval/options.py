@@ -253,9 +253,7 @@ def _read_initial_cloud(path, units: str):
     """The initial cloud file in metres, cleaned as ``gpatlas fit`` and ``plan`` clean theirs
     (``gpatlas.perception.sensor``; a warning says what was dropped), and the cleaning
     report."""
-    sensor = read_sensor_cloud(path, units)
-    if sensor.cleaning.n_out < sensor.cleaning.n_in or sensor.cleaning.messages:
-        warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
+    sensor = read_sensor_cloud(path, units, warn=True)
     return sensor.points, sensor.cleaning
 
 

@@ -83,7 +83,7 @@ def is_bag(path) -> bool:
 
 def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None, *,
                       topic: str | None = None, index: int | None = None,
-                      time: float | None = None) -> SensorCloud:
+                      time: float | None = None, warn: bool = False) -> SensorCloud:
     """Read, scale and clean a camera's cloud (see the module docstring).
 
     Parameters
@@ -98,6 +98,9 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
         such topic), and which message: the ``index``-th (0 = first, -1 = last) or the one
         whose header stamp is nearest ``time`` (seconds, the stamp's clock); default the
         first.
+    warn : bool
+        Say what the cleaning dropped in one ``UserWarning`` (:meth:`SensorCloud.summary`),
+        if it dropped or noted anything.
 
     Returns
     -------
@@ -132,7 +135,10 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
         why = "; ".join(report.messages) or "too few points"
         raise ValueError(f"{name}: {report.n_out} of {report.n_in} points remain after "
                          f"cleaning ({why}); at least {MIN_POINTS} are needed")
-    return SensorCloud(cleaned, report, frame_id, source)
+    sensor = SensorCloud(cleaned, report, frame_id, source)
+    if warn and (report.n_out < report.n_in or report.messages):
+        warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
+    return sensor
 
 
 def _check_extent(report: CleanReport, units: str, name: str) -> None:
