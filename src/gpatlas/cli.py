@@ -1,7 +1,7 @@
 """The ``gpatlas`` command line.
 
 Every command exits 0 on success and 2 on bad input, printing one line that names the bad
-value (never a traceback).
+value (never a traceback); usage errors (an unknown option, a missing value) are one line too.
 """
 
 from __future__ import annotations
@@ -15,11 +15,46 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-
-app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasRRT).",
-                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+from typer.core import TyperGroup
 
 BAD_INPUT = 2
+
+
+def _is(err: BaseException, name: str) -> bool:
+    """Whether ``err`` is a click exception called ``name`` (typer vendors its own click, so
+    the classes are compared by name, as ``_given_on_command_line`` does)."""
+    return any(cls.__name__ == name for cls in type(err).__mro__)
+
+
+class _OneLineErrors(TyperGroup):
+    """The command group, with usage errors as one line on stderr (exit code 2) instead of
+    the usage text and a framed message."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+             **extra):
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False,
+                                **extra)
+        except Exception as err:
+            if _is(err, "NoArgsIsHelpError"):
+                err.show()  # no arguments at all: the help, as before
+            elif _is(err, "ClickException"):
+                ctx = getattr(err, "ctx", None)
+                hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+                typer.echo(f"gpatlas: error: {err.format_message()}{hint}", err=True)
+            elif _is(err, "Abort"):
+                typer.echo("gpatlas: aborted", err=True)
+            else:
+                raise
+            code = getattr(err, "exit_code", 1)
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasRRT).",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  cls=_OneLineErrors)
 
 # The goal options of explore, plan and benchmark (one declaration, one help text).
 VarianceTargetOption = Annotated[float | None, typer.Option(
@@ -30,6 +65,33 @@ ToleranceOption = Annotated[str | None, typer.Option(
     "--tolerance",
     help="Make the goal a tolerance: the surface known to within this length everywhere, "
          "its 95 % band included (e.g. 5mm; a bare number is metres).")]
+
+# The cloud options of fit and plan (one declaration, one help text): a file or a ROS bag.
+CloudOption = Annotated[Path, typer.Option(
+    "--cloud", help="Point cloud: a PCD, PLY, XYZ, CSV or NPY file, or a ROS bag (.mcap, a "
+    "ROS 2 bag folder or its .db3, a ROS 1 .bag) with --topic. NaN/inf points (missing "
+    "depth), duplicates and outliers are dropped, saying how many.")]
+UnitsOption = Annotated[str, typer.Option(
+    "--units", help="Units of the cloud: m or mm (a cloud more than 5 m across is refused "
+    "as millimetres read as metres).")]
+TopicOption = Annotated[str | None, typer.Option(
+    "--topic", help="ROS bag: the sensor_msgs/PointCloud2 topic (optional if there is one).")]
+IndexOption = Annotated[int | None, typer.Option(
+    "--index", help="ROS bag: the message's position on the topic (0 first, -1 last; "
+    "default 0).")]
+TimeOption = Annotated[float | None, typer.Option(
+    "--time", help="ROS bag: take the message whose header stamp is nearest this time "
+    "(seconds).")]
+
+
+def _sensor_cloud(cloud: Path, units: str, topic, index, time):
+    """The cloud of ``--cloud`` read, in metres and cleaned as explore cleans it
+    (``gpatlas.perception.sensor``); what was dropped is said in one warning line."""
+    from gpatlas.perception.sensor import read_sensor_cloud
+
+    if index is not None and time is not None:
+        raise ValueError("give --index N or --time T, not both")
+    return read_sensor_cloud(cloud, units, topic=topic, index=index, time=time, warn=True)
 
 
 def _fail(message: str) -> typer.Exit:
@@ -44,8 +106,11 @@ def handles_bad_input(command):
     def wrapper(*args, **kwargs):
         try:
             return command(*args, **kwargs)
-        except (ValueError, FileNotFoundError, IsADirectoryError) as err:
+        except ValueError as err:
             raise _fail(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
+        except OSError as err:  # an unwritable --out, a file where a folder should be, ...
+            where = f"{err.filename}: " if err.filename else ""
+            raise _fail(f"{where}{err.strerror or type(err).__name__}") from None
 
     return wrapper
 
@@ -72,26 +137,36 @@ def main() -> None:
 @app.command()
 @handles_bad_input
 def fit(
-    cloud: Annotated[Path, typer.Option(help="Point cloud (PCD, PLY, XYZ, CSV, NPY), metres.")],
-    out: Annotated[Path, typer.Option(help="Output mesh (PLY, STL or OBJ), metres.")],
-    resolution: Annotated[int, typer.Option(help="Marching-cubes grid points per axis.")] = 64,
-    preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
+    cloud: CloudOption,
+    out: Annotated[Path, typer.Option(help="Output mesh (PLY, STL or OBJ), metres; a PLY "
+                                      "carries the GP variance per vertex (property and "
+                                      "colours).")],
+    resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid points per axis. Default: the preset's (64).")] = None,
+    preset: Annotated[str, typer.Option(help="paper or default (the model and surface "
+                                        "settings plan and explore use).")] = "default",
+    units: UnitsOption = "m",
+    topic: TopicOption = None,
+    index: IndexOption = None,
+    time: TimeOption = None,
 ) -> None:
-    """Fit the GP shape model to a cloud and write the reconstructed surface."""
+    """Fit the GP shape model to a cloud and write the reconstructed surface (metres, in the
+    cloud's frame)."""
     from gpatlas.gp.shape import ShapeModel
-    from gpatlas.gp.surface import SurfaceParams, extract_surface
-    from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
+    from gpatlas.gp.surface import extract_surface
+    from gpatlas.perception.io import write_surface_mesh
     from gpatlas.presets import get_preset
 
-    params = get_preset(preset).gp
-    surface_params = SurfaceParams(resolution=resolution)
-    points = read_cloud(cloud)
-    check_cloud_units(points, str(cloud))
-    model = ShapeModel(params).fit(points)
+    p = get_preset(preset)
+    surface_params = p.surface if resolution is None else p.surface.with_(resolution=resolution)
+    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    model = ShapeModel(p.gp).fit(sensor.points)
     mesh = extract_surface(model, surface_params)
-    write_mesh(out, mesh)
-    typer.echo(json.dumps({"cloud": str(cloud), "points": len(points), "out": str(out),
-                           "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))
+    write_surface_mesh(out, mesh)
+    typer.echo(json.dumps({"cloud": str(cloud), "points": sensor.cleaning.n_in,
+                           "kept": len(sensor.points), "frame_id": sensor.frame_id,
+                           "out": str(out), "vertices": len(mesh.vertices),
+                           "faces": len(mesh.faces)}))
 
 
 def run() -> None:  # pragma: no cover - console entry point for `python -m gpatlas`
@@ -123,8 +198,9 @@ def explore(
     units: Annotated[str, typer.Option(help="Units of --mesh and --initial-cloud: m or mm.")
                      ] = "m",
     initial_cloud: Annotated[Path | None, typer.Option(
-        help="Initial partial cloud (else a simulated depth camera view). NaN/inf points, "
-             "duplicates and far outliers are dropped with a warning.")] = None,
+        help="Initial partial cloud (else a simulated depth camera view), read and cleaned "
+             "as fit and plan read theirs: NaN/inf points, duplicates and far outliers are "
+             "dropped, said in one warning line.")] = None,
     strategy: Annotated[str, typer.Option(help="atlas-slide, atlas-poke, random or "
                                           "max-variance.")] = "atlas-slide",
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
@@ -152,10 +228,18 @@ def explore(
              "from the log; any option given must equal the logged one.")] = None,
     report: Annotated[bool, typer.Option(
         help="Write DIR/report.html (--no-report skips it, e.g. for batch runs).")] = True,
+    overwrite: Annotated[bool, typer.Option(
+        help="Replace the run in --out DIR (without it, a folder that holds a run is "
+             "refused: --resume it or pass --overwrite).")] = False,
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
-    (session.sqlite) and a report."""
+    (session.sqlite) and a report.
+
+    The run folder is locked while the run goes: a second command on it is refused with
+    "in use by process N"."""
     from gpatlas.eval.options import FLAGS, ExploreOptions, explore_folder, prepare_run
+    from gpatlas.explore.session import FILENAME, lock_session
+    from gpatlas.folders.run import clear_run
 
     values = {"object_name": object_name, "mesh": mesh, "units": units,
               "initial_cloud": initial_cloud, "strategy": strategy, "preset": preset,
@@ -163,20 +247,24 @@ def explore(
               "max_touches": max_touches, "probe": probe, "seed": seed,
               "history_resolution": history_resolution, "resolution": resolution,
               "scene": scene}
-    folder = explore_folder(out, resume)
+    folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)
     else:
         options = ExploreOptions.resumed(folder, {k: values[k] for k in FLAGS
                                                   if _given_on_command_line(ctx, k)})
-    run = prepare_run(options, folder, resume=resume is not None)
-    with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
-                         run.spec.preset.stop.max_touches) as progress:
-        result = run.run(progress)
-    if report:
-        from gpatlas.report import write_run_report
+    run = prepare_run(options, folder, resume=resume is not None)  # reads, checks
+    folder.mkdir(parents=True, exist_ok=True)
+    with lock_session(folder / FILENAME):  # held until the report is written
+        if resume is None:
+            clear_run(folder)  # --overwrite: no file of the old run survives
+        with _touch_progress(f"{run.spec.object_name} {run.spec.strategy}",
+                             run.spec.preset.stop.max_touches) as progress:
+            result = run.run(progress)
+        if report:
+            from gpatlas.report import write_run_report
 
-        write_run_report(folder)
+            write_run_report(folder)
     summary = {k: result[k] for k in ("object", "strategy", "touches", "converged",
                                       "stop_reason", "max_variance", "paper_rmse_m")}
     typer.echo(json.dumps(summary))
@@ -209,33 +297,42 @@ def _touch_progress(description: str, total: int):
 @app.command()
 @handles_bad_input
 def plan(
-    cloud: Annotated[Path, typer.Option(help="Point cloud file (PCD, PLY, XYZ, CSV, NPY).")],
+    cloud: CloudOption,
     variance_target: VarianceTargetOption = None,
     tolerance: ToleranceOption = None,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     preset: Annotated[str, typer.Option(help="paper or default.")] = "default",
     as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+    units: UnitsOption = "m",
+    topic: TopicOption = None,
+    index: IndexOption = None,
+    time: TimeOption = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Also write the whole plan (with its charts) as JSON to this file "
+             "(plan.json).")] = None,
 ) -> None:
     """Plan the next-best touch for a cloud (what a robot integrator calls).
 
-    The path is in the cloud's frame and units, root first; normals point out of the object
-    (approach along the negative normal).
+    The path is in the cloud's frame (a ROS message's frame_id, recorded as "frame_id"), in
+    metres, root first; normals point out of the object (approach along the negative
+    normal). See docs/robot.md, "Frames".
     """
     import numpy as np
 
+    from gpatlas._files import write_json_atomic
     from gpatlas.atlas.planner import AtlasRRT
     from gpatlas.eval.options import stop_with
     from gpatlas.gp.shape import ShapeModel
-    from gpatlas.perception.io import check_cloud_units, read_cloud
     from gpatlas.presets import get_preset
 
     p = get_preset(preset)
     stop = stop_with(p.stop, variance_target, tolerance=tolerance)
-    points = read_cloud(cloud)
-    check_cloud_units(points, str(cloud))
-    model = ShapeModel(p.gp).fit(points)
+    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    model = ShapeModel(p.gp).fit(sensor.points)
     result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.goal())
-    data = result.to_dict()
+    data = {**result.to_dict(), "frame_id": sensor.frame_id, "cloud": sensor.to_dict()}
+    if out is not None:
+        write_json_atomic(out, data)
     if as_json:
         data.pop("charts")
         typer.echo(json.dumps(data))
@@ -315,8 +412,19 @@ def benchmark(
                      ] = "ray",
     workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
     dask_scheduler: Annotated[str | None, typer.Option(
-        help="Submit the runs to this Dask scheduler (e.g. tcp://host:8786); needs the "
-             "'cluster' extra and an --out folder the workers share.")] = None,
+        help="Submit the runs to this Dask scheduler (tcp://host:8786, or tls://host:8786 "
+             "with the --dask-tls-* certificates); needs the 'cluster' extra and an --out "
+             "folder the workers share. The scheduler must be TRUSTED: Dask sends pickled "
+             "tasks and results, which run code. An address that does not answer as a Dask "
+             "scheduler is refused.")] = None,
+    dask_tls_ca: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: the certificate authority (PEM) that signed its "
+             "certificate.")] = None,
+    dask_tls_cert: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: this client's certificate (PEM).")] = None,
+    dask_tls_key: Annotated[Path | None, typer.Option(
+        help="tls:// scheduler: this client's private key (PEM; omit if it is in "
+             "--dask-tls-cert).")] = None,
     history_resolution: Annotated[int | None, typer.Option(
         help="Grid of the per-touch metrics (0: none, much faster; default: the "
              "preset's).")] = None,
@@ -340,6 +448,8 @@ def benchmark(
         raise ValueError(f"--workers must be >= 1, got {workers!r}")
     if workers > 1 and dask_scheduler is not None:
         raise ValueError("give either --workers N or --dask-scheduler ADDRESS, not both")
+    if dask_scheduler is None and (dask_tls_ca, dask_tls_cert, dask_tls_key) != (None,) * 3:
+        raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
     campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
     preset_arg = preset
@@ -362,11 +472,17 @@ def benchmark(
         "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution,
-        "dask-scheduler": dask_scheduler, "out": out})
+        "dask-scheduler": dask_scheduler, "dask-tls-ca": dask_tls_ca,
+        "dask-tls-cert": dask_tls_cert, "dask-tls-key": dask_tls_key, "out": out})
     columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
                TextColumn("runs  {task.fields[errors]} failed  {task.fields[last]}"),
                TimeElapsedColumn(), TimeRemainingColumn()]
     failed = []
+    scheduler = None
+    if dask_scheduler is not None:  # refused in one line unless it greets as Dask does
+        from gpatlas.eval.cluster import connect, security
+
+        scheduler = connect(dask_scheduler, security(dask_tls_ca, dask_tls_cert, dask_tls_key))
     with Progress(*columns, transient=True) as bar:
         task = bar.add_task("campaign", total=None, errors=0, last="")
 
@@ -376,8 +492,12 @@ def benchmark(
             bar.update(task, completed=done, total=total, errors=len(failed),
                        last=row["run_id"])
 
-        rows = run_campaign(spec, out, workers=workers, dask_scheduler=dask_scheduler,
-                            progress=progress, command=command)
+        try:
+            rows = run_campaign(spec, out, workers=workers, dask_scheduler=scheduler,
+                                progress=progress, command=command)
+        finally:
+            if scheduler is not None:
+                scheduler.close()
     _write_campaign_report(out)
     results, summary = out / campaign_folder.RESULTS, out / campaign_folder.SUMMARY
     typer.echo(summary.read_text().split("## Details")[0].rstrip())
@@ -489,10 +609,46 @@ def scene(
 @app.command()
 @handles_bad_input
 def report(
-    folder: Annotated[Path, typer.Argument(help="A run folder (with result.json) or a campaign "
+    folder: Annotated[Path, typer.Argument(help="A run folder (with result.json, or only the "
+                                           "session.sqlite a robot run leaves) or a campaign "
                                            "folder (with results.csv).")],
 ) -> None:
-    """Write report.html (and, for a run, convergence.png and surface.png) into a folder."""
+    """Write report.html (and, for a run, convergence.png and surface.png) into a folder.
+
+    A robot's folder holding only session.sqlite is reported from the log: the model is
+    replayed and surface.ply, touches.json, initial_cloud.ply, plan.json and a result.json
+    without error metrics (no ground truth) are written first."""
+    from gpatlas.folders.run import SESSION, has_result
     from gpatlas.report import write_report
 
+    if Path(folder).is_dir() and not has_result(folder) and (Path(folder) / SESSION).is_file():
+        from gpatlas.eval.session_run import write_session_files
+
+        write_session_files(folder)
     typer.echo(str(write_report(folder)))
+
+
+@app.command()
+@handles_bad_input
+def surface(
+    folder: Annotated[Path, typer.Argument(help="A run folder with its session.sqlite (a "
+                                           "robot's, or a simulated run's).")],
+    out: Annotated[Path, typer.Option(help="Mesh to write (PLY keeps the per-vertex variance; "
+                                      "STL, OBJ).")],
+    resolution: Annotated[int | None, typer.Option(
+        help="Marching-cubes grid points per axis. Default: the default preset's (64).")
+    ] = None,
+) -> None:
+    """Rebuild the model from a run's session log and write its reconstructed surface (metres,
+    in the frame of the touches), without ground truth."""
+    from gpatlas.eval.session_run import replay_session, session_surface
+    from gpatlas.perception.io import write_surface_mesh
+
+    session = replay_session(folder)
+    mesh = session_surface(session.explorer, resolution)
+    if not len(mesh.faces):
+        raise ValueError(f"{folder}: the model's surface is empty at this resolution")
+    write_surface_mesh(out, mesh)
+    typer.echo(json.dumps({"folder": str(folder), "touches": len(session.explorer.records_),
+                           "refused": len(session.refused), "out": str(out),
+                           "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))

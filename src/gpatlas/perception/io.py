@@ -35,8 +35,10 @@ __all__ = [
     "check_cloud_units",
     "read_cloud",
     "read_mesh",
+    "read_raw_cloud",
     "write_cloud",
     "write_mesh",
+    "write_surface_mesh",
 ]
 
 CLOUD_EXTENSIONS = (".pcd", ".ply", ".xyz", ".txt", ".csv", ".npy")
@@ -81,17 +83,23 @@ def read_cloud(path, *, drop_invalid: bool = False) -> np.ndarray:
         One line naming the file and the problem (missing, empty, unknown extension, corrupt or
         truncated data, fewer than 3 columns, no points, non-finite points).
     """
+    return _finite_rows(Path(path), read_raw_cloud(path), drop_invalid)
+
+
+def read_raw_cloud(path) -> np.ndarray:
+    """Every point of a cloud file, NaN/inf rows included (invalid pixels of an organised
+    cloud), as (n, 3) float: :func:`read_cloud` without its NaN check, for callers that count
+    and report what they drop (``gpatlas.perception.sensor``)."""
     p, ext = _check_source(path, CLOUD_EXTENSIONS, "point cloud")
     try:
         raw = _CLOUD_READERS[ext](p)
-        pts = np.asarray(raw, dtype=float)
+        return np.asarray(raw, dtype=float).reshape(-1, 3)
     except _FileProblem as err:
         raise ValueError(f"{p}: {err}") from None
     except Exception as err:
         raise ValueError(
             f"{p}: corrupt or unreadable {ext[1:].upper()} file ({_describe(err)})"
         ) from err
-    return _finite_rows(p, pts, drop_invalid)
 
 
 def write_cloud(path, points, encoding: str = "binary") -> None:
@@ -158,7 +166,69 @@ def _finite_rows(p: Path, pts: np.ndarray, drop_invalid: bool) -> np.ndarray:
     return pts
 
 
+def _pcd_layout(p: Path) -> tuple[dict[str, list[str]], int]:
+    """The PCD header (keyword -> values) and the offset of the data, read independently of
+    pypcd4 so that the sizes can be checked before it parses the body."""
+    header: dict[str, list[str]] = {}
+    with p.open("rb") as fh:
+        for _ in range(64):  # a header has about 11 lines; comments may add a few
+            line = fh.readline()
+            if not line:
+                break
+            words = line.decode("ascii", errors="replace").split()
+            if not words or words[0].startswith("#"):
+                continue
+            header[words[0].upper()] = words[1:]
+            if words[0].upper() == "DATA":
+                return header, fh.tell()
+    raise _FileProblem("corrupt PCD header (no DATA line)")
+
+
+def _check_pcd_sizes(p: Path) -> None:
+    """Refuse a PCD whose header and body disagree in size (pypcd4 would read some of them
+    silently wrong: a binary_compressed body holding more points than POINTS comes out with
+    its columns scrambled)."""
+    header, offset = _pcd_layout(p)
+    try:
+        width, height = int(header["WIDTH"][0]), int(header.get("HEIGHT", ["1"])[0])
+        points = int(header.get("POINTS", [str(width * height)])[0])
+        sizes = [int(v) for v in header["SIZE"]]
+        counts = [int(v) for v in header.get("COUNT", ["1"] * len(sizes))]
+        encoding = header["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError):
+        raise _FileProblem("corrupt PCD header (WIDTH, HEIGHT, POINTS, SIZE, COUNT or DATA "
+                           "missing or not a number)") from None
+    if width * height != points:
+        raise _FileProblem(f"PCD header says WIDTH {width} x HEIGHT {height} = "
+                           f"{width * height} but POINTS {points}")
+    if len(counts) != len(sizes):
+        raise _FileProblem(f"PCD header has {len(sizes)} SIZE and {len(counts)} COUNT values")
+    point_bytes = sum(a * b for a, b in zip(sizes, counts, strict=True))
+    body = p.stat().st_size - offset
+    if encoding == "binary":
+        expected = points * point_bytes
+        if body > expected:
+            raise _FileProblem(f"binary PCD body is {body} bytes, POINTS {points} x "
+                               f"{point_bytes} bytes = {expected}: {body - expected} trailing "
+                               "bytes (POINTS too small?)")
+    elif encoding == "binary_compressed":
+        with p.open("rb") as fh:
+            fh.seek(offset)
+            sizes_raw = fh.read(8)
+        if len(sizes_raw) < 8:
+            raise _FileProblem("truncated binary_compressed PCD (no size words)")
+        compressed, uncompressed = np.frombuffer(sizes_raw, dtype="<u4").tolist()
+        if uncompressed != points * point_bytes:
+            raise _FileProblem(f"binary_compressed PCD holds {uncompressed} bytes of points, "
+                               f"POINTS {points} x {point_bytes} bytes = "
+                               f"{points * point_bytes}")
+        if body > compressed + 8:
+            raise _FileProblem(f"binary_compressed PCD has {body - compressed - 8} trailing "
+                               "bytes after its compressed data")
+
+
 def _read_pcd(p: Path) -> np.ndarray:
+    _check_pcd_sizes(p)
     cloud = PointCloud.from_path(p)
     missing = [f for f in ("x", "y", "z") if f not in cloud.fields]
     if missing:
@@ -323,6 +393,28 @@ def write_mesh(path, mesh: trimesh.Trimesh) -> None:
         raise ValueError(f"{p}: mesh to write has no faces")
     with atomic_file(p) as fh:
         mesh.export(file_obj=fh, file_type=ext[1:])
+
+
+def write_surface_mesh(path, mesh: trimesh.Trimesh, colormap: str = "viridis") -> None:
+    """Write a reconstructed surface as :func:`write_mesh` does, with its uncertainty shown.
+
+    A ``variance`` vertex attribute (``gpatlas.gp.surface.extract_surface``) is written as a
+    PLY vertex property, again as ``quality`` (the per-vertex scalar MeshLab and CloudCompare
+    show) and as vertex colours (``colormap`` from 0 to the largest variance), so that any
+    viewer shows where the surface is uncertain. Without the attribute, as :func:`write_mesh`.
+    """
+    variance = getattr(mesh, "vertex_attributes", {}).get("variance")
+    if variance is not None and len(variance) == len(mesh.vertices):
+        import matplotlib
+
+        variance = np.asarray(variance, dtype=float)
+        top = float(np.max(variance)) if len(variance) else 0.0
+        rgba = matplotlib.colormaps[colormap](variance / top if top > 0 else variance)
+        mesh = mesh.copy()
+        mesh.visual.vertex_colors = np.round(255 * rgba).astype(np.uint8)
+        mesh.vertex_attributes["variance"] = variance
+        mesh.vertex_attributes["quality"] = variance
+    write_mesh(path, mesh)
 
 
 def _warn_mesh_units(extent: float, units: str, p: Path) -> None:
