@@ -111,9 +111,10 @@ class GPParams(Params):
         0.05 for all; the original robot code: 0.01 camera, 0.005 touch, as absolute
         variances with a = 1). With ``hyperparameters="ml"`` the camera and touch values are
         the lower bounds (and start values) of their estimates, and decide them: the
-        likelihood always prefers less noise (docs/design.md). Measured on the initial views
-        of 18 objects, 0.001 instead of 0.01 gives a smaller error on 15 of them and z_rms
-        nearer 1 (``benchmarks/bench_calibration.py``).
+        likelihood always prefers less noise (docs/design.md). Measured on 36 initial views of
+        18 objects, 0.001 instead of 0.01 gives a smaller error on 29 of them and a median
+        z_rms of 0.95 / 0.86 (built-in / scanned) instead of 1.57 / 1.22
+        (``benchmarks/bench_calibration.py``).
     hyperparameters : str
         ``"fixed"`` (the original: amplitude 1, the noise and kernel scale as given) or
         ``"ml"``: type-II maximum likelihood (:mod:`gpatlas.gp.hyper`). The amplitude a takes
