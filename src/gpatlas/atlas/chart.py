@@ -12,6 +12,7 @@ iteration. Failures are status codes, never exceptions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -193,16 +194,40 @@ def chart_from_values(index: int, parent: int, centre, f_value: float, gradient,
     status : str
         ``"ok"`` or ``"degenerate_normal"`` (‖∇f‖ < ``params.projection.min_gradient_norm``).
     """
-    g = np.asarray(gradient, dtype=float).reshape(3)
-    norm = float(np.linalg.norm(g))
-    if not np.isfinite(norm) or norm < params.projection.min_gradient_norm:
+    # Scalar arithmetic: one chart per call, where numpy's per-call overhead dominates.
+    gx, gy, gz = (float(c) for c in np.asarray(gradient, dtype=float).reshape(3))
+    norm = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if not math.isfinite(norm) or norm < params.projection.min_gradient_norm:
         return None, "degenerate_normal"
-    normal = g / norm
-    t1, t2 = _tangent_basis_unit(normal[None, :])
-    chart = Chart(index=index, parent=parent, centre=centre, normal=normal, t1=t1[0], t2=t2[0],
-                  radius=chart_radius(variance / amplitude, params.radius), variance=variance,
-                  f_value=abs(float(f_value)), gradient_norm=norm)
+    normal = (gx / norm, gy / norm, gz / norm)
+    t1, t2 = _tangent_basis_one(normal)
+    chart = Chart(index=index, parent=parent, centre=centre, normal=normal, t1=t1, t2=t2,
+                  radius=_radius_one(float(variance) / amplitude, params.radius),
+                  variance=variance, f_value=abs(float(f_value)), gradient_norm=norm)
     return chart, "ok"
+
+
+def _tangent_basis_one(n: tuple) -> tuple[tuple, tuple]:
+    """:func:`_tangent_basis_unit` for one unit normal, in scalar arithmetic (the same
+    operations, so the same numbers)."""
+    a = min(range(3), key=lambda i: abs(n[i]))  # first least-aligned axis, as np.argmin
+    t1 = [-n[a] * c for c in n]
+    t1[a] += 1.0
+    s = math.sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2])
+    t1 = (t1[0] / s, t1[1] / s, t1[2] / s)
+    t2 = (n[1] * t1[2] - n[2] * t1[1], n[2] * t1[0] - n[0] * t1[2], n[0] * t1[1] - n[1] * t1[0])
+    return t1, t2
+
+
+def _radius_one(v: float, rule: RadiusRule) -> float:
+    """:func:`chart_radius` for one finite variance, in scalar arithmetic."""
+    if not math.isfinite(v):
+        raise ValueError("variance contains NaN or inf")
+    if v < 0.0:
+        return float(rule.max)
+    if v > rule.high_variance_threshold:
+        return float(rule.min)
+    return float(min(max(rule.intercept - rule.slope * v, rule.min), rule.max))
 
 
 def make_chart(model_gp, point_u, index: int, parent: int,
@@ -303,12 +328,15 @@ def project_to_surface(gp, samples_u, line_directions,
     s = as_points(samples_u, "samples_u")
     k = s.shape[0]
     d = np.asarray(line_directions, dtype=float)
-    d = np.broadcast_to(d.reshape(-1, 3) if d.ndim == 1 else d, (k, 3))
+    if d.ndim == 1:  # one direction for every row (the chart normal): normalise it once
+        d = d.reshape(1, 3)
     if not np.all(np.isfinite(d)):
         raise ValueError("line_directions contains NaN or inf")
-    d, dn = unit_rows(np.array(d))
-    if np.any(dn < 1e-12):
+    d, dn = unit_rows(d)
+    if (dn < 1e-12).any():
         raise ValueError(f"line_directions contains {int(np.sum(dn < 1e-12))} zero vector(s)")
+    d = np.broadcast_to(d, (k, 3))
+    evaluate = getattr(gp, "mean_and_gradient", None) or (lambda U: value_and_gradient(gp, U))
     x = s.copy()
     t = np.zeros(k)
     status = np.full(k, int(MAX_ITERATIONS), dtype=np.int8)
@@ -318,39 +346,47 @@ def project_to_surface(gp, samples_u, line_directions,
     best = np.full(k, np.inf)  # smallest |f| seen per row
     stall = np.zeros(k, dtype=np.int32)  # consecutive steps without 1 % progress on it
     active = np.arange(k)
+    tol, max_step, min_gd = params.tol, params.max_step, params.min_gradient_norm
+    max_t, max_r2 = params.max_distance, params.domain_radius**2
     for it in range(params.max_iterations + 1):
         if active.size == 0:
             break
-        f, g = value_and_gradient(gp, x[active])
+        f, g = evaluate(x[active])
         values[active] = f
-        done = np.abs(f) < params.tol
-        if np.any(done):
+        af = np.abs(f)
+        done = af < tol
+        if done.any():
             idx = active[done]
             status[idx] = CONVERGED
             grads[idx] = g[done]
-            active, f, g = active[~done], f[~done], g[~done]
+            keep = ~done
+            active, f, af, g = active[keep], f[keep], af[keep], g[keep]
         if it == params.max_iterations or active.size == 0:
             break
-        af = np.abs(f)
-        progress = af < 0.99 * best[active]
-        best[active] = np.minimum(best[active], af)
-        stall[active] = np.where(progress, 0, stall[active] + 1)
-        stalled = stall[active] >= params.stall_iterations
-        if np.any(stalled):
+        best_a = best[active]
+        progress = af < 0.99 * best_a
+        best[active] = np.minimum(best_a, af)
+        stall_a = np.where(progress, 0, stall[active] + 1)
+        stall[active] = stall_a
+        stalled = stall_a >= params.stall_iterations
+        if stalled.any():
             status[active[stalled]] = STALLED
-            active, f, g = active[~stalled], f[~stalled], g[~stalled]
-        gd = np.einsum("ij,ij->i", g, d[active])
-        degenerate = np.abs(gd) < params.min_gradient_norm
-        if np.any(degenerate):
+            keep = ~stalled
+            active, f, g = active[keep], f[keep], g[keep]
+        da = d[active]
+        gd = np.einsum("ij,ij->i", g, da)
+        degenerate = np.abs(gd) < min_gd
+        if degenerate.any():
             status[active[degenerate]] = DEGENERATE
-            active, f, gd = active[~degenerate], f[~degenerate], gd[~degenerate]
-        dt = np.clip(-f / gd, -params.max_step, params.max_step)
-        t[active] += dt
-        x[active] = s[active] + t[active, None] * d[active]
+            keep = ~degenerate
+            active, f, gd, da = active[keep], f[keep], gd[keep], da[keep]
+        ta = t[active] + np.clip(-f / gd, -max_step, max_step)
+        t[active] = ta
+        xa = s[active] + ta[:, None] * da
+        x[active] = xa
         iterations[active] += 1
-        left = (np.abs(t[active]) > params.max_distance) | \
-               (np.einsum("ij,ij->i", x[active], x[active]) > params.domain_radius**2)
-        if np.any(left):
+        left = (np.abs(ta) > max_t) | (np.einsum("ij,ij->i", xa, xa) > max_r2)
+        if left.any():
             status[active[left]] = LEFT_DOMAIN
             values[active[left]] = np.nan
             active = active[~left]

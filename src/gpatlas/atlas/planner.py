@@ -208,6 +208,9 @@ class AtlasRRT:
         The model's training surface points in the normalised frame (root candidates).
     """
 
+    #: Widest batch (samples + their projections) that :meth:`_expand` solves in one pass.
+    _FUSED_COLUMNS = 32
+
     def __init__(self, params: AtlasParams | None = None):
         self.params = params
 
@@ -374,11 +377,12 @@ class AtlasRRT:
         if not np.any(usable):
             return None, "degenerate normal at every root candidate"
         proj = project_to_surface(gp, cand[usable], directions[usable], p.projection)
-        for i in np.flatnonzero(proj.converged):
-            centre = proj.points[i]
-            _, var = self._variance(gp, atlas, centre[None, :])
-            chart, _status = chart_from_values(atlas.n, -1, centre, proj.values[i],
-                                              proj.gradients[i], var[0], p, gp.amplitude_)
+        converged = np.flatnonzero(proj.converged)
+        # every converged candidate's variance in one pass (the first one usually serves)
+        var = self._variance(gp, atlas, proj.points[converged])[1] if converged.size else ()
+        for i, v in zip(converged.tolist(), var, strict=True):
+            chart, _status = chart_from_values(atlas.n, -1, proj.points[i], proj.values[i],
+                                              proj.gradients[i], float(v), p, gp.amplitude_)
             if chart is not None:
                 return chart, "ok"
             stats["degenerate_normals"] += 1
@@ -409,19 +413,87 @@ class AtlasRRT:
         return (c.centre + (r * np.cos(theta))[:, None] * c.t1
                 + (r * np.sin(theta))[:, None] * c.t2)
 
-    def _expand(self, gp, atlas: _Atlas, j: int, rng, stats) -> Chart | None:
-        """Try to grow one child of chart ``j``; update expandability on failure."""
-        p = self.params_
-        sampling = p.sampling
-        parent = atlas.charts[j]
+    def _free_samples(self, atlas: _Atlas, j: int, rng, stats) -> np.ndarray | None:
+        """The expansion samples of chart ``j`` outside every other chart; None (and chart
+        ``j`` no longer expandable) when there is none."""
         samples = self._samples(atlas, j, rng)
         free = ~atlas.inside_others(samples, exclude=j)
-        stats["samples_rejected_by_charts"] += int(np.sum(~free))
-        if not np.any(free):
+        n_free = int(np.count_nonzero(free))
+        stats["samples_rejected_by_charts"] += samples.shape[0] - n_free
+        if n_free == 0:
             atlas.expandable[j] = False
             stats["expansions_without_free_sample"] += 1
             return None
-        samples = samples[free]
+        return samples if n_free == samples.shape[0] else samples[free]
+
+    def _expand(self, gp, atlas: _Atlas, j: int, rng, stats) -> Chart | None:
+        """Try to grow one child of chart ``j``; update expandability on failure.
+
+        The same chart as :meth:`_expand_reference` (up to rounding), with fewer passes over
+        the GP's factor. Ranking on the tangent plane needs the variance at the samples, and
+        the child's radius the variance at its centre, a projected sample: done in that order
+        it costs two triangular solves per chart, one of them for a single point, and each
+        solve reads the whole N×N factor (memory-bound: below ~16 right-hand sides the time
+        hardly depends on their number). So every free sample is projected first (Newton on
+        a few points is O(N) each) and one solve serves the samples and their projections;
+        when that batch would be wide (> ``_FUSED_COLUMNS``) the two solves are kept, the
+        second for the few projected candidates together.
+        """
+        p = self.params_
+        sampling = p.sampling
+        if sampling.sample_variance != "tangent":
+            return self._expand_reference(gp, atlas, j, rng, stats)
+        samples = self._free_samples(atlas, j, rng, stats)
+        if samples is None:
+            return None
+        parent = atlas.charts[j]
+        k = samples.shape[0]
+        fused = 2 * k <= self._FUSED_COLUMNS
+        if fused:
+            proj = project_to_surface(gp, samples, parent.normal, p.projection)
+            _, v = self._variance(gp, atlas, np.concatenate([samples, proj.points]))
+            v_tangent, v_centre = v[:k], v[k:]
+            top = np.argsort(-v_tangent, kind="stable")[: sampling.projection_candidates]
+        else:
+            _, v_tangent = self._variance(gp, atlas, samples)
+            top = np.argsort(-v_tangent, kind="stable")[: sampling.projection_candidates]
+            proj = project_to_surface(gp, samples[top], parent.normal, p.projection)
+            top_pos = np.arange(top.size)  # rows of proj, in ranking order
+        rows = top if fused else top_pos
+        ok = proj.converged[rows]
+        stats["projection_failures"] += int(rows.size - np.count_nonzero(ok))
+        rows = rows[ok]
+        if rows.size:
+            inside = atlas.inside_others(proj.points[rows], exclude=j)
+            stats["projected_inside_other_chart"] += int(np.count_nonzero(inside))
+            rows = rows[~inside]
+        if rows.size and not fused:
+            _, v_centre = self._variance(gp, atlas, proj.points[rows])
+            v_centre = dict(zip(rows.tolist(), v_centre.tolist(), strict=True))
+        for i in rows.tolist():
+            chart, _status = chart_from_values(atlas.n, j, proj.points[i], proj.values[i],
+                                              proj.gradients[i], float(v_centre[i]), p,
+                                              gp.amplitude_)
+            if chart is not None:
+                return chart
+            stats["degenerate_normals"] += 1
+        return self._failed_expansion(atlas, j, stats)
+
+    def _failed_expansion(self, atlas: _Atlas, j: int, stats) -> None:
+        atlas.failures[j] += 1
+        if atlas.failures[j] >= self.params_.sampling.max_expansion_failures:
+            atlas.expandable[j] = False
+            stats["charts_exhausted_by_failures"] += 1
+
+    def _expand_reference(self, gp, atlas: _Atlas, j: int, rng, stats) -> Chart | None:
+        """:meth:`_expand` step by step, one variance call per chart centre (the slow twin the
+        tests compare with; also the ``"projected"`` mode, which needs no second pass)."""
+        p = self.params_
+        sampling = p.sampling
+        parent = atlas.charts[j]
+        samples = self._free_samples(atlas, j, rng, stats)
+        if samples is None:
+            return None
         cand_var = None  # variances at the projected candidates ("projected" mode)
         if sampling.sample_variance == "tangent":
             # Rank on the tangent plane, project only the best few (in one Newton batch).
@@ -452,11 +524,7 @@ class AtlasRRT:
             if chart is not None:
                 return chart
             stats["degenerate_normals"] += 1
-        atlas.failures[j] += 1
-        if atlas.failures[j] >= sampling.max_expansion_failures:
-            atlas.expandable[j] = False
-            stats["charts_exhausted_by_failures"] += 1
-        return None
+        return self._failed_expansion(atlas, j, stats)
 
     def _plan(self, status, message, atlas: _Atlas, leaf, frame, goal, t0, stats) -> Plan:
         charts = tuple(atlas.charts)
