@@ -214,3 +214,22 @@ def test_make_chart_degenerate_normal(sphere):
     assert chart is None and status == "degenerate_normal"
     with pytest.raises(ValueError, match="single point"):
         make_chart(sphere.gp_, np.ones((2, 3)), 0, -1, AtlasParams())
+
+
+def test_scalar_chart_pieces_match_the_vectorised_ones():
+    from gpatlas.atlas.chart import _radius_one, _tangent_basis_one, _tangent_basis_unit
+
+    rng = np.random.default_rng(0)
+    normals = rng.standard_normal((200, 3))
+    normals[:3] = np.eye(3)  # exact axes: ties in the least-aligned axis
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    t1, t2 = _tangent_basis_unit(normals)
+    for n, a, b in zip(normals, t1, t2, strict=True):
+        s1, s2 = _tangent_basis_one(tuple(n))
+        np.testing.assert_allclose(s1, a, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(s2, b, rtol=0, atol=1e-15)
+    rule = AtlasParams.paper().radius
+    v = np.concatenate([np.linspace(-0.5, 1.5, 401), [0.0, rule.high_variance_threshold]])
+    np.testing.assert_array_equal([_radius_one(x, rule) for x in v], chart_radius(v, rule))
+    with pytest.raises(ValueError, match="NaN"):
+        _radius_one(float("nan"), rule)

@@ -431,3 +431,64 @@ def test_partial_view_of_a_scanned_mesh():
         plan = plan_next_touch(model, np.random.default_rng(seed), TARGET, PROJECTED)
         assert plan.status == "solution", plan.message
         assert sanity_check(model, plan) == []
+
+
+# --------------------------------------------------------------------------- batched variance
+def _reference_planner(params: AtlasParams) -> AtlasRRT:
+    planner = AtlasRRT(params)
+    planner._expand = planner._expand_reference  # one variance call per chart centre
+    return planner
+
+
+def _counting_predict(model, monkeypatch) -> list:
+    """Record the number of query points of every ``predict`` call of ``model``'s GP."""
+    calls, predict = [], model.gp_.predict
+
+    def spy(U, *args, **kwargs):
+        calls.append(len(U))
+        return predict(U, *args, **kwargs)
+
+    monkeypatch.setattr(model.gp_, "predict", spy)
+    return calls
+
+
+@pytest.mark.parametrize("preset", ["paper", "default"])
+@pytest.mark.parametrize("fused_columns", [AtlasRRT._FUSED_COLUMNS, 0])
+def test_batched_expansion_makes_the_reference_plans_with_fewer_passes(
+        half_sphere, preset, fused_columns, monkeypatch):
+    """The fused expansion (samples and their projections in one solve; 0: never fused, the
+    projected candidates in one solve) grows the same atlases as the step-by-step reference,
+    for fixed seeds, with fewer calls into the GP's variance."""
+    params = (AtlasParams.paper() if preset == "paper" else get_preset(preset).atlas).with_(
+        **{"limits.max_charts": 80, "limits.max_iterations": 300})
+    fast = AtlasRRT(params)
+    fast._FUSED_COLUMNS = fused_columns
+    calls = _counting_predict(half_sphere, monkeypatch)
+    for seed in range(2):
+        calls.clear()
+        ref = _reference_planner(params).solve(half_sphere, np.random.default_rng(seed), 1e9)
+        n_ref = len(calls)
+        calls.clear()
+        plan = fast.solve(half_sphere, np.random.default_rng(seed), 1e9)
+        assert plan.status == ref.status and plan.n_charts == ref.n_charts > 40
+        np.testing.assert_array_equal(plan.parents, ref.parents)
+        assert plan.stats == ref.stats
+        np.testing.assert_allclose([c.centre for c in plan.charts],
+                                   [c.centre for c in ref.charts], rtol=0, atol=1e-10)
+        np.testing.assert_allclose([c.variance for c in plan.charts],
+                                   [c.variance for c in ref.charts], rtol=1e-8)
+        np.testing.assert_allclose([c.radius for c in plan.charts],
+                                   [c.radius for c in ref.charts], rtol=1e-8)
+        if fused_columns:  # one pass per expansion with a free sample instead of two
+            assert len(calls) < 0.7 * n_ref
+        else:
+            assert len(calls) <= n_ref
+
+
+def test_the_rng_is_left_as_the_reference_leaves_it(half_sphere):
+    """The next draw after a solve is the same (an exploration shares its generator)."""
+    params = get_preset("default").atlas
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    AtlasRRT(params).solve(half_sphere, a, TARGET)
+    _reference_planner(params).solve(half_sphere, b, TARGET)
+    assert a.random() == b.random()
