@@ -3,6 +3,17 @@
 Run ``python benchmarks/bench_planner.py [--repeats R] [--views V]``: prints a markdown report
 and writes ``benchmarks/results/bench_planner.md``.
 
+``python benchmarks/bench_planner.py --compare LABEL=SRC [LABEL=SRC ...] [--rounds R]`` times
+the full atlas (variance target 1e9, 300 charts) of this checkout against other checkouts of
+the package (``SRC``: their ``src`` folder, e.g. a ``git worktree`` of commit 34521bc): every
+round runs one worker process per version, alternately (``PYTHONPATH=SRC``, one BLAS thread),
+each timing ``--views`` views × one seed per round at N = 700 and 2000 with the ``paper`` and
+``forest`` atlas parameters; the plans of every version are compared with this checkout's
+(same number of charts and parents, largest centre difference), and the CPU-time ratios are
+written to ``benchmarks/results/bench_planner_compare.md``. The worker uses only the API that
+both versions share (the variance target was an ``AtlasParams`` field before it became an
+argument of ``solve``).
+
 Setup: partial views of a sphere-ish ellipsoid (semi-axes 10, 9, 8 cm; random pose, the half
 facing a random camera, 0.5 mm noise), N training points in total (N − 15 surface points + the
 15 prior points of ``GPParams``), a ``ShapeModel`` with the original's values
@@ -42,8 +53,11 @@ from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.presets import get_preset
 
 SIZES = (250, 700, 2000)
-ATLAS_PARAMS = {"paper": AtlasParams.paper(), "forest": get_preset("default").atlas,
-                "projected": AtlasParams().with_(**{"sampling.sample_variance": "projected"})}
+try:
+    ATLAS_PARAMS = {"paper": AtlasParams.paper(), "forest": get_preset("default").atlas,
+                    "projected": AtlasParams().with_(**{"sampling.sample_variance": "projected"})}
+except TypeError:  # an older gpatlas (flat AtlasParams) running the --compare worker
+    ATLAS_PARAMS = {}
 #: The variance target of each mode (see above).
 TARGETS = {"solve": 0.1, "full atlas": 1e9}
 AXES_M = np.array([0.10, 0.09, 0.08])
@@ -118,11 +132,126 @@ def coverage_row(models, label: str, n: int) -> str:
             "| – | – | – | – | – |")
 
 
+# --------------------------------------------------------------------------- --compare
+COMPARE_SIZES = (700, 2000)
+COMPARE_PRESETS = ("paper", "forest")
+COMPARE_RESULTS = RESULTS.with_name("bench_planner_compare.md")
+
+
+def compare_worker(views: int, seed: int) -> None:
+    """Print a JSON list of full-atlas solves (one seed per view) for this process'
+    ``gpatlas`` (any version since 34521bc)."""
+    import inspect
+    import json
+
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)  # after the imports: a library loaded later keeps its threads
+    new_api = "goal" in inspect.signature(AtlasRRT.solve).parameters
+    out = []
+    for n in COMPARE_SIZES:
+        rng = np.random.default_rng(SEED + n)
+        models = [ShapeModel(GPParams.paper()).fit(ellipsoid_view(rng, n - N_PRIORS, AXES_M))
+                  for _ in range(views)]
+        for preset in COMPARE_PRESETS:
+            params = AtlasParams.paper() if preset == "paper" else get_preset("default").atlas
+            if not new_api:
+                params = params.with_(variance_target=1e9)
+            planner = AtlasRRT(params)
+
+            def solve(model, r, planner=planner):
+                rng = np.random.default_rng(r)
+                return planner.solve(model, rng, 1e9) if new_api else planner.solve(model, rng)
+
+            for v, model in enumerate(models):
+                solve(model, 10_000 + v)  # warm-up, untimed
+                c0, t0 = time.process_time(), time.perf_counter()
+                plan = solve(model, 1000 * v + seed)
+                out.append({"n": n, "preset": preset, "view": v, "seed": seed,
+                            "cpu": time.process_time() - c0, "wall": time.perf_counter() - t0,
+                            "n_charts": plan.n_charts, "parents": plan.parents.tolist(),
+                            "centres": [c.centre.tolist() for c in plan.charts]})
+    print(json.dumps(out))
+
+
+def compare(versions: list[str], rounds: int, views: int) -> None:
+    import json
+    import subprocess
+    import sys
+
+    labelled = [("this checkout", None)] + [tuple(v.split("=", 1)) for v in versions]
+    here = str(Path(__file__).resolve())
+    runs = {label: [] for label, _ in labelled}
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    for r in range(rounds):
+        for label, src in labelled:
+            env = dict(os.environ)
+            if src is not None:
+                env["PYTHONPATH"] = str(Path(src).resolve())
+            text = subprocess.run([sys.executable, here, "--worker", str(r), "--views",
+                                   str(views)], env=env, check=True, capture_output=True,
+                                  text=True).stdout
+            runs[label] += json.loads(text.splitlines()[-1])
+            print(f"round {r}: {label} done", flush=True)
+    load1 = os.getloadavg()
+    mine = {(x["n"], x["preset"], x["view"], x["seed"]): x for x in runs["this checkout"]}
+    header = ("| N | atlas params | version | CPU s per full atlas, median [IQR] | wall s, "
+              "median | charts | ratio (version CPU / this checkout's) | same plans |")
+    lines = ["# GPAtlasRRT full atlas: this checkout vs earlier versions", "",
+             f"Generated by `python benchmarks/bench_planner.py --compare "
+             f"{' '.join(label + '=SRC' for label, _ in labelled[1:])} --rounds {rounds} "
+             f"--views {views}` in {time.perf_counter() - t0:.0f} s on {platform.machine()}, "
+             f"{os.cpu_count()} CPUs, Python {platform.python_version()}, numpy "
+             f"{np.__version__}; one BLAS thread; load average at start / end "
+             f"{load0[0]:.2f} / {load1[0]:.2f} (other processes share the 2 cores).", "",
+             f"Every round runs one worker process per version, alternately; each worker "
+             f"times {views} views × 1 seed (the round's) per row after an untimed warm-up "
+             f"solve per view: {rounds * views} full atlases (variance target 1e9, "
+             "max_charts = 300) per row and version. 'same plans': the same number of charts "
+             "and the same parent of every chart for every seed, with the largest difference "
+             "of a chart centre (normalised units).", "", header,
+             "|---|---|---|---|---|---|---|---|"]
+    for n in COMPARE_SIZES:
+        for preset in COMPARE_PRESETS:
+            base = [x for x in runs["this checkout"] if x["n"] == n and x["preset"] == preset]
+            base_cpu = float(np.median([x["cpu"] for x in base]))
+            for label, _ in labelled:
+                rows = [x for x in runs[label] if x["n"] == n and x["preset"] == preset]
+                cpu = np.array([x["cpu"] for x in rows])
+                q = np.percentile(cpu, [25, 50, 75])
+                same, worst = True, 0.0
+                for x in rows:
+                    y = mine[(x["n"], x["preset"], x["view"], x["seed"])]
+                    if x["n_charts"] != y["n_charts"] or x["parents"] != y["parents"]:
+                        same = False
+                        continue
+                    worst = max(worst, float(np.max(np.abs(np.subtract(x["centres"],
+                                                                        y["centres"])))))
+                verdict = (f"yes (max centre difference {worst:.1e})" if same
+                           else "no")
+                lines.append(f"| {n} | {preset} | {label} | {q[1]:.3f} [{q[0]:.3f}–{q[2]:.3f}] "
+                             f"| {np.median([x['wall'] for x in rows]):.3f} | "
+                             f"{int(np.median([x['n_charts'] for x in rows]))} | "
+                             f"{q[1] / base_cpu:.2f}× | {verdict} |")
+    COMPARE_RESULTS.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {COMPARE_RESULTS}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="planner seeds per view")
     ap.add_argument("--views", type=int, default=4, help="partial views per training size")
+    ap.add_argument("--compare", nargs="+", metavar="LABEL=SRC",
+                    help="time the full atlas against these checkouts' src folders")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (--compare)")
+    ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker is not None:
+        return compare_worker(args.views, args.worker)
+    if args.compare:
+        return compare(args.compare, args.rounds, args.views)
     try:
         from threadpoolctl import threadpool_info, threadpool_limits
     except ImportError:  # optional: only the default threading is measured
