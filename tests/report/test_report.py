@@ -46,19 +46,30 @@ def run_report(run_folder):
     return write_run_report(run_folder)
 
 
-def own_markup(text: str) -> str:
+def own_markup(text: str, shared: bool = False) -> str:
     """The page without the embedded plotly.js bundle (whose source mentions attribution
-    links of map tiles, never loaded by our plots)."""
+    links of map tiles, never loaded by our plots); ``shared``: the page must not embed it."""
     bundle = plotly.offline.get_plotlyjs()
+    if shared:
+        assert bundle not in text, "plotly.js is embedded in a page that shares one copy"
+        return text
     assert bundle in text, "plotly.js is not embedded verbatim"
     return text.replace(bundle, "")
 
 
-def assert_offline(path) -> None:
-    text = own_markup(path.read_text(encoding="utf-8"))
+def assert_offline(path, shared: bool = False) -> None:
+    """No network loads; plotly.js embedded, or (``shared``) loaded from a local copy."""
+    text = own_markup(path.read_text(encoding="utf-8"), shared)
+    if shared:
+        assert plotly.offline.get_plotlyjs() == (path.parent / re.search(
+            r"<script[^>]+\bsrc\s*=\s*\"([^\"]*plotly\.min\.js)\"", text)[1]).read_text(
+            encoding="utf-8"), "the shared plotly.js is not the installed plotly's bundle"
     for pattern in NETWORK_LOADS:
         assert pattern not in text, f"{path.name} loads {pattern!r}"
-    assert not re.search(r"<script[^>]+\bsrc\s*=", text), "external <script src=...>"
+    # a <script src> may only name a file beside the page (a campaign's one plotly.js)
+    for src in re.findall(r"<script[^>]+\bsrc\s*=\s*\"([^\"]*)\"", text):
+        assert "//" not in src and ":" not in src, f"{path.name} loads {src!r}"
+        assert (path.parent / src).is_file(), f"{path.name}: {src} does not exist"
     assert not re.search(r"<link[^>]+\bhref\s*=", text), "external <link href=...>"
 
 
@@ -307,7 +318,7 @@ def test_campaign_report(campaign_folder, campaign_expected):
     run_id, failed_id = campaign_expected["run_id"], campaign_expected["failed_id"]
     out = write_campaign_report(campaign_folder)
     assert out == campaign_folder / "report.html"
-    assert_offline(out)
+    assert_offline(out, shared=True)
     text = out.read_text(encoding="utf-8")
     # The missing run report was written and is linked relatively; rows without a folder
     # have no link.
@@ -323,6 +334,25 @@ def test_campaign_report(campaign_folder, campaign_expected):
     assert failed_id in text and "RuntimeError: boom" in text
     assert 'id="gpatlas-campaign"' in text
     assert "synthetic &lt;b&gt;summary&lt;/b&gt;" in text  # summary.md, escaped
+
+
+def test_campaign_run_reports_share_one_plotly_js(campaign_folder, campaign_expected,
+                                                 run_report):
+    out = write_campaign_report(campaign_folder)
+    shared = campaign_folder / "plotly.min.js"
+    assert shared.is_file() and shared.stat().st_size > 3e6
+    assert 'src="plotly.min.js"' in out.read_text(encoding="utf-8")
+    report = campaign_folder / "runs" / campaign_expected["run_id"] / "report.html"
+    text = report.read_text(encoding="utf-8")
+    assert '<script charset="utf-8" src="../../plotly.min.js">' in text
+    assert_offline(report, shared=True)
+    # the library is not embedded: the campaign's run report is a fraction of a standalone one
+    assert report.stat().st_size < 0.25 * run_report.stat().st_size
+    assert run_report.stat().st_size > shared.stat().st_size  # the standalone one embeds it
+    assert "Plotly.newPlot" in text
+    mtime = shared.stat().st_mtime_ns
+    write_campaign_report(campaign_folder)  # an identical copy is not rewritten
+    assert shared.stat().st_mtime_ns == mtime
 
 
 def test_campaign_report_rewrites_stale_run_report(campaign_folder, campaign_expected):

@@ -4,7 +4,9 @@
 interactive 3-D view with a slider over the touches, convergence plots, tables),
 ``convergence.png`` and ``surface.png`` into a run folder; ``write_campaign_report(folder)``
 writes a campaign's ``report.html`` (the paper-style table, box/strip plots, links to every run's
-report); ``write_report(folder)`` tells the two apart.
+report) and the run reports it lacks, which load the campaign folder's one ``plotly.min.js``
+by a relative path instead of embedding it (still offline, while the folder stays whole);
+``write_report(folder)`` tells the two apart.
 """
 
 from __future__ import annotations

@@ -1,12 +1,18 @@
-"""The HTML shell shared by run and campaign reports: one self-contained page, plotly.js
-embedded once, plain tables."""
+"""The HTML shell shared by run and campaign reports: one offline page, plotly.js embedded
+once (or, in a campaign, loaded from the campaign folder's one copy), plain tables."""
 
 from __future__ import annotations
 
 import html
 import math
+from pathlib import Path
 
-__all__ = ["details", "fmt", "page", "plot_div", "table"]
+from gpatlas._files import write_text_atomic
+
+__all__ = ["PLOTLY_JS", "details", "fmt", "page", "plot_div", "table", "write_plotly_js"]
+
+#: File name of the shared plotly.js copy in a campaign folder.
+PLOTLY_JS = "plotly.min.js"
 
 PLOT_CONFIG = {"displaylogo": False, "responsive": True,
                "showSendToCloud": False,
@@ -69,10 +75,25 @@ def details(summary: str, inner: str, open_: bool = False) -> str:
             f"{inner}</details>")
 
 
-def plot_div(fig, div_id: str, first: bool) -> str:
-    """A plotly figure as a ``<div>``; the first one of a page embeds plotly.js (offline)."""
-    return fig.to_html(full_html=False, include_plotlyjs=bool(first), div_id=div_id,
+def plot_div(fig, div_id: str, first: bool, plotly_js: str | None = None) -> str:
+    """A plotly figure as a ``<div>``; the first one of a page embeds plotly.js (offline), or
+    loads it from ``plotly_js`` (a path relative to the page) when given."""
+    include = (plotly_js or True) if first else False
+    return fig.to_html(full_html=False, include_plotlyjs=include, div_id=div_id,
                        config=PLOT_CONFIG, auto_play=False)
+
+
+def write_plotly_js(folder) -> Path:
+    """Write plotly.js (the installed plotly's bundle) to ``folder/plotly.min.js`` unless the
+    same file is already there; returns its path."""
+    from plotly.offline import get_plotlyjs
+
+    out = Path(folder) / PLOTLY_JS
+    text = get_plotlyjs()
+    if not (out.is_file() and out.stat().st_size == len(text.encode("utf-8"))
+            and out.read_text(encoding="utf-8") == text):
+        write_text_atomic(out, text)
+    return out
 
 
 def page(title: str, subtitle: str, body: list[str]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 import math
+import os
 import warnings
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from gpatlas._files import write_text_atomic
 from gpatlas.folders import campaign as campaign_folder
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.campaign import read_results_csv, run_folder_name
-from gpatlas.report._html import details, page, plot_div, table
+from gpatlas.report._html import PLOTLY_JS, details, page, plot_div, table, write_plotly_js
 from gpatlas.report.params import ReportParams
 
 __all__ = ["campaign_figure", "group_stats", "read_rows", "write_campaign_report"]
@@ -167,9 +168,10 @@ def campaign_figure(rows: list[dict], params: ReportParams | None = None) -> go.
     return fig
 
 
-def _ensure_run_report(folder: Path, params: ReportParams) -> Path | None:
-    """The run's report.html (written if missing or older than its result.json); None if the
-    run folder has no result.json or its report cannot be written (warned)."""
+def _ensure_run_report(folder: Path, params: ReportParams, plotly_js: Path) -> Path | None:
+    """The run's report.html (written if missing or older than its result.json, loading the
+    campaign's ``plotly_js``); None if the run folder has no result.json or its report
+    cannot be written (warned)."""
     from gpatlas.report.run import write_run_report
 
     report, result = folder / run_folder.REPORT, folder / run_folder.RESULT
@@ -178,7 +180,8 @@ def _ensure_run_report(folder: Path, params: ReportParams) -> Path | None:
     if report.is_file() and report.stat().st_mtime >= result.stat().st_mtime:
         return report
     try:
-        return write_run_report(folder, params)
+        return write_run_report(folder, params,
+                                plotly_js=Path(os.path.relpath(plotly_js, folder)).as_posix())
     except (ValueError, OSError) as err:
         warnings.warn(f"{folder}: no run report ({err})", UserWarning, stacklevel=3)
         return None
@@ -254,10 +257,13 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
     if not results.is_file():
         raise ValueError(f"{folder} is not a campaign folder: it has no {campaign_folder.RESULTS}")
     rows = read_rows(results)
+    # One plotly.js for the campaign: each run report loads it by a relative path (offline,
+    # as long as the campaign folder stays whole) instead of embedding 4.8 MB.
+    plotly_js = write_plotly_js(folder)
     links = {}
     for r in rows:
         name = run_folder_name(r)
-        report = _ensure_run_report(campaign_folder.run_dir(folder, name), params)
+        report = _ensure_run_report(campaign_folder.run_dir(folder, name), params, plotly_js)
         if report is not None:
             links[name] = Path(report).relative_to(folder).as_posix()
     body = ["<h2>Touches and error</h2>",
@@ -266,7 +272,8 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
             "of the average over objects.</p>",
             *_paper_tables(rows),
             "<h2>Spread over seeds</h2>",
-            plot_div(campaign_figure(rows, params), CAMPAIGN_DIV, first=True),
+            plot_div(campaign_figure(rows, params), CAMPAIGN_DIV, first=True,
+                     plotly_js=PLOTLY_JS),
             f"<h2>Runs ({len(rows)})</h2>",
             _runs_table(rows, links)]
     summary = folder / campaign_folder.SUMMARY

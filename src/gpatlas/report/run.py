@@ -385,7 +385,8 @@ def _run_subtitle(result: dict) -> str:
             f"{fmt(result.get('max_variance'))}, paper RMSE {rmse_text}")
 
 
-def write_run_report(folder, params: ReportParams | None = None, figures: bool = True) -> Path:
+def write_run_report(folder, params: ReportParams | None = None, figures: bool = True,
+                     plotly_js: str | None = None) -> Path:
     """Write ``report.html`` (and ``convergence.png``, ``surface.png``) into a run folder.
 
     Parameters
@@ -396,6 +397,10 @@ def write_run_report(folder, params: ReportParams | None = None, figures: bool =
     params : ReportParams, optional
     figures : bool
         Also write the static PNG figures.
+    plotly_js : str, optional
+        Path of a plotly.js copy relative to the run folder (a campaign's one copy, see
+        :func:`gpatlas.report.write_campaign_report`): the page loads it instead of embedding
+        the 4.8 MB library. None: the page is self-contained.
 
     Returns
     -------
@@ -417,7 +422,7 @@ def write_run_report(folder, params: ReportParams | None = None, figures: bool =
     body.append('<p class="note">Drag to rotate, scroll to zoom; click legend entries to show '
                 "or hide layers (the ground truth is hidden at first); the slider steps through "
                 "the model after each touch.</p>")
-    body.append(plot_div(view_figure(run, params), VIEW_DIV, first=True))
+    body.append(plot_div(view_figure(run, params), VIEW_DIV, first=True, plotly_js=plotly_js))
     body.append("<h2>Convergence</h2>")
     body.append(plot_div(convergence_figure(run, params), CONVERGENCE_DIV, first=False))
     body.append("<h2>Result</h2>")
