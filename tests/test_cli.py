@@ -1,6 +1,9 @@
 """Command-line contract: --help everywhere, exit code 2 with one line on bad input."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -166,3 +169,32 @@ def test_plan_solves_for_the_variance_target_under_either_name(tmp_path):
         plans[flag].pop("time_s")
     assert plans["--variance-target"] == plans["--max-variance"]
     assert "variance target 0.3" in plans["--variance-target"]["message"]
+
+
+def _fresh_python(code: str) -> str:
+    """stdout of ``code`` in a new interpreter (this one has imported everything already)."""
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True, env=env).stdout
+
+
+def test_objects_prints_the_stored_sizes_without_building_a_mesh():
+    from gpatlas.sim.catalogue import CATALOGUE, describe
+
+    out = _fresh_python(
+        "import sys\nfrom gpatlas.cli import app\n"
+        "try:\n    app(['objects'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('manifold3d', 'trimesh', 'numpy', 'scipy', 'plotly', "
+        "'matplotlib') if m in sys.modules))")
+    lines = out.strip().splitlines()
+    assert lines[:-1] == [describe(name) for name in sorted(CATALOGUE)]
+    assert lines[-1] == "[]"  # nothing heavy imported
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one CPU: BLAS has one thread anyway")
+def test_the_single_blas_thread_reaches_libraries_loaded_after_the_callback():
+    out = _fresh_python(
+        "from gpatlas.cli import main\nmain()\nimport scipy.linalg\n"
+        "from threadpoolctl import threadpool_info\n"
+        "print(max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'))")
+    assert out.strip() == "1"

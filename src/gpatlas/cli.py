@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -63,7 +64,11 @@ def main() -> None:
     _show_warnings()
     # The per-touch linear algebra is small (N ~ 10^3): a second BLAS thread costs more in
     # synchronisation than it gains, badly so on a loaded machine; campaigns parallelise
-    # over runs instead (measured in benchmarks/results/bench_planner.md).
+    # over runs instead (measured in benchmarks/results/bench_planner.md). threadpoolctl
+    # limits only the libraries already loaded, and the commands import numpy and scipy
+    # later (lazily): the environment variables set the threads of those loaded afterwards.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
@@ -102,13 +107,10 @@ def run() -> None:  # pragma: no cover - console entry point for `python -m gpat
 @app.command()
 def objects() -> None:
     """List the built-in objects."""
-    from gpatlas.sim.objects import builtin_objects, make_object
+    from gpatlas.sim.catalogue import CATALOGUE, describe  # stored sizes: no mesh is built
 
-    for name in builtin_objects():
-        mesh = make_object(name)
-        ext = mesh.extents * 100
-        typer.echo(f"{name:10s} {ext[0]:5.1f} x {ext[1]:5.1f} x {ext[2]:5.1f} cm  "
-                   f"{len(mesh.faces):6d} faces")
+    for name in sorted(CATALOGUE):
+        typer.echo(describe(name))
 
 
 @app.command()

@@ -107,3 +107,16 @@ def test_load_object_from_file(tmp_path):
     make_object("mug").apply_scale(1000.0).export(path)  # millimetres on disk
     mesh = load_object(path, units="mm")
     np.testing.assert_allclose(mesh.extents, make_object("mug").extents, rtol=1e-5)
+
+
+def test_the_catalogue_lists_the_built_objects():
+    from gpatlas.sim.catalogue import CATALOGUE
+
+    assert tuple(sorted(CATALOGUE)) == NAMES
+    for name in NAMES:
+        mesh = make_object(name)
+        *extents, faces = CATALOGUE[name]
+        fresh = (*np.round(mesh.extents, 6).tolist(), len(mesh.faces))
+        assert faces == len(mesh.faces), f"update gpatlas.sim.catalogue: {name!r}: {fresh}"
+        np.testing.assert_allclose(extents, mesh.extents, rtol=0, atol=1e-6,
+                                   err_msg=f"update gpatlas.sim.catalogue: {name!r}: {fresh}")
