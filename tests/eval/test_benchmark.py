@@ -397,3 +397,27 @@ def test_cli_mesh_dir_campaign_end_to_end(mesh_dirs, tmp_path):
     again = _invoke(shlex.split(command)[2:])
     assert again.exit_code == 0, again.output
     assert (out / "runs" / rows[0]["run_id"] / "result.json").stat().st_mtime_ns == mtime
+
+
+def test_a_run_given_its_mesh_loads_none_and_makes_the_same_row(pool_campaign, tiny_objects,
+                                                                 tmp_path, monkeypatch):
+    """The pool sends each object's mesh (built once in the parent) with its runs."""
+    from gpatlas.sim import objects
+
+    _, pool_rows, _ = pool_campaign
+    task = plan_runs(tiny_spec(tiny_objects))[0]
+    arrays = bm._mesh_arrays(task.object)
+    mesh = bm._mesh_from_arrays(arrays)
+    built = make_object(task.object.mesh)
+    np.testing.assert_array_equal(mesh.vertices, built.vertices)
+    np.testing.assert_array_equal(mesh.faces, built.faces)
+    assert mesh.metadata == built.metadata
+
+    def no_loading(*args, **kwargs):
+        raise AssertionError("the mesh was loaded again")
+
+    monkeypatch.setattr(objects, "load_object", no_loading)
+    row = bm.run_task(task, tmp_path, 1, mesh=arrays)
+    assert row["status"] == "ok", row
+    assert_same_rows([row], [r for r in pool_rows if r["run_id"] == task.run_id])
+    assert bm._mesh_arrays(task.object) is None  # cannot be loaded: the run reports it

@@ -328,13 +328,35 @@ def _read_scaled(path: str | None, units: str) -> np.ndarray | None:
     return read_cloud(path) * UNIT_SCALE[units]
 
 
-def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
+def _mesh_arrays(obj: CampaignObject) -> tuple | None:
+    """The object's mesh as (vertices, faces, metadata), to send to pool workers (None if
+    it cannot be loaded: the worker then fails the run with the error, as before)."""
+    from gpatlas.sim.objects import load_object
+
+    try:
+        mesh = load_object(obj.mesh, units=obj.units)
+    except Exception:  # the run reports it
+        return None
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), dict(mesh.metadata)
+
+
+def _mesh_from_arrays(arrays: tuple):
+    import trimesh
+
+    vertices, faces, metadata = arrays
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    mesh.metadata.update(metadata)
+    return mesh
+
+
+def run_task(task: RunTask, out_root, blas_threads: int | None = None,
+             mesh: tuple | None = None) -> dict:
     """Execute one run into ``out_root/runs/<run id>/`` and return its ``results.csv`` row.
 
     A top-level function (picklable by reference) so that process pools and Dask workers can
-    call it; the mesh and clouds are read here, in the worker. A leftover run folder without
-    ``result.json`` is cleared first. Exceptions become a row with ``status = "error"``
-    (and ``error.txt`` in the run folder).
+    call it; the mesh (unless given) and the clouds are read here, in the worker. A leftover
+    run folder without ``result.json`` is cleared first. Exceptions become a row with
+    ``status = "error"`` (and ``error.txt`` in the run folder).
 
     Parameters
     ----------
@@ -344,6 +366,9 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
     blas_threads : int, optional
         Limit BLAS/OpenMP threads in this call (``threadpoolctl``); 1 when several runs share
         the cores.
+    mesh : (vertices, faces, metadata), optional
+        The object's mesh, already loaded (the local pool loads each object once, in the
+        parent, instead of once per worker process).
     """
     from gpatlas.sim.objects import load_object
 
@@ -359,7 +384,8 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None) -> dict:
             if run_dir.exists():
                 shutil.rmtree(run_dir)
             obj = task.object
-            mesh = load_object(obj.mesh, units=obj.units)
+            mesh = _mesh_from_arrays(mesh) if mesh is not None \
+                else load_object(obj.mesh, units=obj.units)
             initial = _read_scaled(obj.initial_cloud, obj.units)
             gt = _read_scaled(obj.ground_truth, obj.units)
             spec = RunSpec(obj.name, task.strategy, task.preset, task.seed, task.probe)
@@ -399,10 +425,19 @@ def _run_pool(tasks, out_root: Path, workers: int, threads, on_row) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    # spawn, not fork: the parent may hold threads (progress bar, BLAS pools)
+    # spawn, not fork: the parent may hold threads (progress bar, BLAS pools). The workers
+    # live for the whole campaign (each pays its imports once); each mesh is built once,
+    # here, while the first workers start, and sent with its runs, instead of once in every
+    # worker that draws one of its runs.
     context = multiprocessing.get_context("spawn")
+    meshes = {}
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_task, t, str(out_root), threads): t for t in tasks}
+        futures = {}
+        for t in tasks:
+            if t.object.name not in meshes:
+                meshes[t.object.name] = _mesh_arrays(t.object)
+            futures[pool.submit(run_task, t, str(out_root), threads,
+                                meshes[t.object.name])] = t
         try:
             for future in as_completed(futures):
                 try:
