@@ -60,8 +60,8 @@ def main() -> None:
              + f"` in {time.perf_counter() - t0:.0f} s on {platform.machine()}, "
              f"{os.cpu_count()} CPUs, Python {platform.python_version()}; load average at "
              f"start / end {load0[0]:.2f} / {load1[0]:.2f}. CPU = user + system time of the "
-             f"child process (what the `gpatlas` console script runs), median of {args.repeats} alternating "
-             "runs.", "",
+             "child process (what the `gpatlas` console script runs), median of "
+             f"{args.repeats} alternating runs.", "",
              "| version | `--help` CPU s | `objects` CPU s | objects / help |",
              "|---|---|---|---|"]
     for label, _ in versions:
