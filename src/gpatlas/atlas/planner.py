@@ -447,19 +447,18 @@ class AtlasRRT:
         if samples is None:
             return None
         parent = atlas.charts[j]
-        k = samples.shape[0]
-        fused = 2 * k <= self._FUSED_COLUMNS
-        if fused:
+        k, best = samples.shape[0], sampling.projection_candidates
+        if 2 * k <= self._FUSED_COLUMNS:
             proj = project_to_surface(gp, samples, parent.normal, p.projection)
             _, v = self._variance(gp, atlas, np.concatenate([samples, proj.points]))
-            v_tangent, v_centre = v[:k], v[k:]
-            top = np.argsort(-v_tangent, kind="stable")[: sampling.projection_candidates]
+            v_centre = v[k:]
+            rows = np.argsort(-v[:k], kind="stable")[:best]  # rows of proj, best first
         else:
-            _, v_tangent = self._variance(gp, atlas, samples)
-            top = np.argsort(-v_tangent, kind="stable")[: sampling.projection_candidates]
-            proj = project_to_surface(gp, samples[top], parent.normal, p.projection)
-            top_pos = np.arange(top.size)  # rows of proj, in ranking order
-        rows = top if fused else top_pos
+            _, v = self._variance(gp, atlas, samples)
+            proj = project_to_surface(gp, samples[np.argsort(-v, kind="stable")[:best]],
+                                      parent.normal, p.projection)
+            v_centre = None
+            rows = np.arange(proj.points.shape[0])
         ok = proj.converged[rows]
         stats["projection_failures"] += int(rows.size - np.count_nonzero(ok))
         rows = rows[ok]
@@ -467,9 +466,9 @@ class AtlasRRT:
             inside = atlas.inside_others(proj.points[rows], exclude=j)
             stats["projected_inside_other_chart"] += int(np.count_nonzero(inside))
             rows = rows[~inside]
-        if rows.size and not fused:
-            _, v_centre = self._variance(gp, atlas, proj.points[rows])
-            v_centre = dict(zip(rows.tolist(), v_centre.tolist(), strict=True))
+        if rows.size and v_centre is None:  # the candidates left, in one pass
+            v_centre = np.full(proj.points.shape[0], np.nan)
+            v_centre[rows] = self._variance(gp, atlas, proj.points[rows])[1]
         for i in rows.tolist():
             chart, _status = chart_from_values(atlas.n, j, proj.points[i], proj.values[i],
                                               proj.gradients[i], float(v_centre[i]), p,
