@@ -198,3 +198,11 @@ def test_the_single_blas_thread_reaches_libraries_loaded_after_the_callback():
         "from threadpoolctl import threadpool_info\n"
         "print(max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'))")
     assert out.strip() == "1"
+
+
+def test_a_run_without_a_report_imports_no_plotting_library():
+    out = _fresh_python(
+        "import sys\nimport gpatlas.cli, gpatlas.eval.run, gpatlas.eval.benchmark, "
+        "gpatlas.eval.options\n"
+        "print(sorted(m for m in ('plotly', 'matplotlib') if m in sys.modules))")
+    assert out.strip() == "[]"
