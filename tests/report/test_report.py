@@ -355,6 +355,25 @@ def test_campaign_run_reports_share_one_plotly_js(campaign_folder, campaign_expe
     assert shared.stat().st_mtime_ns == mtime
 
 
+def test_campaign_run_reports_coarsen_the_ground_truth(campaign_folder, campaign_expected,
+                                                      tmp_path):
+    """Every run of an object repeats its mesh: campaign run reports draw it with at most
+    ``campaign_ground_truth_faces`` faces (the rest of the page as a standalone report)."""
+    write_campaign_report(campaign_folder)
+    run = campaign_folder / "runs" / campaign_expected["run_id"]
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    params = ReportParams()
+    assert len(trimesh.load(copy / "ground_truth.ply").faces) > \
+        params.campaign_ground_truth_faces  # so that the bound matters
+    fine = write_run_report(copy, figures=False, plotly_js="../../plotly.min.js").read_text()
+    coarse = write_run_report(copy, params.with_(max_ground_truth_faces=params.
+                                                 campaign_ground_truth_faces), figures=False,
+                              plotly_js="../../plotly.min.js").read_text()
+    assert (run / "report.html").read_text() == coarse != fine
+    assert len(coarse) < len(fine)
+
+
 def test_campaign_report_rewrites_stale_run_report(campaign_folder, campaign_expected):
     write_campaign_report(campaign_folder)
     run = campaign_folder / "runs" / campaign_expected["run_id"]

@@ -260,10 +260,13 @@ def write_campaign_report(folder, params: ReportParams | None = None) -> Path:
     # One plotly.js for the campaign: each run report loads it by a relative path (offline,
     # as long as the campaign folder stays whole) instead of embedding 4.8 MB.
     plotly_js = write_plotly_js(folder)
+    run_params = params.with_(max_ground_truth_faces=min(params.max_ground_truth_faces,
+                                                         params.campaign_ground_truth_faces))
     links = {}
     for r in rows:
         name = run_folder_name(r)
-        report = _ensure_run_report(campaign_folder.run_dir(folder, name), params, plotly_js)
+        report = _ensure_run_report(campaign_folder.run_dir(folder, name), run_params,
+                                    plotly_js)
         if report is not None:
             links[name] = Path(report).relative_to(folder).as_posix()
     body = ["<h2>Touches and error</h2>",

@@ -50,6 +50,10 @@ class ReportParams(Params):
     max_ground_truth_faces : int
         A larger ground-truth mesh is coarsened by vertex clustering on a grid until it has at
         most this many faces.
+    campaign_ground_truth_faces : int
+        The same bound for the run reports a campaign report writes: every run of an object
+        repeats its mesh, about 0.75 MB of HTML at 20,000 faces (half of a typical run
+        report once plotly.js is shared).
     ground_truth_opacity : float
         Opacity of the ground-truth mesh in the 3-D view.
     ground_truth_visible : bool
@@ -73,6 +77,7 @@ class ReportParams(Params):
     max_frames: int = param(61, Integer(low=2))
     max_cloud_points: int = param(5000, Integer(low=1))
     max_ground_truth_faces: int = param(20000, Integer(low=100))
+    campaign_ground_truth_faces: int = param(5000, Integer(low=100))
     ground_truth_opacity: float = param(0.25, FRACTION)
     ground_truth_visible: bool = param(False, Boolean())
     disc_segments: int = param(16, Integer(low=3))
