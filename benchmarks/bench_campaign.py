@@ -20,7 +20,8 @@ Campaign: 4 built-in objects × atlas-poke × 2 seeds = 8 runs, default preset w
 TOUCHES touches (default 3) and a variance target of 0.01 (so that every run uses its whole
 budget), per-touch history at 16³ and final surface at 32³ (every run also samples 20,000
 ground-truth points and evaluates the metrics once per touch and twice more). Each pool worker
-pays its start-up (imports, building the meshes) once: longer runs amortise it.
+pays its imports once (longer runs amortise them); the meshes are built once, in the parent,
+and sent with the runs.
 """
 
 from __future__ import annotations
