@@ -475,8 +475,10 @@ def test_batched_expansion_makes_the_reference_plans_with_fewer_passes(
         assert plan.stats == ref.stats
         np.testing.assert_allclose([c.centre for c in plan.charts],
                                    [c.centre for c in ref.charts], rtol=0, atol=1e-10)
+        # a variance is the prior's minus a product of like size: rounding is relative to it
         np.testing.assert_allclose([c.variance for c in plan.charts],
-                                   [c.variance for c in ref.charts], rtol=1e-8)
+                                   [c.variance for c in ref.charts], rtol=1e-8,
+                                   atol=1e-9 * half_sphere.prior_variance_)
         np.testing.assert_allclose([c.radius for c in plan.charts],
                                    [c.radius for c in ref.charts], rtol=1e-8)
         if fused_columns:  # one pass per expansion with a free sample instead of two
