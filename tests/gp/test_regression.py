@@ -195,8 +195,10 @@ def test_chunking_gives_same_predictions(kernel, rng):
     tiny = ExactGP(kernel, chunk_bytes=1, block_bytes=1).fit(X, y, noise)  # 64-query
     assert len(list(tiny._chunks(333))) > 1          # chunks, 8-query cache blocks
     assert len(list(big._chunks(333))) == 1
+    # Chunks change the BLAS calls' shapes and so their rounding: ~1e-14 of the gradients'
+    # O(1) scale, which a component near 0 cannot meet relatively (atol at that scale).
     for a, b in zip(big.predict_full(Xq), tiny.predict_full(Xq), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
     for a, b in zip(big.predict(Xq), tiny.predict(Xq), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(big.gradient(Xq), tiny.gradient(Xq), rtol=1e-12, atol=1e-14)
@@ -306,3 +308,54 @@ def test_bad_input_raises(rng):
     with pytest.raises(ValueError, match="y must"):
         gp.update(X[:3], y[:2])
     assert gp.n_ == 10  # rejected updates change nothing
+
+
+def test_fit_allocates_no_spare_room_and_updates_grow_it(rng, monkeypatch):
+    """The factor buffer holds N at ``fit`` (rounded up to 8) and grows by half on
+    ``update``, through lazily mapped buffers too (forced here at any size), and the grown
+    factor still equals a batch fit's."""
+    import gpatlas.gp.regression as regression
+
+    monkeypatch.setattr(regression, "_LAZY_BYTES", 0)
+    X, y, noise = data(rng, n=300)
+    gp = ExactGP(ThinPlate(R=4.0)).fit(X[:100], y[:100], noise[:100])
+    assert gp.capacity_ == 104
+    assert isinstance(gp._L.base, memoryview) or gp._L.base is not None
+    caps = []
+    for a in range(100, 300, 25):
+        gp.update(X[a:a + 25], y[a:a + 25], noise[a:a + 25])
+        caps.append(gp.capacity_)
+    assert caps[0] == 160 and caps[-1] >= 300 and caps[-1] < 2 * 300
+    ref = ExactGP(ThinPlate(R=4.0)).fit(X, y, noise)
+    assert ref.capacity_ == 304
+    Xq = rng.uniform(-1, 1, size=(50, 3))
+    for a, b in zip(gp.predict(Xq), ref.predict(Xq), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * np.abs(b).max())
+
+
+def test_fit_writes_only_about_half_of_the_factor_buffer():
+    """Peak memory (/proc's high-water mark) of a fit in a fresh process: the kernel is written straight into the
+    lower triangle of the buffer (no N×N temporary, no backup copy, no spare capacity), so
+    the fit adds about 4 bytes per N² entry (the old code: about 20)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from gpatlas.gp.kernels import ThinPlate\n"
+        "from gpatlas.gp.regression import ExactGP\n"
+        "def rss(key='VmRSS'):\n"
+        "    with open('/proc/self/status') as fh:\n"
+        "        return next(int(l.split()[1]) for l in fh if l.startswith(key))\n"
+        "n = 3000\n"
+        "d = np.random.default_rng(0).normal(size=(n, 3))\n"
+        "d /= np.linalg.norm(d, axis=1, keepdims=True)\n"
+        "ExactGP(ThinPlate(R=3.0)).fit(d[:500], np.zeros(500), 0.01)  # BLAS buffers\n"
+        "base = rss()\n"
+        "ExactGP(ThinPlate(R=3.0)).fit(d, np.zeros(n), 0.01)\n"
+        "peak = rss('VmHWM')  # not ru_maxrss: it keeps the forking parent's peak\n"
+        "print((peak - base) * 1024 / n**2)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={"OPENBLAS_NUM_THREADS": "1", "PATH": ""})
+    bytes_per_entry = float(out.stdout)
+    assert 3.5 < bytes_per_entry < 6.5

@@ -7,11 +7,13 @@ variance on the diagonal. ``update`` appends points by extending the factor
 
 which costs O(N² k) for k new points instead of O(N³) for a refit. The factor lives in a
 column-major buffer with spare capacity, and every solve works on its leading block in place
-(see ``_blas``), so an append never copies the N×N factor (capacity doubles when exhausted).
+(see ``_blas``), so an append never copies the N×N factor. ``fit`` allocates exactly N
+(and writes the kernel straight into the buffer); ``update`` grows it by half when exhausted.
 """
 
 from __future__ import annotations
 
+import mmap
 import warnings
 
 import numpy as np
@@ -22,6 +24,14 @@ from gpatlas.gp._blas import potrf_lower, trsm_left_lower
 from gpatlas.gp.kernels import Kernel, ThinPlate, pairwise_distances
 
 __all__ = ["ExactGP", "NotPositiveDefiniteError"]
+
+#: Smallest factor buffer (points): small fits get room for a few updates.
+_MIN_CAPACITY = 64
+#: Scratch of the column blocks in which ``fit`` writes the kernel and a growing buffer is
+#: copied (4 MiB: small beside the factor, large enough for long BLAS calls).
+_COLUMN_BLOCK_BYTES = 2**22
+#: Factor buffers at least this large are mapped lazily (``_zeros_lazily``).
+_LAZY_BYTES = 2**24
 
 
 class NotPositiveDefiniteError(ValueError):
@@ -45,6 +55,21 @@ def _as_targets(y, n: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError("y contains NaN or inf")
     return arr
+
+
+def _zeros_lazily(capacity: int) -> np.ndarray:
+    """A zero (capacity, capacity) Fortran-ordered buffer whose pages get memory only when
+    first written.
+
+    numpy asks for transparent huge pages on large arrays (2 MiB pages hold dozens of
+    columns, so writing the lower triangle would back the upper one too); an anonymous
+    ``mmap`` has ordinary 4 KiB pages and is zero-filled by the kernel.
+    """
+    nbytes = 8 * capacity * capacity
+    if nbytes < _LAZY_BYTES:
+        return np.zeros((capacity, capacity), order="F")
+    buffer = mmap.mmap(-1, nbytes)
+    return np.frombuffer(buffer, dtype=np.float64).reshape((capacity, capacity), order="F")
 
 
 class ExactGP:
@@ -116,40 +141,74 @@ class ExactGP:
         return self._L.shape[0]
 
     def _allocate(self, capacity: int) -> None:
-        L = np.zeros((capacity, capacity), order="F")
+        """Buffers of ``capacity`` points, the current ones copied in.
+
+        Only the factor's lower triangle is ever written (LAPACK's lower Cholesky and the
+        triangular solves never read the upper one), and it is copied column block by column
+        block: pages of the upper triangle are never touched, so the operating system never
+        backs them with memory (about 4 bytes per entry of the N×N buffer, not 8).
+        """
+        capacity = -(-capacity // 8) * 8  # columns of whole cache lines (SIMD-aligned)
+        L = _zeros_lazily(capacity)
         X = np.zeros((capacity, 3))
         y = np.zeros(capacity)
         noise = np.zeros(capacity)
         z = np.zeros(capacity)
-        if getattr(self, "_n", 0):
-            n = self._n
-            L[:n, :n] = self._L[:n, :n]
+        n = getattr(self, "_n", 0)
+        if n:
+            for j, w in self._column_blocks(n):
+                L[j:n, j:j + w] = self._L[j:n, j:j + w]
             X[:n], y[:n], noise[:n], z[:n] = self._X[:n], self._y[:n], self._noise[:n], \
                 self._z[:n]
         self._L, self._X, self._y, self._noise, self._z = L, X, y, noise, z
 
+    @staticmethod
+    def _column_blocks(n: int):
+        """(first column, width) of the column blocks of the lower triangle of the leading
+        n×n block, each (n − j, w) block at most ``_COLUMN_BLOCK_BYTES`` (a fixed size, so
+        the fitted factor does not depend on ``block_bytes``)."""
+        width = max(8, _COLUMN_BLOCK_BYTES // (8 * max(n, 1)))
+        for j in range(0, n, width):
+            yield j, min(width, n - j)
+
     def _ensure_capacity(self, needed: int) -> None:
+        # Grow by half (not double): the buffer is the GP's whole memory, and growing costs
+        # one O(N²) copy, amortised over the updates that fill the new room.
         if needed > self._L.shape[0]:
-            self._allocate(max(needed, 2 * self._L.shape[0]))
+            self._allocate(max(needed, self._L.shape[0] + self._L.shape[0] // 2, _MIN_CAPACITY))
+
+    def _write_covariance(self, n: int, jitter: float = 0.0) -> None:
+        """k(X, X) + diag(noise + jitter) of the first ``n`` points, lower triangle, written
+        straight into the factor buffer (no N×N temporary): distances and kernel values
+        are computed one column block at a time in a small scratch array."""
+        X, L = self._X[:n], self._L
+        blocks = list(self._column_blocks(n))
+        scratch = np.empty(max((n - j) * w for j, w in blocks))
+        for j, w in blocks:
+            D = scratch[: w * (n - j)].reshape(w, n - j)  # one column of the block per row
+            pairwise_distances(X[j:j + w], X[j:], out=D)
+            self.kernel_.value(D, out=L[j:n, j:j + w].T)
+        L[np.arange(n), np.arange(n)] += self._noise[:n] + jitter
 
     # ------------------------------------------------------------ factorise
-    def _factorise_block(self, start: int, n: int) -> None:
-        """Factorise the Schur complement already written to ``_L[start:, start:]``."""
-        block = self._L[start:start + n, start:start + n]
-        original = block.copy(order="F")
+    def _factorise_block(self, start: int, n: int, refill) -> None:
+        """Factorise the Schur complement already written to ``_L[start:, start:]``.
+
+        When LAPACK finds it not positive definite, ``refill(jitter)`` writes it again with
+        ``jitter`` added to its diagonal (the factorisation overwrote it) and the escalating
+        jitter is tried: the caller rebuilds the block rather than this keeping a copy (at
+        ``fit`` the copy would be a second N×N array).
+        """
         jitter = 0.0
         scale = self.kernel_.prior_variance
-        while True:
-            if potrf_lower(self._L, start, n) == 0:
-                break
+        while potrf_lower(self._L, start, n) != 0:
             jitter = scale * (self.jitter_start if jitter == 0 else jitter / scale * 10.0)
             if jitter > scale * self.jitter_max * (1 + 1e-9):
                 raise NotPositiveDefiniteError(
                     f"covariance of {start + n} points is not positive definite even with "
                     f"jitter {scale * self.jitter_max:.3g}; for the thin-plate kernel use a "
                     f"larger R (R >= 1.5 x the largest distance between points)")
-            block[:] = original
-            block[np.diag_indices(n)] += jitter
+            refill(jitter)
         if jitter:
             warnings.warn(f"covariance not positive definite: added jitter {jitter:.3g} "
                           f"(relative {jitter / scale:.1e}) to {n} diagonal entries",
@@ -178,13 +237,11 @@ class ExactGP:
         self._n = 0
         self.jitter_ = 0.0
         self.amplitude_ = 1.0
-        self._L = np.zeros((0, 0), order="F")
-        self._allocate(max(64, int(1.5 * n)))
+        self._L = None  # the old buffer is released before the new one is allocated
+        self._allocate(max(n, _MIN_CAPACITY))  # no spare room: ``update`` grows it
         self._X[:n], self._y[:n], self._noise[:n] = X, y, noise
-        block = self._L[:n, :n]
-        block[:] = self.kernel_(X, X)
-        block[np.diag_indices(n)] += noise
-        self._factorise_block(0, n)
+        self._write_covariance(n)
+        self._factorise_block(0, n, lambda jitter: self._write_covariance(n, jitter))
         self._n = n
         z = np.array(y.reshape(-1, 1), order="F")  # a copy: trsm works in place
         trsm_left_lower(self._L, n, z)
@@ -224,7 +281,12 @@ class ExactGP:
         S[np.diag_indices(k)] += noise
         L[n:n + k, n:n + k] = S
         self._X[n:n + k], self._y[n:n + k], self._noise[n:n + k] = X, y, noise
-        self._factorise_block(n, k)
+
+        def refill(jitter):  # S is k×k, small: kept rather than rebuilt
+            L[n:n + k, n:n + k] = S
+            L[np.arange(n, n + k), np.arange(n, n + k)] += jitter
+
+        self._factorise_block(n, k, refill)
         # z2 = L22⁻¹ (y2 − L21 z1): forward substitution restricted to the new rows.
         z_new = y - K12.T @ self._z[:n]
         self._n = n + k
