@@ -334,9 +334,9 @@ def test_fit_allocates_no_spare_room_and_updates_grow_it(rng, monkeypatch):
 
 
 def test_fit_writes_only_about_half_of_the_factor_buffer():
-    """Peak memory (/proc's high-water mark) of a fit in a fresh process: the kernel is written straight into the
-    lower triangle of the buffer (no N×N temporary, no backup copy, no spare capacity), so
-    the fit adds about 4 bytes per N² entry (the old code: about 20)."""
+    """Peak memory (/proc's high-water mark) of a fit in a fresh process: the kernel is
+    written straight into the lower triangle of the buffer (no N×N temporary, no backup
+    copy, no spare capacity), so the fit adds about 4 bytes per N² entry (old code: ~20)."""
     import subprocess
     import sys
 
