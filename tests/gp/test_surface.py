@@ -151,3 +151,71 @@ def test_real_scanned_mesh_reconstruction():
     d = cKDTree(dense).query(rec.vertices[near])[0]
     assert np.median(d) < 3e-3
     assert np.abs(model.value(data)).max() < 0.05
+
+
+def test_thin_plate_mean_matches_the_kernel_sum(rng=np.random.default_rng(4)):
+    from gpatlas.gp.kernels import ThinPlate
+    from gpatlas.gp.thin_plate import mean_function, thin_plate_mean, thin_plate_mean_reference
+
+    X = rng.uniform(-1, 1, size=(300, 3))
+    alpha = rng.normal(size=300)
+    Xq = np.vstack([rng.uniform(-1.5, 1.5, size=(700, 3)), X[:5]])  # and at training points
+    fast = thin_plate_mean(X, alpha, 3.5, Xq)
+    slow = thin_plate_mean_reference(X, alpha, 3.5, Xq)
+    np.testing.assert_allclose(fast, slow, rtol=1e-10, atol=1e-10 * np.abs(slow).max())
+    assert thin_plate_mean(X, alpha, 3.5, np.zeros((0, 3))).shape == (0,)
+    for kernel in (ThinPlate(R=3.5), SquaredExponential(length_scale=0.4)):
+        gp = ExactGP(kernel).fit(X, np.sin(X[:, 0]), 0.01).set_amplitude(3.0)
+        np.testing.assert_allclose(mean_function(gp)(Xq), gp.predict(Xq, False),
+                                   rtol=1e-9, atol=1e-11)
+
+
+def _shell_model():
+    """A 5 mm thin wall: points on two concentric spheres (the level set has two sheets
+    closer than the coarse pass's cells)."""
+    outer = CENTRE + RADIUS * fibonacci_sphere(500)
+    inner = CENTRE + (RADIUS - 0.005) * fibonacci_sphere(400)
+    return ShapeModel().fit(np.vstack([outer, inner]), "camera")
+
+
+@pytest.mark.parametrize("case", ["sphere", "shell"])
+def test_narrow_band_gives_the_full_grid_mesh(case, sphere_model):
+    from gpatlas.gp.surface import band_values, mean_level_set
+
+    model = sphere_model if case == "sphere" else _shell_model()
+    params = SurfaceParams(resolution=48)
+    full_v, full_f = mean_level_set(model, params)
+    band_v, band_f = mean_level_set(model, params, band=True)
+    np.testing.assert_array_equal(band_f, full_f)
+    # The fast mean's rounding (~1e-12) moves a vertex where f is nearly flat along an edge
+    # by up to ~1e-7 normalised units (~10 nm here).
+    np.testing.assert_allclose(band_v, full_v, atol=1e-6)
+    values, _, exact = band_values(model, params)
+    assert exact.mean() < 0.6  # the band skipped most of the grid
+    full, _ = grid_values(model, params)
+    np.testing.assert_allclose(values[exact], full[exact], rtol=1e-9, atol=1e-11)
+    assert np.all(np.sign(values[~exact]) == np.sign(full[~exact]))
+    if case == "shell":  # both sheets were found
+        r = np.linalg.norm(model.frame_.to_metres(band_v) - CENTRE, axis=1)
+        assert r.min() < RADIUS - 0.004 and r.max() > RADIUS - 0.001
+
+
+def test_vertex_variance_on_a_subsample(sphere_model):
+    from gpatlas.gp.surface import vertex_variance
+
+    params = SurfaceParams(resolution=32)
+    full = extract_surface(sphere_model, params)
+    some = extract_surface(sphere_model, params, variance=50)
+    none = extract_surface(sphere_model, params, variance=False)
+    np.testing.assert_array_equal(some.vertices, full.vertices)
+    np.testing.assert_array_equal(none.faces, full.faces)
+    assert "variance" not in none.vertex_attributes
+    exact, sampled = full.vertex_attributes["variance"], some.vertex_attributes["variance"]
+    hit = np.isclose(sampled, exact, rtol=1e-9, atol=0)
+    assert 50 <= hit.sum() < len(exact)  # exact at the 50 picked vertices, not everywhere
+    u = sphere_model.frame_.to_normalised(full.vertices)
+    assert len(np.unique(vertex_variance(sphere_model, u, 50))) <= 50
+    np.testing.assert_allclose(sampled, exact, rtol=0.5)  # neighbours' variance: close
+    for bad in (0, -3, 2.5, "all"):
+        with pytest.raises(ValueError, match="variance must be"):
+            extract_surface(sphere_model, params, variance=bad)
