@@ -20,6 +20,8 @@ app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasR
                   no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 
 BAD_INPUT = 2
+#: Vertices at which ``gpatlas fit`` computes the variance exactly (PLY output).
+_FIT_VARIANCE_VERTICES = 2000
 
 # The goal options of explore, plan and benchmark (one declaration, one help text).
 VarianceTargetOption = Annotated[float | None, typer.Option(
@@ -77,7 +79,9 @@ def fit(
     resolution: Annotated[int, typer.Option(help="Marching-cubes grid points per axis.")] = 64,
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
-    """Fit the GP shape model to a cloud and write the reconstructed surface."""
+    """Fit the GP shape model to a cloud and write the reconstructed surface (a PLY file
+    also gets the GP variance per vertex: exact at 2,000 of them, the nearest one's
+    elsewhere)."""
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import SurfaceParams, extract_surface
     from gpatlas.perception.io import check_cloud_units, read_cloud, write_mesh
@@ -88,7 +92,9 @@ def fit(
     points = read_cloud(cloud)
     check_cloud_units(points, str(cloud))
     model = ShapeModel(params).fit(points)
-    mesh = extract_surface(model, surface_params)
+    # Only PLY stores a vertex property; the variance costs O(N²) per vertex, so a sample.
+    variance = _FIT_VARIANCE_VERTICES if out.suffix.lower() == ".ply" else False
+    mesh = extract_surface(model, surface_params, variance=variance)
     write_mesh(out, mesh)
     typer.echo(json.dumps({"cloud": str(cloud), "points": len(points), "out": str(out),
                            "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))

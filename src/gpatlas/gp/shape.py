@@ -368,11 +368,13 @@ class ShapeModel:
         self._scale = None
         self._updates = 0
         self.hyperparameters_ = {"mode": p.hyperparameters, "estimates": 0}
-        self.gp_ = ExactGP(p.make_kernel(_span(X))).fit(X, np.concatenate(y),
-                                                        self._noise_of(codes))
+        y = np.concatenate(y)
+        kernel = p.make_kernel(_span(X))
         self.sources_ = codes.astype(np.int8)
-        if p.hyperparameters == "ml":
-            self._estimate_hyperparameters()
+        # With "ml" the estimate refits the GP: factorise with the start values only if it
+        # fails (the factorisation is the fit's O(N³)).
+        if p.hyperparameters != "ml" or not self._estimate_hyperparameters((X, y, kernel)):
+            self.gp_ = ExactGP(kernel).fit(X, y, self._noise_of(codes))
         self._update_amplitude()
         self._warn_if_far(surface)
         return self
@@ -466,24 +468,27 @@ class ShapeModel:
                                         .astype(int))]
         return np.sort(np.concatenate([surface, rest]))
 
-    def _estimate_hyperparameters(self) -> None:
+    def _estimate_hyperparameters(self, data=None) -> bool:
         """Maximise the marginal likelihood over the kernel scale and the camera and touch
         noise ratios (warm-started from the current values), then refit the GP with them;
-        on failure keep the current values with a ``NumericalWarning``."""
-        p, gp = self.params_, self.gp_
+        on failure keep the current values with a ``NumericalWarning`` and return False.
+
+        ``data`` = (X, y, kernel) of a GP not yet factorised (``fit``), else ``gp_``'s.
+        """
+        p = self.params_
+        X, y, kernel = (self.gp_.X_, self.gp_.y_, self.gp_.kernel_) if data is None else data
         pick = self._estimation_subset()
         codes = self.sources_[pick]
         learn = tuple(_SOURCE_CODE[name] for name in ("camera", "touch")
                       if np.any(codes == _SOURCE_CODE[name]))
         present = {int(c): self._ratios[int(c)] for c in np.unique(codes)}
-        likelihood = MarginalLikelihood(gp.X_[pick], gp.y_[pick], codes, p.kernel, present,
-                                        learn)
-        span = _span(gp.X_)  # the bounds of R and the refit's kernel
+        likelihood = MarginalLikelihood(X[pick], y[pick], codes, p.kernel, present, learn)
+        span = _span(X)  # the bounds of R and the refit's kernel
         if p.kernel == "thin_plate":
             bounds = (p.R_span_factor * span, p.R_max_span_factor * span)
-            start = gp.kernel_.R
+            start = kernel.R
         else:
-            bounds, start = tuple(p.length_scale_bounds), gp.kernel_.length_scale
+            bounds, start = tuple(p.length_scale_bounds), kernel.length_scale
         fit = fit_hyperparameters(
             likelihood, float(np.clip(start, *bounds)), bounds,
             {c: (p.noise_for(SOURCES[c]), p.noise_ratio_max) for c in learn},
@@ -493,19 +498,19 @@ class ShapeModel:
         if fit.status == "failed":
             warnings.warn(f"hyperparameter estimate failed ({fit.message}); keeping the "
                           "previous values", NumericalWarning, stacklevel=3)
-            return
+            return False
         ratios = {**self._ratios, **{c: fit.ratios[c] for c in learn}}
-        X, y = gp.X_.copy(), gp.y_.copy()
         try:
             refit = ExactGP(p.make_kernel(span, fit.scale)).fit(
                 X, y, self._noise_of(self.sources_, ratios))
         except NotPositiveDefiniteError as err:
             warnings.warn(f"refit with the estimated hyperparameters failed ({err}); keeping "
                           "the previous values", NumericalWarning, stacklevel=3)
-            return
+            return False
         self.gp_, self._ratios, self._scale = refit, ratios, fit.scale
         self.hyperparameters_.update(scale=fit.scale, noise_camera=ratios[0],
                                      noise_touch=ratios[1])
+        return True
 
     def renormalise(self) -> ShapeModel:
         """Recompute the frame from all surface points and refit from scratch (explicit, rare).
