@@ -75,3 +75,33 @@ def test_box_dict_round_trip_and_default_rotation():
     plain = OrientedBox.from_dict({"center": [0, 0, 0], "size": [1, 1, 1]})
     np.testing.assert_array_equal(plain.rotation, np.eye(3))
     assert hash(plain) == hash(OrientedBox([0, 0, 0], [1, 1, 1]))
+
+
+@pytest.mark.parametrize(("n", "limit"), [(20000, 11985), (100000, 11985), (20000, 3000)])
+def test_voxel_downsample_to_lands_just_below_the_cap(n, limit):
+    """The old growth loop overshot (20k points -> 9,735, 100k -> 8,394 for a cap of 11,985);
+    the bisection lands within 5 % below the cap (it aims at 1 %)."""
+    from scipy.spatial import cKDTree
+
+    from gpatlas.geometry import voxel_downsample, voxel_downsample_to
+
+    rng = np.random.default_rng(n + limit)
+    d = rng.normal(size=(n, 3))
+    pts = 0.05 * d / np.linalg.norm(d, axis=1, keepdims=True) * np.array([1.0, 0.7, 1.4])
+    out, voxel = voxel_downsample_to(pts, limit)
+    assert 0.95 * limit <= len(out) <= limit
+    np.testing.assert_array_equal(out, voxel_downsample(pts, voxel))
+    # every output point is the centroid of input points of one voxel
+    assert cKDTree(pts).query(out)[0].max() <= voxel * np.sqrt(3)
+
+
+def test_voxel_downsample_to_small_inputs_and_bad_limits():
+    from gpatlas.geometry import voxel_downsample_to
+
+    pts = np.random.default_rng(1).uniform(size=(50, 3))
+    out, voxel = voxel_downsample_to(pts, 50)
+    assert voxel == 0.0 and np.array_equal(out, pts)
+    assert len(voxel_downsample_to(np.zeros((10, 3)), 3)[0]) == 1  # all in one place
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="limit"):
+            voxel_downsample_to(pts, bad)

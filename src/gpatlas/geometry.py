@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from gpatlas._validate import as_points, positive
 
 __all__ = ["OrientedBox", "as_array", "ellipsoid_view", "fibonacci_sphere", "unit_rows",
-           "voxel_downsample"]
+           "voxel_downsample", "voxel_downsample_to"]
 
 #: Largest accepted max |RᵀR − I| for a box rotation (JSON rotations are printed with few digits).
 ORTHONORMAL_TOL = 1e-5
@@ -42,6 +42,56 @@ def voxel_downsample(points, voxel_size: float) -> np.ndarray:
     counts = np.bincount(inverse, minlength=first.shape[0])[:, None]
     centroids = sums / counts
     return centroids[np.argsort(first)]
+
+
+#: :func:`voxel_downsample_to` stops when the count is within this fraction below the cap.
+_CAP_TOLERANCE = 0.01
+_BISECTIONS = 40
+
+
+def voxel_downsample_to(points, limit: int) -> tuple[np.ndarray, float]:
+    """:func:`voxel_downsample` with the voxel chosen so that at most ``limit`` points remain,
+    as close below it as found: bisection on the voxel edge (on its logarithm) between an
+    edge that keeps too many and one that keeps few enough, stopped within 1 % below the
+    limit or after 40 halvings (the count is not exactly monotone in the edge, so the
+    result is the largest count ≤ ``limit`` met).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    limit : int
+        At least 1.
+
+    Returns
+    -------
+    points : (m, 3) float, m <= limit
+        The input itself when n <= limit.
+    voxel : float
+        The edge used (0 when nothing was done).
+    """
+    pts = as_points(points, "points")
+    if isinstance(limit, bool) or int(limit) != limit or limit < 1:
+        raise ValueError(f"limit must be an integer >= 1, got {limit!r}")
+    if pts.shape[0] <= limit:
+        return pts, 0.0
+    extent = float(np.max(np.ptp(pts, axis=0)))
+    if extent <= 0:
+        return pts[:1].copy(), 0.0
+    # An edge of twice the extent leaves at most 8 voxels; a tiny edge keeps every point.
+    small, large = extent * 1e-9, 2.0 * extent
+    best, best_edge = voxel_downsample(pts, large), large
+    for _ in range(_BISECTIONS):
+        edge = float(np.sqrt(small * large))
+        out = voxel_downsample(pts, edge)
+        if len(out) > limit:
+            small = edge
+            continue
+        large = edge
+        if len(out) > len(best):
+            best, best_edge = out, edge
+        if len(best) >= (1 - _CAP_TOLERANCE) * limit:
+            break
+    return best, best_edge
 
 
 def unit_rows(v: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,7 @@ from gpatlas._params import (
     param,
 )
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample
+from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample_to
 from gpatlas.gp.hyper import MarginalLikelihood, fit_hyperparameters
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
 from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
@@ -624,15 +624,8 @@ class ShapeModel:
                           NumericalWarning, stacklevel=3)
         return u[keep]
 
-    def _downsample_to(self, pts: np.ndarray, limit: int, max_rounds: int = 30) -> np.ndarray:
-        extent = float(np.max(np.ptp(pts, axis=0)))
-        voxel = extent / 200.0
-        out = pts
-        for _ in range(max_rounds):
-            out = voxel_downsample(pts, voxel)
-            if len(out) <= limit:
-                break
-            voxel *= 1.25
+    def _downsample_to(self, pts: np.ndarray, limit: int) -> np.ndarray:
+        out, voxel = voxel_downsample_to(pts, limit)
         warnings.warn(f"cloud of {len(pts)} points exceeds the exact-GP cap "
                       f"({limit}); voxel-downsampled to {len(out)} points "
                       f"(voxel {voxel:.4g})", NumericalWarning, stacklevel=3)

@@ -22,8 +22,8 @@
    and a warning says so (the cloud is then not an object with a few outliers);
 4. **units**: a largest extent above ``max_extent_m`` (5 m, as ``perception.io``) looks like
    millimetres given as metres: a warning, no rescaling (only the user knows the unit);
-5. **size**: more than ``max_points`` points are voxel-downsampled (the voxel grows until they
-   fit) with a warning, which bounds the memory of the exact GP (O(n²)).
+5. **size**: more than ``max_points`` points are voxel-downsampled (the voxel bisected to land
+   within 1 % below the cap) with a warning, which bounds the memory of the exact GP (O(n²)).
 
 Every step is counted in the returned :class:`CleanReport`. Fallbacks warn (``UserWarning``).
 """
@@ -39,15 +39,12 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from gpatlas._params import FRACTION, NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, param
-from gpatlas.geometry import voxel_downsample
+from gpatlas.geometry import voxel_downsample_to
 
 __all__ = ["CleanParams", "CleanReport", "clean_cloud"]
 
 #: MAD → standard deviation of a normal distribution.
 _MAD_TO_STD = 1.4826
-#: Voxel growth factor per round of the downsampling search, and the number of rounds.
-_VOXEL_GROWTH = 1.25
-_VOXEL_ROUNDS = 60
 
 
 @dataclass(frozen=True)
@@ -165,18 +162,6 @@ def _main_group(pts: np.ndarray, link: float, use: np.ndarray) -> np.ndarray:
     return in_main[inverse]
 
 
-def _downsample(pts: np.ndarray, limit: int) -> tuple[np.ndarray, float]:
-    extent = float(np.max(np.ptp(pts, axis=0)))
-    voxel = extent / 256.0 if extent > 0 else 1.0
-    out = pts
-    for _ in range(_VOXEL_ROUNDS):
-        out = voxel_downsample(pts, voxel)
-        if out.shape[0] <= limit:
-            break
-        voxel *= _VOXEL_GROWTH
-    return out, voxel
-
-
 def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
                 ) -> tuple[np.ndarray, CleanReport]:
     """Drop invalid points, merge duplicates, reject outliers, check units, bound the size.
@@ -262,7 +247,7 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
     n_down = 0
     if pts.shape[0] > p.max_points:
         before = pts.shape[0]
-        pts, voxel = _downsample(pts, p.max_points)
+        pts, voxel = voxel_downsample_to(pts, p.max_points)
         n_down = before - pts.shape[0]
         msg = (f"{before} points exceed max_points = {p.max_points}: voxel-downsampled to "
                f"{pts.shape[0]} (voxel {voxel:.3g} m)")
