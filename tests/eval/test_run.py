@@ -95,3 +95,40 @@ def test_atlas_strategies_need_fewer_touches_than_random():
     mean = {s: float(np.mean(v)) for s, v in touches.items()}
     assert mean["atlas-poke"] < mean["random"], mean
     assert mean["atlas-slide"] < mean["random"], mean
+
+
+def test_the_history_does_not_change_the_touches(tmp_path):
+    """Per-touch metrics and frames only read the model: the same touches with and without
+    them (the final mesh-sample metrics differ: they draw after the history's samples)."""
+    import json
+
+    results, records = [], []
+    for h in (24, 0):
+        spec = RunSpec("jug", "atlas-poke", _preset(touches=2, history=h), seed=1)
+        results.append(run_simulated(spec, make_object("jug"), tmp_path / str(h)))
+        records.append([{k: v for k, v in r.items() if not k.startswith("time_")}
+                        for r in json.loads((tmp_path / str(h) / "touches.json").read_text())])
+    with_history, without = results
+    assert len(with_history["history"]) == 2 and "mean_nn_m" in with_history["history"][0]
+    assert "mean_nn_m" not in without["history"][0]
+    assert len(records[0]) == 2 and records[0] == records[1]
+    for key in ("touches", "contacts", "n_points", "max_variance", "paper_rmse_m"):
+        assert with_history[key] == without[key], key
+
+
+def test_the_history_mean_nn_is_evaluate_models():
+    """The per-touch ``mean_nn_m`` (a cached ground-truth tree, nothing else computed)
+    equals ``evaluate_model``'s for the same surface and generator state."""
+    from gpatlas.eval.run import _TouchHistory, evaluate_model
+    from gpatlas.geometry import fibonacci_sphere
+    from gpatlas.gp.shape import ShapeModel
+    from gpatlas.gp.surface import extract_surface
+
+    model = ShapeModel().fit(0.05 * fibonacci_sphere(300) * np.array([1.0, 0.8, 1.2]))
+    surface = extract_surface(model, SurfaceParams(resolution=24))
+    gt = 0.05 * fibonacci_sphere(3000)
+    history = _TouchHistory(_preset(history=24), gt, np.random.default_rng(5))
+    expected = evaluate_model(model, gt, np.random.default_rng(5), mesh=surface,
+                              calibration=False, paper=False)["mean_nn_m"]
+    assert history._mean_nn(surface) == pytest.approx(expected, rel=1e-12)
+    assert expected > 0

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gpatlas._files import jsonable
 from gpatlas.eval.metrics import (
@@ -31,6 +32,7 @@ from gpatlas.explore.strategies import make_strategy
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.gp.surface import SurfaceParams, extract_surface
+from gpatlas.gp.thin_plate import mean_function
 from gpatlas.presets import Preset
 from gpatlas.sim.camera import DepthCamera
 from gpatlas.sim.probe import RayProbe, SphereProbe
@@ -72,9 +74,10 @@ def paper_error(model, ground_truth: np.ndarray) -> float:
     """The paper's error of ``model`` (metres), as the original code computed it: its lattice
     reconstruction of f = 0 in the normalised frame against the dense ground truth
     (:func:`gpatlas.eval.metrics.paper_rmse`)."""
-    frame = model.frame_
-    lattice = paper_reconstruction(lambda u: model.value(frame.to_metres(u)))
-    return paper_rmse(frame.to_metres(lattice), ground_truth)
+    # The lattice is in the normalised frame, where the GP lives: its mean directly (the
+    # thin-plate fast path; model.value would go through metres and back).
+    lattice = paper_reconstruction(mean_function(model.gp_))
+    return paper_rmse(model.frame_.to_metres(lattice), ground_truth)
 
 
 def evaluate_model(model, ground_truth: np.ndarray, rng: np.random.Generator,
@@ -332,6 +335,18 @@ class _TouchHistory:
         self.progress = progress
         self.entries: list[dict] = []
         self.frames: list[SurfaceSnapshot] = []
+        self._tree = cKDTree(ground_truth) if self.params is not None else None
+
+    def _mean_nn(self, surface) -> float:
+        """``mean_nn_m`` of ``surface`` (what ``evaluate_model`` computes, the only metric
+        kept per touch besides the frame's largest variance), with the ground truth's
+        KD-tree built once per run."""
+        recon = reconstruction_points(surface, N_RECONSTRUCTION, self.rng)
+        if len(recon) == 0:
+            return float("inf")
+        d_rg = self._tree.query(recon)[0]
+        d_gr = cKDTree(recon).query(self.ground_truth)[0]
+        return float(0.5 * (np.mean(d_rg) + np.mean(d_gr)))
 
     def start(self, model, rng: np.random.Generator) -> dict:
         """Frame 0 and the initial metrics (``initial_*`` fields; {} without a history)."""
@@ -348,10 +363,9 @@ class _TouchHistory:
                  "plan_status": record.plan_status}
         if self.params is not None and explorer.fitted:
             surface = extract_surface(explorer.model_, self.params)
-            m = evaluate_model(explorer.model_, self.ground_truth, self.rng, mesh=surface,
-                               calibration=False, paper=False)
-            entry.update(max_variance=m["max_variance"], mean_nn_m=m["mean_nn_m"])
-            self.frames.append(SurfaceSnapshot.from_mesh(record.index + 1, surface))
+            frame = SurfaceSnapshot.from_mesh(record.index + 1, surface)
+            entry.update(max_variance=frame.max_variance, mean_nn_m=self._mean_nn(surface))
+            self.frames.append(frame)
         self.entries.append(jsonable(entry))
         if self.progress is not None:
             self.progress(record, entry)
