@@ -153,10 +153,11 @@ def test_real_scanned_mesh_reconstruction():
     assert np.abs(model.value(data)).max() < 0.05
 
 
-def test_thin_plate_mean_matches_the_kernel_sum(rng=np.random.default_rng(4)):
+def test_thin_plate_mean_matches_the_kernel_sum():
     from gpatlas.gp.kernels import ThinPlate
     from gpatlas.gp.thin_plate import mean_function, thin_plate_mean, thin_plate_mean_reference
 
+    rng = np.random.default_rng(4)
     X = rng.uniform(-1, 1, size=(300, 3))
     alpha = rng.normal(size=300)
     Xq = np.vstack([rng.uniform(-1.5, 1.5, size=(700, 3)), X[:5]])  # and at training points
