@@ -11,7 +11,9 @@ running this script. For each code version, alternated, it runs
 
 (``REPEATS`` times each, the CPU of every run measured as the child's user + system time)
 and reports the best CPU of each, their ratio, and whether the two runs made the same
-touches (``touches.json`` without its timings). Writes ``benchmarks/results/bench_history.md``.
+touches (``touches.json`` without its timings). Writes ``benchmarks/results/bench_history.md``
+(``bench_history_all_touches.md`` with ``--all-touches``: a variance target no run reaches, so
+every run makes its 20 touches; the default goal stops after 3-4).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ COMMAND = ["explore", "--object", "jug", "--strategy", "atlas-poke", "--max-touc
 LEAN = ["--history-resolution", "0", "--no-report"]
 CLI = "import sys; from gpatlas.cli import app; app(prog_name='gpatlas')"
 TIMINGS = ("time_plan_s", "time_update_s")
+#: A variance target no run reaches (``--max-variance``: the name 34521bc knows too).
+ALL_TOUCHES = ["--max-variance", "1e-12"]
 
 
 def run_cpu(python: str, args: list[str], pythonpath: str | None) -> float:
@@ -55,7 +59,13 @@ def main(argv=None) -> None:
     parser.add_argument("--head-src", help="src folder of a further commit, run with the "
                         "baseline interpreter")
     parser.add_argument("--repeats", type=int, default=REPEATS)
+    parser.add_argument("--all-touches", action="store_true",
+                        help=f"add `{' '.join(ALL_TOUCHES)}` to both commands: the goal is "
+                        "never met, every run makes its 20 touches")
     args = parser.parse_args(argv)
+    command = COMMAND + (ALL_TOUCHES if args.all_touches else [])
+    results = RESULTS.with_name(RESULTS.stem + ("_all_touches" if args.all_touches else "")
+                                + ".md")
     versions = [("34521bc", args.baseline_python, None)]
     if args.head_src:
         versions.append(("head", args.baseline_python, args.head_src))
@@ -68,7 +78,7 @@ def main(argv=None) -> None:
                 for kind, extra in (("full", []), ("lean", LEAN)):
                     out = Path(tmp) / f"{label}-{kind}-{rep}"
                     cpu[label, kind].append(
-                        run_cpu(python, [*COMMAND, "--out", str(out), *extra], path))
+                        run_cpu(python, [*command, "--out", str(out), *extra], path))
                     print(f"{label} {kind} {cpu[label, kind][-1]:.1f} s", flush=True)
                 full, lean = Path(tmp) / f"{label}-full-{rep}", Path(tmp) / f"{label}-lean-{rep}"
                 same[label] = same.get(label, True) and touches(full) == touches(lean)
@@ -81,13 +91,13 @@ def main(argv=None) -> None:
                     f"{full / lean:.2f} | {'yes' if same[label] else 'NO'} |")
     text = "\n".join(["# Per-touch history: CPU of a default run (issue #14, part 1)", "",
                       "`python benchmarks/bench_history.py --baseline-python OLD/bin/python "
-                      "--head-src SRC`", "",
-                      f"Command: `gpatlas {' '.join(COMMAND)} --out DIR` with and without "
+                      f"--head-src SRC{' --all-touches' if args.all_touches else ''}`", "",
+                      f"Command: `gpatlas {' '.join(command)} --out DIR` with and without "
                       f"`{' '.join(LEAN)}`; best of {args.repeats} runs per cell, runs "
                       "alternated, CPU = user + system time of the process.", "", *rows, ""])
     print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(text)
 
 
 if __name__ == "__main__":
