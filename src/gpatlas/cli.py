@@ -66,6 +66,9 @@ def main() -> None:
     # The per-touch linear algebra is small (N ~ 10^3): a second BLAS thread costs more in
     # synchronisation than it gains, badly so on a loaded machine; campaigns parallelise
     # over runs instead (measured in benchmarks/results/bench_planner.md).
+    # scipy bundles its own OpenBLAS (the factorisations and triangular solves use it):
+    # load it first, or the limit would only reach numpy's.
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
