@@ -101,7 +101,7 @@ def extraction_alone(cloud: Path) -> list[str]:
     t0 = time.process_time()
     model.gp_.predict(old_v)  # the variance at every vertex
     t_var = time.process_time() - t0
-    for label, variance in (("all vertices", True), ("none", False), ("2,000 vertices", 2000)):
+    for label, variance in (("all vertices", True), ("none", False), ("500 vertices", 500)):
         t0 = time.process_time()
         mesh = extract_surface(model, params, variance=variance)
         t_new = time.process_time() - t0

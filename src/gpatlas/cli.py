@@ -21,7 +21,7 @@ app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasR
 
 BAD_INPUT = 2
 #: Vertices at which ``gpatlas fit`` computes the variance exactly (PLY output).
-_FIT_VARIANCE_VERTICES = 2000
+_FIT_VARIANCE_VERTICES = 500
 
 # The goal options of explore, plan and benchmark (one declaration, one help text).
 VarianceTargetOption = Annotated[float | None, typer.Option(
@@ -83,7 +83,7 @@ def fit(
     preset: Annotated[str, typer.Option(help="Shape-model preset: paper or default.")] = "default",
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface (a PLY file
-    also gets the GP variance per vertex: exact at 2,000 of them, the nearest one's
+    also gets the GP variance per vertex: exact at 500 of them, the nearest one's
     elsewhere)."""
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import SurfaceParams, extract_surface

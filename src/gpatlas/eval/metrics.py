@@ -445,11 +445,12 @@ def paper_reconstruction(value: Callable, *, pitch: float = PAPER_PITCH,
     while front.size:
         idx = _cube_lattice(front)  # (k, 64, 3)
         cell = tuple((idx - base).reshape(-1, 3).T)
-        unknown = np.unique(np.flatnonzero(state[cell] == 0))
+        flat = np.ravel_multi_index(cell, state.shape)
+        unknown = np.unique(flat[state.reshape(-1)[flat] == 0])  # shared points once
         if unknown.size:
-            pts = np.stack([c[unknown] for c in cell], axis=1) + base
+            pts = np.stack(np.unravel_index(unknown, state.shape), axis=1) + base
             band = np.abs(value(_lattice_to_points(start, pts, pitch))) <= level
-            state[tuple((pts - base).T)] = np.where(band, 1, 2)
+            state.reshape(-1)[unknown] = np.where(band, 1, 2)
         inside = (state[cell] == 1).reshape(idx.shape[:2])
         kept.append(idx[inside])
         grown = front[inside.any(axis=1)]

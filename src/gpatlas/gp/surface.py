@@ -29,6 +29,8 @@ __all__ = ["SurfaceParams", "active_cells", "band_values", "extract_surface", "g
 #: :func:`active_cells`.
 _BAND_STEPS = (4, 2, 1)
 _BAND_MARGIN = 1.0
+#: Faces whose normals vote on the winding of an extracted mesh.
+_WINDING_FACES = 2000
 
 
 @dataclass(frozen=True)
@@ -239,8 +241,13 @@ def extract_surface(model, params: SurfaceParams | None = None, *,
     # scikit-image's convention of "gradient descent" order; fix winding so normals point out.
     mesh = trimesh.Trimesh(model.frame_.to_metres(verts_u), faces, process=False)
     if len(mesh.faces):
-        probe = mesh.triangles_center + 1e-3 * model.frame_.scale * mesh.face_normals
-        if np.mean(model.value(probe) > model.value(mesh.triangles_center)) < 0.5:
+        # A vote of evenly spaced faces (marching cubes orients them all alike), in the
+        # normalised frame through the fast mean.
+        pick = np.unique(np.linspace(0, len(mesh.faces) - 1, _WINDING_FACES).astype(int))
+        centre = model.frame_.to_normalised(mesh.triangles_center[pick])
+        mean = mean_function(model.gp_)
+        outside = mean(centre + 1e-3 * mesh.face_normals[pick]) > mean(centre)
+        if np.mean(outside) < 0.5:
             # Not mesh.invert(): trimesh 5.2 flips the faces there but keeps stale cached
             # face normals (its setter validates them against the not-yet-flipped faces).
             mesh = trimesh.Trimesh(mesh.vertices, np.ascontiguousarray(mesh.faces[:, ::-1]),
