@@ -41,11 +41,11 @@ N_CLOUD = 20000
 CLI = "import sys; from gpatlas.cli import app; app(prog_name='gpatlas')"
 
 
-def cloud_file(folder: Path) -> Path:
+def cloud_file(folder: Path, n: int) -> Path:
     from gpatlas.sim.objects import make_object
 
-    points, _ = trimesh.sample.sample_surface(make_object("jug"), N_CLOUD, seed=3)
-    path = folder / "jug20k.npy"
+    points, _ = trimesh.sample.sample_surface(make_object("jug"), n, seed=3)
+    path = folder / f"jug{n}.npy"
     np.save(path, np.asarray(points))
     return path
 
@@ -122,12 +122,18 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline-python", required=True)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--points", type=int, default=N_CLOUD,
+                        help="cloud size; below the shape model's cap (11,985) old and new "
+                        "fit the same points (results in bench_surface_<points>.md, without "
+                        "the extraction-alone part)")
     args = parser.parse_args(argv)
+    results = RESULTS if args.points == N_CLOUD else \
+        RESULTS.with_name(f"bench_surface_{args.points}.md")
     versions = (("34521bc", args.baseline_python), ("new", sys.executable))
     times = {label: [] for label, _ in versions}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cloud = cloud_file(tmp)
+        cloud = cloud_file(tmp, args.points)
         notes = {}
         for rep in range(args.repeats):
             for label, python in versions:
@@ -138,13 +144,15 @@ def main(argv=None) -> None:
         meshes = {label: trimesh.load(tmp / f"{label}-0.ply", process=False)
                   for label, _ in versions}
         diff = compare(meshes["34521bc"], meshes["new"])
-        alone = extraction_alone(cloud)
+        alone = extraction_alone(cloud) if args.points == N_CLOUD else []
     old_cpu, new_cpu = (min(c for c, _ in times[k]) for k in ("34521bc", "new"))
     old_wall, new_wall = (min(w for _, w in times[k]) for k in ("34521bc", "new"))
     text = "\n".join([
-        "# `gpatlas fit` on a 20,000-point cloud (issue #14, part 2)", "",
-        "`python benchmarks/bench_surface.py --baseline-python OLD/bin/python`", "",
-        f"`gpatlas fit --cloud jug20k.npy --out mesh.ply` (best of {args.repeats}, alternated):",
+        f"# `gpatlas fit` on a {args.points:,}-point cloud (issue #14, part 2)", "",
+        "`python benchmarks/bench_surface.py --baseline-python OLD/bin/python"
+        f"{'' if args.points == N_CLOUD else f' --points {args.points}'}`", "",
+        f"`gpatlas fit --cloud jug{args.points}.npy --out mesh.ply` (best of {args.repeats}, "
+        "alternated):",
         "", "| code | CPU (s) | wall (s) | warnings |", "|---|---:|---:|---|",
         *(f"| {k} | {min(c for c, _ in times[k]):.1f} | {min(w for _, w in times[k]):.1f} | "
           f"{notes[k].replace(chr(10), ' / ')} |" for k, _ in versions),
@@ -153,8 +161,8 @@ def main(argv=None) -> None:
         f"distance between them: mean {diff['mean_m'] * 1e3:.3f} mm, largest "
         f"{diff['hausdorff_m'] * 1e3:.3f} mm.", "", *alone, ""])
     print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(text)
     print(json.dumps({"cpu_ratio": old_cpu / new_cpu, "wall_ratio": old_wall / new_wall}))
 
 
