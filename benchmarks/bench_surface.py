@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -50,11 +51,13 @@ def cloud_file(folder: Path, n: int) -> Path:
     return path
 
 
-def run_fit(python: str, cloud: Path, out: Path) -> tuple[float, float, str]:
+def run_fit(python: str, cloud: Path, out: Path, pythonpath: str | None = None
+            ) -> tuple[float, float, str]:
+    env = {**os.environ, **({"PYTHONPATH": pythonpath} if pythonpath else {})}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run([python, "-c", CLI, "fit", "--cloud", str(cloud), "--out", str(out)],
-                          check=True, capture_output=True, text=True)
+                          check=True, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -126,24 +129,29 @@ def main(argv=None) -> None:
                         help="cloud size; below the shape model's cap (11,985) old and new "
                         "fit the same points (results in bench_surface_<points>.md, without "
                         "the extraction-alone part)")
+    parser.add_argument("--head-src", help="src folder of a further commit, run with the "
+                        "baseline interpreter: its mesh is compared with the new one too")
     args = parser.parse_args(argv)
     results = RESULTS if args.points == N_CLOUD else \
         RESULTS.with_name(f"bench_surface_{args.points}.md")
-    versions = (("34521bc", args.baseline_python), ("new", sys.executable))
-    times = {label: [] for label, _ in versions}
+    versions = [("34521bc", args.baseline_python, None), ("new", sys.executable, None)]
+    if args.head_src:
+        versions.insert(1, ("head", args.baseline_python, args.head_src))
+    times = {label: [] for label, _, _ in versions}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cloud = cloud_file(tmp, args.points)
         notes = {}
         for rep in range(args.repeats):
-            for label, python in versions:
-                cpu, wall, err = run_fit(python, cloud, tmp / f"{label}-{rep}.ply")
+            for label, python, path in versions:
+                cpu, wall, err = run_fit(python, cloud, tmp / f"{label}-{rep}.ply", path)
                 times[label].append((cpu, wall))
                 notes[label] = err
                 print(f"{label}: CPU {cpu:.1f} s, wall {wall:.1f} s", flush=True)
         meshes = {label: trimesh.load(tmp / f"{label}-0.ply", process=False)
-                  for label, _ in versions}
-        diff = compare(meshes["34521bc"], meshes["new"])
+                  for label, _, _ in versions}
+        diffs = {label: compare(meshes[label], meshes["new"])
+                 for label, _, _ in versions if label != "new"}
         alone = extraction_alone(cloud) if args.points == N_CLOUD else []
     old_cpu, new_cpu = (min(c for c, _ in times[k]) for k in ("34521bc", "new"))
     old_wall, new_wall = (min(w for _, w in times[k]) for k in ("34521bc", "new"))
@@ -155,11 +163,11 @@ def main(argv=None) -> None:
         "alternated):",
         "", "| code | CPU (s) | wall (s) | warnings |", "|---|---:|---:|---|",
         *(f"| {k} | {min(c for c, _ in times[k]):.1f} | {min(w for _, w in times[k]):.1f} | "
-          f"{notes[k].replace(chr(10), ' / ')} |" for k, _ in versions),
+          f"{notes[k].replace(chr(10), ' / ')} |" for k, _, _ in versions),
         "", f"Ratio old / new: CPU {old_cpu / new_cpu:.2f}, wall {old_wall / new_wall:.2f}.", "",
-        f"Meshes: {diff['vertices'][0]} and {diff['vertices'][1]} vertices; vertex-to-surface "
-        f"distance between them: mean {diff['mean_m'] * 1e3:.3f} mm, largest "
-        f"{diff['hausdorff_m'] * 1e3:.3f} mm.", "", *alone, ""])
+        *(f"Meshes {k} and new: {d['vertices'][0]} and {d['vertices'][1]} vertices; "
+          f"vertex-to-surface distance between them: mean {d['mean_m'] * 1e3:.4f} mm, largest "
+          f"{d['hausdorff_m'] * 1e3:.4f} mm." for k, d in diffs.items()), "", *alone, ""])
     print(text)
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(text)
