@@ -19,6 +19,8 @@ import typer
 from typer.core import TyperGroup
 
 BAD_INPUT = 2
+#: Vertices at which ``gpatlas fit`` computes the variance exactly (PLY output).
+_FIT_VARIANCE_VERTICES = 500
 
 
 def _is(err: BaseException, name: str) -> bool:
@@ -156,7 +158,8 @@ def fit(
     time: TimeOption = None,
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface (metres, in the
-    cloud's frame)."""
+    cloud's frame; a PLY file also gets the GP variance per vertex: exact at 500 of them, the
+    nearest one's elsewhere)."""
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import extract_surface
     from gpatlas.perception.io import write_surface_mesh
@@ -166,7 +169,9 @@ def fit(
     surface_params = p.surface if resolution is None else p.surface.with_(resolution=resolution)
     sensor = _sensor_cloud(cloud, units, topic, index, time)
     model = ShapeModel(p.gp).fit(sensor.points)
-    mesh = extract_surface(model, surface_params)
+    # Only PLY stores a vertex property; the variance costs O(N²) per vertex, so a sample.
+    variance = _FIT_VARIANCE_VERTICES if out.suffix.lower() == ".ply" else False
+    mesh = extract_surface(model, surface_params, variance=variance)
     write_surface_mesh(out, mesh)
     typer.echo(json.dumps({"cloud": str(cloud), "points": sensor.cleaning.n_in,
                            "kept": len(sensor.points), "frame_id": sensor.frame_id,
