@@ -16,6 +16,7 @@ from skimage.measure import marching_cubes
 from typer.testing import CliRunner
 
 from gpatlas.cli import app
+from gpatlas.explore.session import SessionLog
 from gpatlas.report import ReportParams, write_campaign_report, write_report, write_run_report
 from gpatlas.report.campaign import group_stats, read_rows
 from gpatlas.report.data import (
@@ -29,9 +30,15 @@ from gpatlas.report.data import (
 )
 from gpatlas.report.run import (
     ACTION,
+    ANIMATED,
+    ATLAS,
     CONTACTS,
+    DISCS,
     FREE_SPACE,
+    PATH,
+    RIMS,
     SURFACE,
+    TREE,
     frame_touches,
     view_figure,
 )
@@ -139,7 +146,7 @@ def test_slider_frames_match_run_files(run_folder):
     assert fig.layout.sliders[0].active == n
     for frame in fig.frames:
         k = int(frame.name)
-        assert tuple(frame.traces) == (SURFACE, CONTACTS, FREE_SPACE, ACTION)
+        assert tuple(frame.traces) == (SURFACE, CONTACTS, FREE_SPACE, ACTION, *ATLAS)
         surface, contacts = frame.data[0], frame.data[1]
         np.testing.assert_allclose(np.column_stack([surface.x, surface.y, surface.z]),
                                    npz[f"vertices_{k}"], atol=6e-5)
@@ -153,6 +160,77 @@ def test_slider_frames_match_run_files(run_folder):
             np.testing.assert_allclose(got, want, atol=6e-5)
     # The shown state is the last frame.
     assert len(fig.data[CONTACTS].x) == sum(len(t["observation"]["contacts"]) for t in touches)
+
+
+def test_colour_scale_fits_each_frame(run_folder):
+    """Frame k's colour scale spans frame k's own variances (the surface never turns one
+    colour as the variance falls); the figure opens on the last frame's."""
+    fig = view_figure(load_run(run_folder))
+    npz = np.load(run_folder / "frames.npz")
+    ranges = []
+    for frame in fig.frames:
+        v = npz[f"variance_{frame.name}"]
+        axis = frame.layout.coloraxis
+        assert (axis.cmin, axis.cmax) == pytest.approx((float(v.min()), float(v.max())))
+        ranges.append(axis.cmax)
+    assert len(set(ranges)) == len(ranges)  # the variance changes with every touch here
+    last = fig.frames[-1].layout.coloraxis
+    assert (fig.layout.coloraxis.cmin, fig.layout.coloraxis.cmax) == (last.cmin, last.cmax)
+
+
+def test_atlas_hidden_and_surface_see_through(run_folder):
+    """The discs open hidden (legend only), the surface see-through, with buttons for its
+    opacity; the slider's frames keep both choices (they set neither)."""
+    fig = view_figure(load_run(run_folder))
+    assert fig.data[DISCS].name.startswith("atlas charts")
+    assert fig.data[DISCS].visible == "legendonly" and fig.data[RIMS].visible == "legendonly"
+    assert fig.data[TREE].visible is None and fig.data[PATH].visible is None
+    assert fig.data[SURFACE].opacity == pytest.approx(ReportParams().surface_opacity)
+    assert fig.data[SURFACE].opacity < 1
+    menu = next(m for m in fig.layout.updatemenus if m.buttons[0].method == "restyle")
+    choices = {b.args[0]["opacity"]: list(b.args[1]) for b in menu.buttons}
+    assert choices == {1.0: [SURFACE], 0.6: [SURFACE], 0.3: [SURFACE]}
+    for frame in fig.frames:
+        assert frame.data[0].opacity is None
+        assert frame.data[len(ANIMATED)].visible is None
+    shown = view_figure(load_run(run_folder), ReportParams(atlas_visible=True,
+                                                           surface_opacity=1.0))
+    assert shown.data[DISCS].visible is True and shown.data[SURFACE].opacity == 1.0
+
+
+def _xyz_of(trace) -> np.ndarray:
+    return np.column_stack([trace.x, trace.y, trace.z]).astype(float)
+
+
+def test_atlas_follows_the_slider(run_folder):
+    """Frame k draws the plan that chose touch k (the session log's), frame 0 none."""
+    fig = view_figure(load_run(run_folder))
+    with SessionLog.open(run_folder / "session.sqlite") as log:
+        atlases = {e.touch + 1: e.plan["atlas"] for e in log.entries()}
+    segments = ReportParams().disc_segments
+    charts = []
+    for frame in fig.frames:
+        k = int(frame.name)
+        discs, path = (frame.data[len(ANIMATED) + ATLAS.index(t)] for t in (DISCS, PATH))
+        atlas = atlases.get(k)
+        if atlas is None:
+            assert len(discs.x) == 0 and len(path.x) == 0
+            continue
+        assert len(discs.i) == len(atlas["charts"]) * segments
+        np.testing.assert_allclose(_xyz_of(path), atlas["path"]["points"], atol=6e-5)
+        charts.append(len(atlas["charts"]))
+    assert len(charts) == 3 and len(set(charts)) > 1  # three different plans were drawn
+
+
+def test_atlas_without_log_shows_plan_json(run_folder, tmp_path):
+    """Without session.sqlite every frame leaves the atlas alone: plan.json is drawn."""
+    folder = tmp_path / "nolog"
+    shutil.copytree(run_folder, folder, ignore=shutil.ignore_patterns("session.sqlite*",
+                                                                      "report.html", "*.png"))
+    fig = view_figure(load_run(folder))
+    assert all(tuple(f.traces) == ANIMATED for f in fig.frames)
+    plan = json.loads((folder / "plan.json").read_text())
+    np.testing.assert_allclose(_xyz_of(fig.data[PATH]), plan["path"]["points"], atol=6e-5)
 
 
 def test_frame_touches_subsamples_evenly(run_folder):

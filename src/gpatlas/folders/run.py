@@ -7,7 +7,8 @@ finished run (:func:`has_result`). Lengths are in metres.
 
 =====================  ======================================================================
 ``session.sqlite``     The session log, written while the run goes (``gpatlas.explore.session``
-                       owns it; it is not read here), with its writer's lock
+                       owns it; only its per-touch plans are read here, read-only, for the
+                       report's slider: :func:`read_plans`), with its writer's lock
                        ``session.sqlite.lock`` and ``session.sqlite.owner`` (the process id).
 ``result.json``        The result: the fields of ``docs/design.md``, ``params``, ``history``.
 ``touches.json``       Every touch record (``TouchRecord.to_dict()``: action, observation,
@@ -34,8 +35,10 @@ that is absent and raise a one-line ``ValueError`` naming a file that cannot be 
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import sqlite3
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -56,7 +59,8 @@ __all__ = [
     "CONVERGENCE_PNG", "ERROR", "FRAMES", "GROUND_TRUTH", "INITIAL_CLOUD", "PLAN", "REPORT",
     "RESULT", "SCENE", "SESSION", "SURFACE", "SURFACE_PNG", "TOUCHES", "UNREACHABLE",
     "SurfaceSnapshot", "check_run_target", "clear_run", "has_result", "holds_run",
-    "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan", "read_result",
+    "read_frames", "read_ground_truth", "read_initial_cloud", "read_plan", "read_plans",
+    "read_result",
     "read_scene", "read_surface", "read_touches", "read_unreachable", "write_error",
     "write_frames", "write_run",
 ]
@@ -238,6 +242,36 @@ def read_plan(folder) -> dict | None:
     """``plan.json`` (None if absent)."""
     path = Path(folder) / PLAN
     return read_json(path) if path.is_file() else None
+
+
+def read_plans(folder) -> dict[int, dict]:
+    """The atlas that chose each touch, from the session log's ``observations.plan`` column.
+
+    Returns
+    -------
+    dict
+        Touch number (1-based: the log's 0-based ``touch`` + 1) → ``Plan.to_dict()``, for the
+        touches whose plan had an atlas; {} if the folder has no ``session.sqlite``.
+
+    Raises
+    ------
+    ValueError
+        The log cannot be read or has no ``observations`` table (the message names it).
+    """
+    path = Path(folder) / SESSION
+    if not path.is_file():
+        return {}
+    try:  # read-only: a report never changes the log (another process may be writing it)
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            rows = con.execute("SELECT touch, plan FROM observations "
+                               "WHERE plan IS NOT NULL ORDER BY touch").fetchall()
+        finally:
+            con.close()
+        plans = {int(touch) + 1: json.loads(text).get("atlas") for touch, text in rows}
+    except (sqlite3.Error, ValueError, AttributeError) as err:
+        raise ValueError(f"{path}: cannot read the logged plans ({err})") from None
+    return {k: atlas for k, atlas in plans.items() if isinstance(atlas, dict)}
 
 
 def read_scene(folder) -> dict | None:

@@ -42,6 +42,9 @@ class RunData:
     unreachable : (u, 3) float
         ``unreachable.ply``: ground-truth points no probe can reach past the gripper and the
         table (in-hand scenes; u = 0 otherwise).
+    plans : dict
+        Touch k (1-based) → the atlas that chose it, from ``session.sqlite`` ({} without a
+        log: the report then shows ``plan`` on every frame).
     """
 
     folder: Path
@@ -53,6 +56,7 @@ class RunData:
     ground_truth: object
     surface: SurfaceSnapshot | None
     unreachable: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    plans: dict = field(default_factory=dict)
 
     @property
     def n_touches(self) -> int:
@@ -120,7 +124,8 @@ def load_run(folder) -> RunData:
     return RunData(folder, run_folder.read_result(folder), run_folder.read_touches(folder),
                    run_folder.read_frames(folder), run_folder.read_plan(folder),
                    run_folder.read_initial_cloud(folder), run_folder.read_ground_truth(folder),
-                   run_folder.read_surface(folder), run_folder.read_unreachable(folder))
+                   run_folder.read_surface(folder), run_folder.read_unreachable(folder),
+                   run_folder.read_plans(folder))
 
 
 def convergence_series(run: RunData) -> dict:

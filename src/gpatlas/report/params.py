@@ -62,6 +62,12 @@ class ReportParams(Params):
         Polygon sides of each atlas chart disc.
     disc_opacity : float
         Opacity of the chart discs.
+    atlas_visible : bool
+        Whether the atlas chart discs are shown when the report opens (else toggled via the
+        legend); the tree and the chosen path are always shown.
+    surface_opacity : float
+        Opacity of the reconstruction when the report opens (below 1: the contacts behind it
+        show through); buttons in the view switch it between 1, 0.6 and 0.3.
     colorscale : str
         Plotly / matplotlib colour scale of the variance (a name both know).
     view_height_px, convergence_height_px, campaign_height_px : int
@@ -82,6 +88,8 @@ class ReportParams(Params):
     ground_truth_visible: bool = param(False, Boolean())
     disc_segments: int = param(16, Integer(low=3))
     disc_opacity: float = param(0.55, FRACTION)
+    atlas_visible: bool = param(False, Boolean())
+    surface_opacity: float = param(0.6, FRACTION)
     colorscale: str = param("Viridis", ColourScale())
     view_height_px: int = param(720, Integer(low=_MIN_HEIGHT_PX))
     convergence_height_px: int = param(520, Integer(low=_MIN_HEIGHT_PX))

@@ -33,9 +33,13 @@ __all__ = ["convergence_figure", "frame_touches", "view_figure", "write_run_repo
 VIEW_DIV = "gpatlas-view"
 CONVERGENCE_DIV = "gpatlas-convergence"
 
-#: Trace order of the 3-D view; the slider's frames replace the first four.
-SURFACE, CONTACTS, FREE_SPACE, ACTION = range(4)
+#: Trace order of the 3-D view; the slider's frames replace the first four, and the atlas
+#: (discs, rims, tree, chosen path) too when the session log holds the plan of every touch.
+SURFACE, CONTACTS, FREE_SPACE, ACTION, DISCS, RIMS, TREE, PATH = range(8)
 ANIMATED = (SURFACE, CONTACTS, FREE_SPACE, ACTION)
+ATLAS = (DISCS, RIMS, TREE, PATH)
+#: Surface opacities the view's buttons offer.
+OPACITY_CHOICES = (1.0, 0.6, 0.3)
 
 COLOURS = {"contacts": "#d62728", "free_space": "#17becf", "cloud": "#505050",
            "action": "#ff7f0e", "ground_truth": "#9a9a9a", "tree": "#3b3b3b",
@@ -76,11 +80,15 @@ def frame_touches(run: RunData, params: ReportParams) -> list[int]:
     return [touches[i] for i in pick]
 
 
-def _surface_trace(frame: SurfaceSnapshot | None, params: ReportParams) -> go.Mesh3d:
+def _surface_trace(frame: SurfaceSnapshot | None, params: ReportParams,
+                   initial: bool = False) -> go.Mesh3d:
+    """The reconstruction; ``initial``: the figure's own trace, which alone sets the opacity
+    (a slider frame leaves it alone, so the opacity buttons' choice persists)."""
+    style = {"opacity": params.surface_opacity} if initial else {}
     if frame is None or not len(frame.faces):
         return go.Mesh3d(x=[], y=[], z=[], name="reconstruction (GP variance)",
-                         showlegend=True, coloraxis="coloraxis")
-    return go.Mesh3d(**_xyz(frame.vertices, params.coordinate_decimals),
+                         showlegend=True, coloraxis="coloraxis", **style)
+    return go.Mesh3d(**style, **_xyz(frame.vertices, params.coordinate_decimals),
                      **_ijk(frame.faces, len(frame.vertices)),
                      intensity=np.round(frame.variance, 4).astype(np.float32),
                      intensitymode="vertex", coloraxis="coloraxis", flatshading=False,
@@ -104,20 +112,38 @@ def _action_trace(run: RunData, touch: int, params: ReportParams) -> go.Scatter3
                         marker={"size": 3, "color": COLOURS["action"]}, hoverinfo="name")
 
 
-def _variance_range(run: RunData) -> float:
-    values = [f.max_variance for f in run.frames]
-    if run.surface is not None:
-        values.append(run.surface.max_variance)
-    if run.plan:
-        values += [c.get("variance") or 0.0 for c in run.plan.get("charts", [])]
-    values = [v for v in values if v is not None and math.isfinite(v)]
-    top = max(values, default=1.0)
-    return top if top > 0 else 1.0
+def _colour_range(frame: SurfaceSnapshot | None) -> dict:
+    """``cmin``/``cmax`` of the variance colour scale: the frame's own variance range (each
+    slider step re-fits it: a fixed range turns the surface one colour as variance falls)."""
+    v = np.asarray([] if frame is None else frame.variance, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"cmin": 0.0, "cmax": 1.0}
+    lo, hi = float(v.min()), float(v.max())
+    return {"cmin": lo, "cmax": hi if hi > lo else lo + max(abs(lo), 1.0) * 1e-6}
 
 
-def _atlas_traces(plan: dict, params: ReportParams) -> list:
+def _frame_plan(run: RunData, touch: int) -> dict | None:
+    """The plan drawn with frame ``touch``: the one that chose that touch (session log; none
+    for the frame before any touch), or without a log ``plan.json`` on every frame."""
+    return run.plans.get(touch) if run.plans else run.plan
+
+
+def _atlas_traces(plan: dict | None, params: ReportParams, initial: bool = False) -> list:
+    """Discs, rims, tree and chosen path of ``plan`` (DISCS..PATH; empty traces, out of the
+    legend, for what it lacks). ``initial``: the figure's own traces, which alone set the
+    discs' visibility (a slider frame keeps the legend's choice)."""
+    plan = plan or {}
     charts = plan.get("charts") or []
-    traces = []
+    hidden = {"visible": True if params.atlas_visible else "legendonly"} if initial else {}
+    empty = {"x": [], "y": [], "z": [], "showlegend": False}
+    # an empty mesh names its empty index arrays: a slider frame replaces only what it names
+    traces = [go.Mesh3d(name="atlas charts", legendgroup="atlas", coloraxis="coloraxis",
+                        i=[], j=[], k=[], intensity=[], **empty, **hidden),
+              go.Scatter3d(name="chart rims", legendgroup="atlas", mode="lines", **empty,
+                           **hidden),
+              go.Scatter3d(name="RRT tree edges", mode="lines", **empty),
+              go.Scatter3d(name="chosen path", mode="lines+markers", **empty)]
     if charts:
         centres = np.array([c["centre"] for c in charts], dtype=float)
         normals = np.array([c["normal"] for c in charts], dtype=float)
@@ -126,28 +152,28 @@ def _atlas_traces(plan: dict, params: ReportParams) -> list:
         parents = np.array([c.get("parent", -1) for c in charts], dtype=int)
         verts, faces = chart_discs(centres, normals, radii, params.disc_segments)
         intensity = np.repeat(variances, params.disc_segments + 1)
-        traces.append(go.Mesh3d(
+        traces[:3] = [go.Mesh3d(
             **_xyz(verts, params.coordinate_decimals), **_ijk(faces, len(verts)),
             intensity=intensity.astype(np.float32), intensitymode="vertex",
             coloraxis="coloraxis", opacity=params.disc_opacity, flatshading=True,
             name=f"atlas charts ({len(charts)})", showlegend=True, legendgroup="atlas",
-            hovertemplate="chart variance %{intensity:.3f}<extra>atlas</extra>"))
-        traces.append(go.Scatter3d(
+            hovertemplate="chart variance %{intensity:.3f}<extra>atlas</extra>", **hidden),
+            go.Scatter3d(
             **_line_xyz(disc_outlines(centres, normals, radii, params.disc_segments),
                         params.coordinate_decimals),
             mode="lines", name="chart rims", legendgroup="atlas", showlegend=False,
-            line={"color": COLOURS["outline"], "width": 1.5}, hoverinfo="skip"))
-        traces.append(go.Scatter3d(
+            line={"color": COLOURS["outline"], "width": 1.5}, hoverinfo="skip", **hidden),
+            go.Scatter3d(
             **_line_xyz(tree_edges(centres, parents), params.coordinate_decimals),
             mode="lines", name="RRT tree edges", line={"color": COLOURS["tree"], "width": 3},
-            hoverinfo="name"))
+            hoverinfo="name", showlegend=True)]
     path = np.asarray((plan.get("path") or {}).get("points") or [], dtype=float).reshape(-1, 3)
     if len(path):
-        traces.append(go.Scatter3d(
+        traces[3] = go.Scatter3d(
             **_line_xyz(path, params.coordinate_decimals), mode="lines+markers",
             name=f"chosen path ({plan.get('status', '?')})",
             line={"color": COLOURS["path"], "width": 9},
-            marker={"size": 4, "color": COLOURS["path"]}, hoverinfo="name"))
+            marker={"size": 4, "color": COLOURS["path"]}, hoverinfo="name", showlegend=True)
     return traces
 
 
@@ -171,12 +197,14 @@ def view_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
     last = touches[-1] if touches else run.n_touches
     shown = frames_by_touch.get(last, run.surface)
     fig = go.Figure()
-    fig.add_trace(_surface_trace(shown, params))
+    fig.add_trace(_surface_trace(shown, params, initial=True))
     fig.add_trace(_points_trace(run.contacts(last), "touch contacts", COLOURS["contacts"], 3.5,
                                 params))
     fig.add_trace(_points_trace(thin(run.free_space(last), params.max_cloud_points),
                                 "free-space points", COLOURS["free_space"], 2.2, params))
     fig.add_trace(_action_trace(run, last, params))
+    for trace in _atlas_traces(_frame_plan(run, last), params, initial=True):
+        fig.add_trace(trace)
     fig.add_trace(_points_trace(thin(run.initial_cloud, params.max_cloud_points),
                                 "initial cloud", COLOURS["cloud"], 1.6, params))
     if run.ground_truth is not None:
@@ -191,9 +219,6 @@ def view_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
         fig.add_trace(_points_trace(thin(run.unreachable, params.max_cloud_points),
                                     "unreachable (gripper, table)", COLOURS["unreachable"],
                                     1.6, params))
-    if run.plan:
-        for trace in _atlas_traces(run.plan, params):
-            fig.add_trace(trace)
 
     # Fixed axis ranges over everything drawn (true aspect): the view does not jump between
     # touches.
@@ -212,14 +237,24 @@ def view_figure(run: RunData, params: ReportParams | None = None) -> go.Figure:
                "xaxis": {**axis, "range": ranges[0], "title": {"text": "x (m)"}},
                "yaxis": {**axis, "range": ranges[1], "title": {"text": "y (m)"}},
                "zaxis": {**axis, "range": ranges[2], "title": {"text": "z (m)"}}},
-        coloraxis={"colorscale": params.colorscale, "cmin": 0.0, "cmax": _variance_range(run),
+        coloraxis={"colorscale": params.colorscale, **_colour_range(shown),
                    "colorbar": {"title": {"text": "GP variance"}, "len": 0.6, "x": 1.0}},
         legend={"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.75)",
                 "itemsizing": "constant"},
     )
+    menus = [{"type": "buttons", "direction": "left", "showactive": True, "x": 1.0, "y": 1.0,
+              "xanchor": "right", "yanchor": "top",
+              "active": _nearest(OPACITY_CHOICES, params.surface_opacity),
+              "buttons": [{"label": f"surface {o:.0%}", "method": "restyle",
+                           "args": [{"opacity": o}, [SURFACE]]} for o in OPACITY_CHOICES]}]
+    fig.update_layout(updatemenus=menus)
     if len(touches) > 1:
         _add_slider(fig, run, touches, frames_by_touch, params)
     return fig
+
+
+def _nearest(choices, value: float) -> int:
+    return int(np.argmin([abs(c - value) for c in choices]))
 
 
 def _bounds(run: RunData) -> tuple[np.ndarray, np.ndarray]:
@@ -230,8 +265,8 @@ def _bounds(run: RunData) -> tuple[np.ndarray, np.ndarray]:
         parts.append(run.surface.vertices)
     if run.ground_truth is not None:
         parts.append(np.asarray(run.ground_truth.vertices))
-    if run.plan:
-        parts.append(np.asarray([c["centre"] for c in run.plan.get("charts") or []],
+    for plan in [run.plan, *run.plans.values()]:
+        parts.append(np.asarray([c["centre"] for c in (plan or {}).get("charts") or []],
                                 dtype=float).reshape(-1, 3))
     parts += [run.action_points(k, APPROACH_FRACTION * run.scale)
               for k in range(1, run.n_touches + 1)]
@@ -257,15 +292,17 @@ def _camera_eye(run: RunData, lo: np.ndarray, hi: np.ndarray) -> dict:
 def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
     frames = []
     for k in touches:
+        atlas = _atlas_traces(_frame_plan(run, k), params) if run.plans else []
         frames.append(go.Frame(
-            name=str(k), traces=list(ANIMATED),
-            layout={"title": {"text": _frame_title(run, k)}},
+            name=str(k), traces=list(ANIMATED + ATLAS) if run.plans else list(ANIMATED),
+            layout={"title": {"text": _frame_title(run, k)},
+                    "coloraxis": _colour_range(frames_by_touch[k])},
             data=[_surface_trace(frames_by_touch[k], params),
                   _points_trace(run.contacts(k), "touch contacts", COLOURS["contacts"], 3.5,
                                 params),
                   _points_trace(thin(run.free_space(k), params.max_cloud_points),
                                 "free-space points", COLOURS["free_space"], 2.2, params),
-                  _action_trace(run, k, params)]))
+                  _action_trace(run, k, params), *atlas]))
     fig.frames = frames
     still = {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
              "transition": {"duration": 0}}
@@ -273,7 +310,8 @@ def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
     fig.update_layout(
         sliders=[{"active": len(touches) - 1, "steps": steps, "x": 0.08, "len": 0.9, "y": 0.0,
                   "pad": {"t": 10, "b": 10}, "currentvalue": {"prefix": "after touch "}}],
-        updatemenus=[{"type": "buttons", "showactive": False, "x": 0.0, "y": 0.0,
+        updatemenus=[*fig.layout.updatemenus, {"type": "buttons", "showactive": False,
+                                                "x": 0.0, "y": 0.0,
                       "xanchor": "left", "yanchor": "top", "pad": {"t": 10},
                       "buttons": [
                           {"label": "▶", "method": "animate",
