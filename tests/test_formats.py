@@ -73,6 +73,9 @@ def test_the_schemas_refuse_what_is_wrong(validators, simulated_run):
     assert not validators["result"].is_valid({k: v for k, v in result.items()
                                               if k != "stop_reason"})
     touches = _load(simulated_run, "touches")
+    assert [t["touch"] for t in touches] == [t["index"] + 1 for t in touches] == [1, 2]
+    assert not validators["touches"].is_valid([{k: v for k, v in touches[0].items()
+                                                if k != "touch"}])
     bad = copy.deepcopy(touches)
     bad[0]["observation"]["status"] = "touched"
     assert not validators["touches"].is_valid(bad)

@@ -122,7 +122,7 @@ def test_run_report_in_browser(browser, run_folder, tmp_path):
     after = page.shot(SCENE_CANVAS)
     Image.fromarray(after.astype(np.uint8)).save(tmp_path / "view_first.png")
     assert_drawn(after)
-    assert "after touch 0" in page.js("gd._fullLayout.title.text")
+    assert "before the first touch" in page.js("gd._fullLayout.title.text")
     assert np.abs(after - before).mean() > MIN_SLIDER_DIFF, "the slider did not change the view"
 
     assert_drawn(page.shot("#gpatlas-convergence"), min_saturated=0.001)

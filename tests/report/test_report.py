@@ -233,6 +233,21 @@ def test_atlas_without_log_shows_plan_json(run_folder, tmp_path):
     np.testing.assert_allclose(_xyz_of(fig.data[PATH]), plan["path"]["points"], atol=6e-5)
 
 
+def test_one_touch_numbering(run_folder, run_report):
+    """touches.json's touch, result.json's history, the slider and the touch table count the
+    same touches 1, 2, ... (frame 0: before any touch)."""
+    touches = json.loads((run_folder / "touches.json").read_text())
+    history = json.loads((run_folder / "result.json").read_text())["history"]
+    numbers = [t["touch"] for t in touches]
+    assert numbers == [h["touch"] for h in history] == [t["index"] + 1 for t in touches]
+    fig = view_figure(load_run(run_folder))
+    assert [s.label for s in fig.layout.sliders[0].steps] == ["0", *map(str, numbers)]
+    assert fig.frames[0].layout.title.text.startswith("before the first touch")
+    text = run_report.read_text(encoding="utf-8")
+    rows = re.findall(r"<tr><td[^>]*>(\d+)</td><td[^>]*>(?:poke|slide)</td>", text)
+    assert [int(r) for r in rows] == numbers
+
+
 def test_frame_touches_subsamples_evenly(run_folder):
     run = load_run(run_folder)
     assert frame_touches(run, ReportParams()) == [0, 1, 2, 3]

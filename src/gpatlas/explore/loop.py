@@ -167,6 +167,9 @@ class RefusedObservation(ValueError):
 class TouchRecord:
     """One executed action and what came of it.
 
+    ``index`` counts from 0 (the session log's ``touch``); ``to_dict`` also gives ``touch`` =
+    ``index`` + 1, the number the history, the report and the frame after it use.
+
     ``extra`` holds ``depth_inside_m`` (how deep the deepest contact lay inside the predicted
     object before the update, metres; 0 when every contact was outside, None without contacts
     or model) and ``contradicts_model`` (``depth_inside_m`` above
@@ -186,7 +189,7 @@ class TouchRecord:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"index": self.index, "action": self.action,
+        return {"index": self.index, "touch": self.index + 1, "action": self.action,
                 "observation": self.observation.to_dict(), "plan_status": self.plan_status,
                 "variance_target": self.variance_target, "max_variance": self.max_variance,
                 "time_plan_s": self.time_plan_s, "time_update_s": self.time_update_s,

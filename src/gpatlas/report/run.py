@@ -183,7 +183,8 @@ def _frame_title(run: RunData, touch: int) -> str:
     frame = next((f for f in run.frames if f.touch == touch), None)
     var = entry.get("max_variance", frame.max_variance if frame is not None else None)
     error = entry.get("mean_nn_m")
-    parts = [f"after touch {touch} of {run.n_touches}", f"max variance {fmt(var)}"]
+    where = f"after touch {touch} of {run.n_touches}" if touch else "before the first touch"
+    parts = [where, f"max variance {fmt(var)}"]
     if error is not None:
         parts.append(f"mean NN error {error * 1e3:.2f} mm")
     return " · ".join(parts)
@@ -399,7 +400,8 @@ def _touches_table(run: RunData) -> str:
     rows = []
     for i, r in enumerate(run.touches):
         obs = r.get("observation") or {}
-        rows.append([r.get("index", i) + 1, (r.get("action") or {}).get("kind", "?"),
+        rows.append([r.get("touch", r.get("index", i) + 1),
+                     (r.get("action") or {}).get("kind", "?"),
                      obs.get("status"), len(obs.get("contacts") or []),
                      len(obs.get("free_space") or []), r.get("plan_status"),
                      r.get("variance_target"), r.get("max_variance"), r.get("time_plan_s"),
@@ -458,8 +460,10 @@ def write_run_report(folder, params: ReportParams | None = None, figures: bool =
     if notes:
         body.append(f"<p class=\"note\">{html.escape('; '.join(notes))}.</p>")
     body.append('<p class="note">Drag to rotate, scroll to zoom; click legend entries to show '
-                "or hide layers (the ground truth is hidden at first); the slider steps through "
-                "the model after each touch.</p>")
+                "or hide layers (the ground truth and the atlas discs are hidden at first); the "
+                "surface buttons set its opacity; the slider steps through the model after each "
+                "touch (touch 1, 2, ... as in the touch table; 0: before any touch) with the "
+                "plan that chose that touch.</p>")
     body.append(plot_div(view_figure(run, params), VIEW_DIV, first=True, plotly_js=plotly_js))
     body.append("<h2>Convergence</h2>")
     body.append(plot_div(convergence_figure(run, params), CONVERGENCE_DIV, first=False))
