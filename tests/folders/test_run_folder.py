@@ -105,3 +105,23 @@ def test_a_surface_without_variance_is_no_snapshot(tmp_path):
     assert run_folder.read_surface(tmp_path) is None
     snapshot = SurfaceSnapshot.from_mesh(3, mesh)  # no variance: zeros
     assert snapshot.touch == 3 and not snapshot.variance.any()
+
+
+def test_read_plans_from_the_session_log(tmp_path):
+    """Touch k (1-based) → the logged atlas; rows without an atlas are skipped; a bad log is
+    one ValueError naming it."""
+    import json
+    import sqlite3
+
+    assert run_folder.read_plans(tmp_path) == {}
+    con = sqlite3.connect(tmp_path / run_folder.SESSION)
+    con.execute("CREATE TABLE observations (touch INTEGER PRIMARY KEY, plan TEXT)")
+    con.executemany("INSERT INTO observations VALUES (?, ?)", [
+        (0, None), (1, json.dumps({"status": "naive", "atlas": None})),
+        (2, json.dumps({"status": "solution", "atlas": {"charts": [], "status": "solution"}}))])
+    con.commit()
+    con.close()
+    assert run_folder.read_plans(tmp_path) == {3: {"charts": [], "status": "solution"}}
+    (tmp_path / run_folder.SESSION).write_bytes(b"not a database" * 100)
+    with pytest.raises(ValueError, match=r"session\.sqlite: cannot read the logged plans"):
+        run_folder.read_plans(tmp_path)

@@ -462,8 +462,10 @@ def write_run_report(folder, params: ReportParams | None = None, figures: bool =
     body.append('<p class="note">Drag to rotate, scroll to zoom; click legend entries to show '
                 "or hide layers (the ground truth and the atlas discs are hidden at first); the "
                 "surface buttons set its opacity; the slider steps through the model after each "
-                "touch (touch 1, 2, ... as in the touch table; 0: before any touch) with the "
-                "plan that chose that touch.</p>")
+                "touch (touch 1, 2, ... as in the touch table; 0: before any touch)"
+                + (" with the plan that chose that touch" if run.plans else
+                   " (no session log: the atlas drawn is plan.json's on every step)")
+                + ".</p>")
     body.append(plot_div(view_figure(run, params), VIEW_DIV, first=True, plotly_js=plotly_js))
     body.append("<h2>Convergence</h2>")
     body.append(plot_div(convergence_figure(run, params), CONVERGENCE_DIV, first=False))
