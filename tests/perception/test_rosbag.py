@@ -166,3 +166,28 @@ def test_plan_from_a_bag_records_the_frame(tmp_path):
     assert plan["frame_id"] == "camera_depth_optical_frame"
     assert plan["cloud"]["source"]["topic"] == "/camera/depth/points"
     assert plan["cloud"]["cleaning"]["nonfinite"] == 192 - 150
+
+
+def test_explore_from_a_bag_records_the_frame_also_when_resumed(tmp_path):
+    # A simulated run whose initial cloud is a real camera's (here a bag of a 5 cm sphere's
+    # cap, explored on a 5 cm sphere mesh placed where the cloud is)
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    sphere.apply_translation([0.1, 0.0, 0.6])
+    mesh = tmp_path / "sphere.stl"
+    sphere.export(mesh)
+    bag = write_ros2(tmp_path / "bag", [cloud_message(ROS2, organised(valid=150), width=16,
+                                                      height=12, frame_id="head_camera")])
+    out = tmp_path / "run"
+    args = ["explore", "--mesh", str(mesh), "--initial-cloud", str(bag), "--strategy",
+            "random", "--max-touches", "1", "--history-resolution", "0", "--no-report",
+            "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "result.json").read_text())["frame_id"] == "head_camera"
+    (out / "result.json").unlink()  # as if interrupted before the result was written
+    resumed = CliRunner().invoke(app, ["explore", "--resume", str(out)])
+    assert resumed.exit_code == 0, resumed.output
+    data = json.loads((out / "result.json").read_text())
+    assert data["frame_id"] == "head_camera" and data["touches"] == 1

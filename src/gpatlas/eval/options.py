@@ -251,10 +251,10 @@ def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"
 
 def _read_initial_cloud(path, units: str):
     """The initial cloud file in metres, cleaned as ``gpatlas fit`` and ``plan`` clean theirs
-    (``gpatlas.perception.sensor``; a warning says what was dropped), and the cleaning
-    report."""
+    (``gpatlas.perception.sensor``; a warning says what was dropped), the cleaning report and
+    the cloud's frame (a ROS message's ``frame_id``; None for a file)."""
     sensor = read_sensor_cloud(path, units, warn=True)
-    return sensor.points, sensor.cleaning
+    return sensor.points, sensor.cleaning, sensor.frame_id
 
 
 def _sha256(path) -> str | None:
@@ -274,8 +274,9 @@ class PreparedRun:
     initial_cloud : (n, 3) float or None
         Cleaned, metres (None: the simulated camera's view, or the logged cloud).
     run_info : dict
-        Stored in the session log: the options (``cli``), the mesh file's ``mesh_sha256``
-        and the ``initial_cloud_cleaning`` report.
+        Stored in the session log: the options (``cli``), the mesh file's ``mesh_sha256``,
+        the ``initial_cloud_cleaning`` report and the cloud's ``frame_id`` (a ROS message's;
+        result.json records it too).
     """
 
     spec: RunSpec
@@ -308,6 +309,8 @@ def prepare_run(options: ExploreOptions, folder, *, resume: bool = False) -> Pre
             raise ValueError(f"{folder}: the mesh file {options.mesh} changed since the run "
                              "began")
     elif options.initial_cloud is not None:
-        cloud, cleaning = _read_initial_cloud(options.initial_cloud, options.units)
+        cloud, cleaning, frame_id = _read_initial_cloud(options.initial_cloud, options.units)
         run_info["initial_cloud_cleaning"] = cleaning.to_dict()
+        if frame_id is not None:
+            run_info["frame_id"] = frame_id
     return PreparedRun(spec, mesh, Path(folder), resume, cloud, run_info)

@@ -219,6 +219,10 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         data, files = _explore(spec, mesh, explorer, seeds, scene=scene, resume=resume,
                                n_initial_points=len(initial_cloud), ground_truth=ground_truth,
                                progress=progress)
+        # the frame of a real initial cloud (a ROS message's frame_id), kept across a resume
+        frame_id = (logged_run(out_dir) if resume else (run_info or {})).get("frame_id")
+        if frame_id is not None:
+            data["frame_id"] = frame_id
         if out_dir is not None:
             run_folder.write_run(out_dir, result=data, initial_cloud=initial_cloud,
                                  ground_truth=mesh, plan=_last_plan(explorer), **files)
