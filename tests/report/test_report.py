@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from gpatlas.cli import app
 from gpatlas.explore.session import SessionLog
+from gpatlas.folders.run import read_plans
 from gpatlas.report import ReportParams, write_campaign_report, write_report, write_run_report
 from gpatlas.report.campaign import group_stats, read_rows
 from gpatlas.report.data import (
@@ -269,7 +270,13 @@ def test_convergence_series_matches_files(run_folder):
     np.testing.assert_allclose(s["rmse_mm"][1], [h["mean_nn_m"] * 1e3
                                                  for h in result["history"]])
     np.testing.assert_allclose(s["atlas_variance"][1], [t["max_variance"] for t in touches])
-    np.testing.assert_allclose(s["target"][1][:-1], [t["variance_target"] for t in touches])
+    # the target in the variances' units: V_max times the amplitude of the touch's plan
+    plans = read_plans(run_folder)
+    amplitude = [plans[t["index"] + 1]["amplitude"] for t in touches]
+    assert all(0 < a < 0.1 for a in amplitude)  # estimated (ml), far from 1
+    np.testing.assert_allclose(s["target"][1][:-1],
+                               [t["variance_target"] * a
+                                for t, a in zip(touches, amplitude, strict=True)])
     assert s["final_rmse_mm"][1][0] == pytest.approx(result["mean_nn_m"] * 1e3)
 
 

@@ -136,7 +136,9 @@ def convergence_series(run: RunData) -> dict:
     dict of (x, y) pairs of float arrays: ``surface_variance`` (max GP variance on the
     reconstructed surface after touch k, k = 0 from the initial frame), ``atlas_variance``
     (the planner's max variance when planning touch k + 1, at x = k), ``target`` (the variance
-    target in force, step-wise), ``rmse_mm`` (the mean NN error after touch k, mm),
+    target in force, step-wise, in the GP's own units like the variances: V_max times the
+    amplitude of the plan that chose the touch, else of ``plan.json``; 1 without one),
+    ``rmse_mm`` (the mean NN error after touch k, mm),
     ``final_rmse_mm`` (the result's mean NN error at the final resolution, at x = touches).
     """
     def arr(v):
@@ -150,13 +152,17 @@ def convergence_series(run: RunData) -> dict:
         sv_x, sv_y = [0, *sv_x], [first.max_variance, *sv_y]
     ax = [r.get("index", i) for i, r in enumerate(run.touches)]
     av = [r.get("max_variance") for r in run.touches]
-    tv = [r.get("variance_target") for r in run.touches]
+    # V_max is relative to the GP's amplitude (atlas.goal); the variances plotted are not
+    tv = [None if r.get("variance_target") is None
+          else r["variance_target"] * _amplitude(run, k + 1)
+          for k, r in zip(ax, run.touches, strict=True)]
     n = int(run.result.get("touches") or len(run.touches))
     if tv:
         tx, ty = [*ax, max(n, ax[-1] + 1)], [*tv, tv[-1]]
     else:
         stop = (run.result.get("params") or {}).get("stop") or {}
         target = stop.get("variance_target")
+        target = None if target is None else target * _amplitude(run, None)
         tx, ty = ([0, max(n, 1)], [target, target]) if target is not None else ([], [])
     # per touch the mesh-sample error (the paper's lattice metric is computed at the end only)
     rmse = [None if _history_error(h) is None else _history_error(h) * 1e3 for h in history]
@@ -165,6 +171,14 @@ def convergence_series(run: RunData) -> dict:
             "target": (arr(tx), arr(ty)), "rmse_mm": (arr(hx), arr(rmse)),
             "final_rmse_mm": (arr([n] if final is not None else []),
                               arr([final * 1e3] if final is not None else []))}
+
+
+def _amplitude(run: RunData, touch: int | None) -> float:
+    """The GP amplitude of the plan that chose ``touch`` (1-based), else of ``plan.json``;
+    1 (fixed hyperparameters, or runs before the amplitude was estimated) without either."""
+    plan = run.plans.get(touch) if touch is not None else None
+    plan = plan or run.plan or {}
+    return float(plan.get("amplitude", 1.0))
 
 
 def _history_error(entry: dict) -> float | None:
