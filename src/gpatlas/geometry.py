@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from gpatlas._validate import as_points, positive
 
-__all__ = ["OrientedBox", "as_array", "ellipsoid_view", "fibonacci_sphere", "unit_rows",
-           "voxel_downsample", "voxel_downsample_to"]
+__all__ = ["OrientedBox", "as_array", "ellipsoid_view", "fibonacci_sphere", "spread_indices",
+           "unit_rows", "voxel_downsample", "voxel_downsample_to"]
 
 #: Largest accepted max |RᵀR − I| for a box rotation (JSON rotations are printed with few digits).
 ORTHONORMAL_TOL = 1e-5
@@ -99,6 +99,13 @@ def unit_rows(v: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarra
     norms = np.linalg.norm(v, axis=-1)
     safe = np.where(norms < eps, 1.0, norms)
     return v / safe[..., None], norms
+
+
+def spread_indices(n: int, k: int) -> np.ndarray:
+    """At most ``k`` indices evenly spread over ``range(n)``, first and last included."""
+    if k <= 0 or n <= 0:
+        return np.zeros(0, dtype=int)
+    return np.unique(np.linspace(0, n - 1, min(k, n)).round().astype(int))
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:

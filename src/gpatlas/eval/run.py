@@ -210,11 +210,12 @@ def run_simulated(spec: RunSpec, mesh, out_dir: Path | None = None, initial_clou
         explorer = _resumed_explorer(spec, strategy, Path(out_dir), initial_cloud)
         initial_cloud = explorer.session_.initial_cloud()
     else:
+        viewpoint = None  # known for the simulated camera's view, not for a given cloud
         if initial_cloud is None:
-            initial_cloud = _initial_view(spec, mesh, scene, seeds.camera)
+            initial_cloud, viewpoint = _initial_view(spec, mesh, scene, seeds.camera)
         log_path = None if out_dir is None else Path(out_dir) / SESSION_FILE
         explorer = _started_explorer(spec, strategy, initial_cloud, log_path, seeds.explorer,
-                                     run_info)
+                                     run_info, viewpoint)
     try:
         data, files = _explore(spec, mesh, explorer, seeds, scene=scene, resume=resume,
                                n_initial_points=len(initial_cloud), ground_truth=ground_truth,
@@ -250,17 +251,19 @@ def _resumed_explorer(spec: RunSpec, strategy, out_dir: Path, initial_cloud) -> 
     return explorer
 
 
-def _initial_view(spec: RunSpec, mesh, scene, seed) -> np.ndarray:
-    """The simulated initial partial view: the depth camera's, or the held object segmented
-    from the in-hand scene."""
+def _initial_view(spec: RunSpec, mesh, scene, seed) -> tuple[np.ndarray, np.ndarray | None]:
+    """The simulated initial partial view and the camera's position (None for the held
+    object segmented from the in-hand scene)."""
     rng = np.random.default_rng(seed)
     if scene is not None:
-        return _segmented_view(scene, rng)
-    return DepthCamera(spec.preset.camera).capture(mesh, rng)
+        return _segmented_view(scene, rng), None
+    camera = DepthCamera(spec.preset.camera)
+    eye, target = camera.default_viewpoint(mesh, rng)  # what capture() would draw
+    return camera.capture(mesh, rng, eye=eye, target=target), eye
 
 
 def _started_explorer(spec: RunSpec, strategy, initial_cloud, log_path: Path | None, seed,
-                      run_info: dict | None) -> Explorer:
+                      run_info: dict | None, viewpoint=None) -> Explorer:
     """A new explorer on ``initial_cloud``, logging to ``log_path`` (an old log is removed)."""
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -268,7 +271,8 @@ def _started_explorer(spec: RunSpec, strategy, initial_cloud, log_path: Path | N
     preset = spec.preset
     return Explorer(strategy, preset.gp, preset.stop, preset.explorer,
                     np.random.default_rng(seed)).start(
-        initial_cloud, log=log_path, log_meta={"run": _run_meta(spec, run_info)})
+        initial_cloud, log=log_path, log_meta={"run": _run_meta(spec, run_info)},
+        viewpoint=viewpoint)
 
 
 def _in_hand_scene(mesh, seed):

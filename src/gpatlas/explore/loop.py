@@ -35,9 +35,10 @@ from gpatlas.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
-from gpatlas.geometry import fibonacci_sphere
+from gpatlas.geometry import fibonacci_sphere, spread_indices
 from gpatlas.gp.band import Z95
 from gpatlas.gp.shape import GPParams, ShapeModel
+from gpatlas.perception.normals import estimate_normals
 
 __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "RefusedObservation",
            "StopCriteria", "TimeoutProbe", "TouchRecord"]
@@ -111,6 +112,13 @@ class ExplorerParams(Params):
         inside, so a phantom surface the probe passed through disappears.
     free_space_per_touch : int
         At most this many free-space points per touch, spread along the path (0 = all).
+    use_normals : bool
+        Add the contact normals a probe reports (``Observation.contact_normals``: a force
+        sensor's, or a simulated probe's mesh normal) as derivative observations
+        (:meth:`gpatlas.gp.shape.ShapeModel.add_normals`, issue #15).
+    normals_per_touch : int
+        At most this many normals per touch, spread along its contacts (a slide has many;
+        each normal is three training rows).
     naive_probe_directions : int
         With no initial cloud, poke towards the workspace centre from this many directions
         (Algorithm 4, line 3).
@@ -141,6 +149,8 @@ class ExplorerParams(Params):
 
     use_free_space: bool = param(True, Boolean())
     free_space_per_touch: int = param(3, Integer(low=0))
+    use_normals: bool = param(False, Boolean())
+    normals_per_touch: int = param(5, Integer(low=1))
     naive_probe_directions: int = param(14, Integer(low=0))
     min_initial_contacts: int = param(3, Integer(low=_MIN_FIT_POINTS))
     renormalise_radius: float = param(1.6, POSITIVE)
@@ -153,7 +163,8 @@ class ExplorerParams(Params):
     @classmethod
     def paper(cls) -> ExplorerParams:
         """The original's: no free-space points (every value spelled out)."""
-        return cls(use_free_space=False, free_space_per_touch=2, naive_probe_directions=14,
+        return cls(use_free_space=False, free_space_per_touch=2, use_normals=False,
+                   normals_per_touch=5, naive_probe_directions=14,
                    min_initial_contacts=3, renormalise_radius=1.6, planner_retries=2,
                    contradiction_depth=0.2, max_reach=5.0)
 
@@ -331,7 +342,8 @@ class Explorer:
 
     # ------------------------------------------------------------ set-up
     def start(self, cloud=None, workspace_center=None, workspace_radius: float = 0.15,
-              source: str = "camera", log=None, log_meta: dict | None = None) -> Explorer:
+              source: str = "camera", log=None, log_meta: dict | None = None,
+              viewpoint=None) -> Explorer:
         """Begin from an initial surface cloud, or, if it is empty or None, with naive probes
         towards ``workspace_center`` from ``workspace_radius`` away.
 
@@ -353,6 +365,10 @@ class Explorer:
             is committed to it before the model update.
         log_meta : dict, optional
             Extra JSON-able metadata for the log (e.g. how to rebuild the probe).
+        viewpoint : (3,) float, metres, optional
+            Where the camera that saw ``cloud`` was (the cloud's frame). With it, the cloud's
+            normals are estimated (:func:`gpatlas.perception.normals.estimate_normals`) and
+            ``GPParams.camera_normals`` of them become normal observations.
 
         Returns
         -------
@@ -379,10 +395,16 @@ class Explorer:
         pts = as_points(cloud if cloud is not None else [], "initial cloud")
         start_args = {"workspace_center": None, "workspace_radius": float(workspace_radius),
                       "source": source}
-        self._start = (pts, source)
+        normals = None
+        if viewpoint is not None:
+            eye = as_points(viewpoint, "viewpoint", allow_empty=False)[0]
+            start_args["viewpoint"] = eye.tolist()
+            if len(pts) >= _MIN_FIT_POINTS and self.model_.params_.camera_normals:
+                normals = estimate_normals(pts, eye)
+        self._start = (pts, source, normals)
         self._workspace = None
         if len(pts) >= _MIN_FIT_POINTS:
-            self.model_.fit(pts, source=source)
+            self.model_.fit(pts, source=source, normals=normals)
         else:
             if workspace_center is None:
                 raise ValueError(f"an initial cloud of at least {_MIN_FIT_POINTS} points or a "
@@ -678,7 +700,14 @@ class Explorer:
         if self.params_.use_free_space and len(obs.free_space):
             k = self.params_.free_space_per_touch
             free = len(obs.free_space) if k == 0 else min(k, len(obs.free_space))
-        return obs.n_contacts + free
+        return obs.n_contacts + free + 3 * len(self._normal_rows(obs))
+
+    def _normal_rows(self, obs: Observation) -> np.ndarray:
+        """Indices of the contacts whose normals are added (evenly spread, at most
+        ``normals_per_touch``; none without ``use_normals`` or without normals)."""
+        if not self.params_.use_normals or obs.contact_normals is None or not obs.n_contacts:
+            return np.zeros(0, dtype=int)
+        return spread_indices(obs.n_contacts, self.params_.normals_per_touch)
 
     def _apply_or_restore(self, action, obs: Observation, plan_status: str,
                           max_variance: float, t_plan: float) -> TouchRecord:
@@ -701,13 +730,13 @@ class Explorer:
         """The model as the accepted touches made it: fitted from the start cloud again and
         every record's observation re-applied with the update code (as ``replay`` does; the
         update is deterministic, so the result is the model before the failed touch)."""
-        cloud, source = self._start
+        cloud, source, normals = self._start
         self.model_ = ShapeModel(self.gp_params)
         self._initial_contacts = cloud if len(cloud) < _MIN_FIT_POINTS else np.zeros((0, 3))
         with warnings.catch_warnings():  # they were shown the first time
             warnings.simplefilter("ignore")
             if len(cloud) >= _MIN_FIT_POINTS:
-                self.model_.fit(cloud, source=source)
+                self.model_.fit(cloud, source=source, normals=normals)
             for record in self.records_:
                 self._update(record.observation)
 
@@ -751,6 +780,9 @@ class Explorer:
             return False
         if obs.n_contacts:
             self.model_.add_surface(obs.contacts, source="touch")
+        rows = self._normal_rows(obs)
+        if len(rows):
+            self.model_.add_normals(obs.contacts[rows], obs.contact_normals[rows])
         if self.params_.use_free_space and len(obs.free_space):
             keep = self._contradicted_free_space(obs)
             self.model_.add_free_space(obs.free_space[keep], obs.free_space_clearance[keep])

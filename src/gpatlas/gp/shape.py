@@ -6,7 +6,9 @@ the GP is fitted:
 
 - surface points (camera or touch) have target 0,
 - prior points on an outer sphere have target +1 (optionally one −1 point at the centroid),
-- free-space points the probe passed through have a positive target.
+- free-space points the probe passed through have a positive target,
+- measured surface normals (``add_normals``) are derivative observations: ∇f at the contact
+  has the normal's direction and the model's own gradient magnitude there.
 
 Frame policy: the frame is fixed by the first cloud given to ``fit`` and never changes
 silently. Adding points only appends to the GP (an incremental Cholesky update). The original
@@ -40,14 +42,19 @@ from gpatlas._params import (
     param,
 )
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.geometry import fibonacci_sphere, unit_rows, voxel_downsample_to
+from gpatlas.geometry import (
+    fibonacci_sphere,
+    spread_indices,
+    unit_rows,
+    voxel_downsample_to,
+)
 from gpatlas.gp.hyper import MarginalLikelihood, fit_hyperparameters
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
 from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
 __all__ = ["SOURCES", "Frame", "GPParams", "ShapeModel"]
 
-SOURCES = ("camera", "touch", "free", "prior")
+SOURCES = ("camera", "touch", "free", "prior", "normal")
 _SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
 
 
@@ -161,6 +168,15 @@ class GPParams(Params):
         side of the object away from the prior sphere (default 1.3; the original: 1).
     far_warning_radius : float
         Warn when data land farther than this from the frame origin (normalised).
+    normal_noise : float
+        Standard deviation of a measured normal's components (unit vector), i.e. about the
+        sine of its angular error (0.3: ≈ 17°). Used by :meth:`ShapeModel.add_normals`.
+    normal_min_gradient : float
+        Smallest gradient magnitude (normalised units) a normal observation asks for where
+        the model's own gradient is flatter still.
+    camera_normals : int
+        When ``fit`` is given the cloud's normals, this many of them (evenly spread over the
+        cloud) become normal observations; 0: none.
     """
 
     kernel: str = param("thin_plate", Options(*KERNELS))
@@ -195,6 +211,9 @@ class GPParams(Params):
     hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
+    normal_noise: float = param(0.3, POSITIVE)
+    normal_min_gradient: float = param(0.01, POSITIVE)
+    camera_normals: int = param(0, Integer(low=0))
 
     _relations = (Ordered("R_span_factor", "R_max_span_factor"),
                   Rule(lambda p: p.length_scale_bounds[0] <= p.length_scale_bounds[1],
@@ -217,7 +236,8 @@ class GPParams(Params):
                    frame_scale_factor=1.0, far_warning_radius=1.9, hyperparameters="fixed",
                    R_max_span_factor=3.0, length_scale_bounds=(0.05, 5.0),
                    noise_ratio_max=1.0, hyper_every=5, hyper_max_points=1500,
-                   hyper_max_iterations=30)
+                   hyper_max_iterations=30, normal_noise=0.3, normal_min_gradient=0.01,
+                   camera_normals=0)
 
     def make_kernel(self, span: float = 0.0, scale: float | None = None) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points, ``scale``
@@ -233,6 +253,7 @@ class GPParams(Params):
         return make_kernel(self.kernel, length_scale=scale, variance=1.0)
 
     def noise_for(self, source: str) -> float:
+        """The noise ratio of a value source (normal observations carry their own)."""
         return float(getattr(self, f"noise_{source}"))
 
 
@@ -329,7 +350,8 @@ class ShapeModel:
         return self.params if self.params is not None else GPParams()
 
     # ---------------------------------------------------------------- fitting
-    def fit(self, points, source: str = "camera", frame: Frame | None = None) -> ShapeModel:
+    def fit(self, points, source: str = "camera", frame: Frame | None = None,
+            normals=None) -> ShapeModel:
         """Fit to a surface cloud, fixing the normalised frame.
 
         Parameters
@@ -340,12 +362,25 @@ class ShapeModel:
             ``camera`` or ``touch``: selects the noise variance.
         frame : Frame, optional
             Use this frame instead of the cloud's centroid and radius.
+        normals : (n, 3) float, optional
+            Outward normals of ``points`` (e.g. :func:`gpatlas.perception.normals.
+            estimate_normals`); ``GPParams.camera_normals`` of them, evenly spread, are added
+            with :meth:`add_normals` after the fit (the hyperparameters are estimated from
+            the points alone).
 
         Returns
         -------
         self
         """
         pts = as_points(points, "points", min_points=3)
+        if normals is not None:
+            normals = as_points(normals, "normals")
+            if normals.shape != pts.shape:
+                raise ValueError(f"normals {normals.shape} must have the shape of points "
+                                 f"{pts.shape}")
+        picked = spread_indices(len(pts), self.params_.camera_normals) if normals is not None \
+            else None
+        given = pts
         self._check_source(source, surface=True)
         p = self.params_
         if pts.shape[0] > p.max_points - self._n_priors(p):
@@ -369,20 +404,26 @@ class ShapeModel:
             codes.append(np.array([_SOURCE_CODE["prior"]]))
         X = np.concatenate(X)
         codes = np.concatenate(codes)
-        self._ratios = {i: p.noise_for(name) for i, name in enumerate(SOURCES)}
+        self._ratios = {i: p.noise_for(name) for i, name in enumerate(SOURCES)
+                        if name != "normal"}
         self._scale = None
         self._updates = 0
         self.hyperparameters_ = {"mode": p.hyperparameters, "estimates": 0}
         y = np.concatenate(y)
         kernel = p.make_kernel(_span(X))
         self.sources_ = codes.astype(np.int8)
+        self._row_noise = np.full(len(X), np.nan)  # set only for normal observations
         # With "ml" the estimate refits the GP: factorise with the start values only if it
         # fails (the factorisation is the fit's O(N³)).
         if p.hyperparameters != "ml" or not self._estimate_hyperparameters((X, y, kernel)):
-            self.gp_ = ExactGP(kernel).fit(X, y, self._noise_of(codes))
+            self.gp_ = ExactGP(kernel).fit(X, y, self._noise_all())
         self._update_amplitude()
         self._warn_if_far(surface)
+        if picked is not None and len(picked):
+            self.add_normals(given[picked], normals[picked])
+            self._updates = 0  # part of the fit: the re-estimation schedule counts updates
         return self
+
 
     def add_surface(self, points, source: str = "touch") -> int:
         """Append surface points (target 0). Returns how many were added (after merging)."""
@@ -422,7 +463,52 @@ class ShapeModel:
         keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
 
-    def _append(self, u: np.ndarray, y: np.ndarray, source: str) -> int:
+    def add_normals(self, points, normals) -> int:
+        """Append measured outward surface normals (a force sensor's contact normal, a
+        simulated probe's mesh normal) as derivative observations (issue #15).
+
+        A normal n at x says that ∇f(x) points along n; its length is not measured. Each
+        normal becomes three rows ∇f(x) / g = n (directions e_k / g), where g is the model's
+        own gradient magnitude at x before the observation (at least
+        ``GPParams.normal_min_gradient``): the observation turns the predicted surface
+        without asking the implicit function for a steepness the rest of the data do not
+        support. The noise is ``GPParams.normal_noise`` per component.
+
+        Parameters
+        ----------
+        points : (k, 3) float, metres
+            Where the normals were measured (add them with :meth:`add_surface` too).
+        normals : (k, 3) float
+            Outward normals; any positive length (made unit).
+
+        Returns
+        -------
+        int : how many normals were added (each is three training rows).
+        """
+        self._check_fitted()
+        pts = as_points(points, "points")
+        nrm = as_points(normals, "normals")
+        if nrm.shape != pts.shape:
+            raise ValueError(f"normals {nrm.shape} must have the shape of points {pts.shape}")
+        nrm, norms = unit_rows(nrm)
+        if np.any(norms < 1e-12):
+            bad = int(np.argmin(norms))
+            raise ValueError(f"normals[{bad}] = {normals[bad]!r} has no direction")
+        if len(pts) == 0:
+            return 0
+        p = self.params_
+        u = self.frame_.to_normalised(pts)
+        g = np.maximum(np.linalg.norm(self.gp_.gradient(u), axis=1), p.normal_min_gradient)
+        directions = np.tile(np.eye(3), (len(u), 1)) / np.repeat(g, 3)[:, None]
+        # Noise ratios are relative to the amplitude (the covariance is a (k + Σ)).
+        ratio = p.normal_noise**2 / self.gp_.amplitude_
+        self._append(np.repeat(u, 3, axis=0), nrm.reshape(-1), "normal", directions,
+                     np.full(3 * len(u), ratio))
+        return len(u)
+
+    def _append(self, u: np.ndarray, y: np.ndarray, source: str,
+                directions: np.ndarray | None = None, row_noise: np.ndarray | None = None
+                ) -> int:
         if len(u) == 0:
             return 0
         p = self.params_
@@ -430,8 +516,10 @@ class ShapeModel:
             raise ValueError(f"adding {len(u)} points would exceed GPParams.max_points = "
                              f"{p.max_points} (exact GP); downsample the data first")
         codes = np.full(len(u), _SOURCE_CODE[source], dtype=np.int8)
+        row_noise = np.full(len(u), np.nan) if row_noise is None else row_noise
+        noise = np.where(np.isnan(row_noise), self._ratios.get(int(codes[0]), 0.0), row_noise)
         try:
-            self.gp_.update(u, y, self._ratios[_SOURCE_CODE[source]])
+            self.gp_.update(u, y, noise, directions=directions)
         except NotPositiveDefiniteError:
             # New points stretched the data beyond the kernel's support (thin-plate, r > R):
             # refit everything with R recomputed from the enlarged span.
@@ -440,10 +528,12 @@ class ShapeModel:
                           stacklevel=3)
             X = np.vstack([self.gp_.X_, u])
             y_all = np.concatenate([self.gp_.y_, y])
-            all_codes = np.concatenate([self.sources_, codes])
+            E = np.vstack([self.gp_.directions_,
+                           np.zeros((len(u), 3)) if directions is None else directions])
             self.gp_ = ExactGP(p.make_kernel(_span(X), self._scale)).fit(
-                X, y_all, self._noise_of(all_codes))
+                X, y_all, np.concatenate([self._noise_all(), noise]), directions=E)
         self.sources_ = np.concatenate([self.sources_, codes])
+        self._row_noise = np.concatenate([self._row_noise, row_noise])
         self._updates += 1
         if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
             self._estimate_hyperparameters()
@@ -452,9 +542,11 @@ class ShapeModel:
         return len(u)
 
     # ------------------------------------------------------- hyperparameters
-    def _noise_of(self, codes: np.ndarray, ratios: dict | None = None) -> np.ndarray:
+    def _noise_all(self, ratios: dict | None = None) -> np.ndarray:
+        """The noise ratio of every training row: its source's, or its own (normals)."""
         ratios = self._ratios if ratios is None else ratios
-        return np.array([ratios[int(c)] for c in codes])
+        by_source = np.array([ratios.get(int(c), np.nan) for c in self.sources_])
+        return np.where(np.isnan(self._row_noise), by_source, self._row_noise)
 
     def _update_amplitude(self) -> None:
         """The closed-form maximum-likelihood amplitude (``"ml"``) or 1 (``"fixed"``)."""
@@ -464,9 +556,11 @@ class ShapeModel:
 
     def _estimation_subset(self) -> np.ndarray:
         """Every prior and free-space point and evenly spaced surface points, at most
-        ``hyper_max_points`` in all (deterministic: a resumed run estimates the same)."""
+        ``hyper_max_points`` in all (deterministic: a resumed run estimates the same). Normal
+        observations are left out: the estimate is of the value observations' model."""
         surface = np.flatnonzero(self._surface_mask())
-        rest = np.flatnonzero(~self._surface_mask())
+        rest = np.flatnonzero(~self._surface_mask()
+                              & (self.sources_ != _SOURCE_CODE["normal"]))
         room = max(self.params_.hyper_max_points - len(rest), 3)
         if len(surface) > room:
             surface = surface[np.unique(np.linspace(0, len(surface) - 1, room).round()
@@ -482,6 +576,7 @@ class ShapeModel:
         """
         p = self.params_
         X, y, kernel = (self.gp_.X_, self.gp_.y_, self.gp_.kernel_) if data is None else data
+        E = self.gp_.directions_ if data is None else None
         pick = self._estimation_subset()
         codes = self.sources_[pick]
         learn = tuple(_SOURCE_CODE[name] for name in ("camera", "touch")
@@ -507,7 +602,7 @@ class ShapeModel:
         ratios = {**self._ratios, **{c: fit.ratios[c] for c in learn}}
         try:
             refit = ExactGP(p.make_kernel(span, fit.scale)).fit(
-                X, y, self._noise_of(self.sources_, ratios))
+                X, y, self._noise_all(ratios), directions=E)
         except NotPositiveDefiniteError as err:
             warnings.warn(f"refit with the estimated hyperparameters failed ({err}); keeping "
                           "the previous values", NumericalWarning, stacklevel=3)
@@ -520,7 +615,8 @@ class ShapeModel:
     def renormalise(self) -> ShapeModel:
         """Recompute the frame from all surface points and refit from scratch (explicit, rare).
 
-        Free-space targets are rescaled with the frame; prior points are regenerated.
+        Free-space targets and normal observations are rescaled with the frame; prior points
+        are regenerated.
         """
         self._check_fitted()
         surface = self.surface_points_
@@ -535,7 +631,14 @@ class ShapeModel:
         if np.any(free):
             pts = self.frame_.to_metres(self.gp_.X_[free])
             new.add_free_space(pts, self.gp_.y_[free] * self.frame_.scale)
+        normal = self.sources_ == _SOURCE_CODE["normal"]
+        if np.any(normal):
+            # ∇ in the new frame is (new scale / old scale) × ∇ in the old one.
+            u = new.frame_.to_normalised(self.frame_.to_metres(self.gp_.X_[normal]))
+            E = self.gp_.directions_[normal] * (self.frame_.scale / new.frame_.scale)
+            new._append(u, self.gp_.y_[normal], "normal", E, self._row_noise[normal])
         self.frame_, self.gp_, self.sources_ = new.frame_, new.gp_, new.sources_
+        self._row_noise = new._row_noise
         return self
 
     # ---------------------------------------------------------------- queries
