@@ -1,8 +1,13 @@
 """Stationary covariance functions with their spatial gradients.
 
 Every kernel here is isotropic, k(x, y) = κ(r) with r = ‖x − y‖, and its gradient has the
-form ∂k/∂x = γ(r) · (x − y). Kernels therefore implement two scalar functions of r:
-``value(r)`` = κ(r) and ``grad_factor(r)`` = γ(r) = κ'(r) / r (finite at r = 0).
+form ∂k/∂x = γ(r) · (x − y). Kernels therefore implement three scalar functions of r:
+``value(r)`` = κ(r), ``grad_factor(r)`` = γ(r) = κ'(r) / r (finite at r = 0) and
+``hessian_factor(r)`` = η(r) = γ'(r) / r, with which the mixed second derivative is
+
+    ∂²k / ∂x_a ∂y_b = −(γ(r) δ_ab + η(r) d_a d_b),  d = x − y
+
+(the covariance of two derivative observations, :mod:`gpatlas.gp.derivatives`).
 """
 
 from __future__ import annotations
@@ -48,9 +53,10 @@ def pairwise_distances(X: np.ndarray, Y: np.ndarray, out: np.ndarray | None = No
 
 
 class Kernel:
-    """Base class: subclasses define ``value(r)``, ``grad_factor(r)`` and ``prior_variance``.
+    """Base class: subclasses define ``value(r)``, ``grad_factor(r)`` and
+    ``hessian_factor(r)``.
 
-    Both scalar functions accept ``out``: an array of ``r``'s shape (not ``r`` itself) that
+    The scalar functions accept ``out``: an array of ``r``'s shape (not ``r`` itself) that
     receives the result without allocating (prediction evaluates them block by block).
     """
 
@@ -62,6 +68,10 @@ class Kernel:
 
     def grad_factor(self, r: np.ndarray, out: np.ndarray | None = None
                     ) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def hessian_factor(self, r: np.ndarray, out: np.ndarray | None = None
+                       ) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     @property
@@ -121,6 +131,19 @@ class ThinPlate(Kernel, Params):
         out *= 6.0
         return out
 
+    def hessian_factor(self, r, out=None):
+        """η(r) = γ'(r) / r = 6 / r for r > 0, and 0 at r = 0.
+
+        η is unbounded at 0, but it only enters the Hessian as η(r) d dᵀ with ‖d‖ = r, whose
+        entries are at most 6r → 0: the Hessian is continuous there, with the value 0 for that
+        term, which is what returning 0 at r = 0 (where d = 0) gives.
+        """
+        r = np.asarray(r, dtype=float)
+        out = np.empty_like(r) if out is None else out
+        out[...] = 0.0
+        np.divide(6.0, r, out=out, where=r > 0)
+        return out
+
     def params(self) -> dict:
         return {"name": self.name, "R": self.R}
 
@@ -152,6 +175,12 @@ class SquaredExponential(Kernel, Params):
     def grad_factor(self, r, out=None):
         out = self.value(r, out=out)
         out /= -self.length_scale**2
+        return out
+
+    def hessian_factor(self, r, out=None):
+        # γ = −κ/ℓ², κ' = rγ, so γ' = rκ/ℓ⁴ and η = κ/ℓ⁴.
+        out = self.value(r, out=out)
+        out /= self.length_scale**4
         return out
 
     def params(self) -> dict:
@@ -186,6 +215,14 @@ class Matern52(Kernel, Params):
         out = np.add(1.0, s, out=out)
         out *= -self.variance * 5.0 / (3.0 * self.length_scale**2)
         out *= np.exp(-s)
+        return out
+
+    def hessian_factor(self, r, out=None):
+        # γ'(r) = −σ² (5/(3ℓ²)) (ds/dr) (e^{−s} − (1 + s) e^{−s}) = σ² (5/(3ℓ²)) (√5/ℓ) s e^{−s},
+        # and s/r = √5/ℓ: η = σ² (25 / (3ℓ⁴)) e^{−s}.
+        out = np.multiply(r, -np.sqrt(5.0) / self.length_scale, out=out)
+        np.exp(out, out=out)
+        out *= self.variance * 25.0 / (3.0 * self.length_scale**4)
         return out
 
     def params(self) -> dict:

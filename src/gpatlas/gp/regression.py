@@ -9,6 +9,12 @@ which costs O(N² k) for k new points instead of O(N³) for a refit. The factor 
 column-major buffer with spare capacity, and every solve works on its leading block in place
 (see ``_blas``), so an append never copies the N×N factor. ``fit`` allocates exactly N
 (and writes the kernel straight into the buffer); ``update`` grows it by half when exhausted.
+
+A training row may also observe a directional derivative e · ∇f(x) instead of f(x)
+(``directions``; the covariances are in :mod:`gpatlas.gp.derivatives`). Such rows are few (a
+contact normal gives two or three), so they take a simpler path: the value kernel is written
+as before and the derivative rows' entries are overwritten (a (p, n) block for p derivative
+rows). With no derivative row, every routine runs exactly its value-only code.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from scipy.linalg import solve_triangular
 
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.gp._blas import potrf_lower, trsm_left_lower
+from gpatlas.gp.derivatives import as_directions, cross_gradient, joint_covariance
 from gpatlas.gp.kernels import Kernel, ThinPlate, pairwise_distances
 
 __all__ = ["ExactGP", "NotPositiveDefiniteError"]
@@ -93,11 +100,13 @@ class ExactGP:
     ----------
     X_ : (n, 3) float
         Training inputs (a view into the internal buffer).
+    directions_ : (n, 3) float
+        Zero rows for value observations, unit e for observations of e · ∇f(x).
     y_ : (n,) float
     noise_ : (n,) float
         Noise variances, including any jitter that had to be added.
     alpha_ : (n,) float
-        (K + Σ)⁻¹ y.
+        (K + Σ)⁻¹ y, K the joint covariance of all rows.
     jitter_ : float
         The absolute jitter added to the diagonal so far (0 when none was needed).
     amplitude_ : float
@@ -129,6 +138,10 @@ class ExactGP:
         return self._X[: self._n]
 
     @property
+    def directions_(self) -> np.ndarray:
+        return self._E[: self._n]
+
+    @property
     def y_(self) -> np.ndarray:
         return self._y[: self._n]
 
@@ -151,6 +164,7 @@ class ExactGP:
         capacity = -(-capacity // 8) * 8  # columns of whole cache lines (SIMD-aligned)
         L = _zeros_lazily(capacity)
         X = np.zeros((capacity, 3))
+        E = np.zeros((capacity, 3))
         y = np.zeros(capacity)
         noise = np.zeros(capacity)
         z = np.zeros(capacity)
@@ -160,7 +174,8 @@ class ExactGP:
                 L[j:n, j:j + w] = self._L[j:n, j:j + w]
             X[:n], y[:n], noise[:n], z[:n] = self._X[:n], self._y[:n], self._noise[:n], \
                 self._z[:n]
-        self._L, self._X, self._y, self._noise, self._z = L, X, y, noise, z
+            E[:n] = self._E[:n]
+        self._L, self._X, self._E, self._y, self._noise, self._z = L, X, E, y, noise, z
 
     @staticmethod
     def _column_blocks(n: int):
@@ -188,7 +203,26 @@ class ExactGP:
             D = scratch[: w * (n - j)].reshape(w, n - j)  # one column of the block per row
             pairwise_distances(X[j:j + w], X[j:], out=D)
             self.kernel_.value(D, out=L[j:n, j:j + w].T)
+        derivative = self._derivative_rows(n)
+        if derivative.size:
+            self._write_derivative_rows(n, derivative)
         L[np.arange(n), np.arange(n)] += self._noise[:n] + jitter
+
+    def _derivative_rows(self, n: int) -> np.ndarray:
+        """Indices of the derivative observations among the first ``n`` rows."""
+        return np.flatnonzero(np.any(self._E[:n] != 0, axis=1))
+
+    def _write_derivative_rows(self, n: int, rows: np.ndarray) -> None:
+        """Overwrite the entries of derivative ``rows`` (written as value rows) with their
+        joint covariances, a few rows at a time ((g, n) blocks, g·n ≤ a column block)."""
+        X, E, L = self._X[:n], self._E[:n], self._L
+        group = max(1, _COLUMN_BLOCK_BYTES // (8 * n))
+        for g in range(0, rows.size, group):
+            idx = rows[g:g + group]
+            C = joint_covariance(self.kernel_, X[idx], E[idx], X, E)  # (g, n)
+            for a, i in enumerate(idx.tolist()):
+                L[i, : i + 1] = C[a, : i + 1]  # row i left of the diagonal
+                L[i:n, i] = C[a, i:]  # column i below it
 
     # ------------------------------------------------------------ factorise
     def _factorise_block(self, start: int, n: int, refill) -> None:
@@ -216,15 +250,19 @@ class ExactGP:
             self._noise[start:start + n] += jitter
             self.jitter_ += jitter
 
-    def fit(self, X, y, noise=1e-6) -> ExactGP:
+    def fit(self, X, y, noise=1e-6, directions=None) -> ExactGP:
         """Fit to training points.
 
         Parameters
         ----------
         X : (n, 3) float
         y : (n,) float
+            f(x_i) for a value row, e_i · ∇f(x_i) for a derivative row.
         noise : float or (n,) float
-            Noise variance per point.
+            Noise variance per row (a derivative row's in squared gradient units).
+        directions : (n, 3) float or None
+            e_i per row: zero for a value observation, a unit vector for a derivative
+            observation. None: all value observations.
 
         Returns
         -------
@@ -234,12 +272,13 @@ class ExactGP:
         n = X.shape[0]
         y = _as_targets(y, n)
         noise = _as_noise(noise, n)
+        E = as_directions(directions, n)
         self._n = 0
         self.jitter_ = 0.0
         self.amplitude_ = 1.0
         self._L = None  # the old buffer is released before the new one is allocated
         self._allocate(max(n, _MIN_CAPACITY))  # no spare room: ``update`` grows it
-        self._X[:n], self._y[:n], self._noise[:n] = X, y, noise
+        self._X[:n], self._y[:n], self._noise[:n], self._E[:n] = X, y, noise, E
         self._write_covariance(n)
         self._factorise_block(0, n, lambda jitter: self._write_covariance(n, jitter))
         self._n = n
@@ -249,38 +288,48 @@ class ExactGP:
         self._update_alpha()
         return self
 
-    def update(self, X, y, noise=1e-6) -> ExactGP:
-        """Append points, extending the Cholesky factor (O(n² k)); equals a refit.
+    def update(self, X, y, noise=1e-6, directions=None) -> ExactGP:
+        """Append rows, extending the Cholesky factor (O(n² k)); equals a refit.
 
         Parameters
         ----------
         X : (k, 3) float
         y : (k,) float
         noise : float or (k,) float
+        directions : (k, 3) float or None
+            As for :meth:`fit`.
 
         Returns
         -------
         self
         """
         if not hasattr(self, "_n"):
-            return self.fit(X, y, noise)
+            return self.fit(X, y, noise, directions)
         X = as_points(X, "X")
         k = X.shape[0]
         if k == 0:
             return self
         y = _as_targets(y, k)
         noise = _as_noise(noise, k)
+        E = as_directions(directions, k)
         n = self._n
         self._ensure_capacity(n + k)
         L = self._L
+        if self._derivative.size or np.any(E != 0):
+            K12 = np.asfortranarray(joint_covariance(self.kernel_, self._X[:n], self._E[:n],
+                                                     X, E))
+            K22 = joint_covariance(self.kernel_, X, E, X, E)
+        else:
+            K12 = np.asfortranarray(self.kernel_(self._X[:n], X))
+            K22 = self.kernel_(X, X)
         # L21ᵀ = L11⁻¹ K12, written straight into the buffer's upper-right block as scratch.
-        K12 = np.asfortranarray(self.kernel_(self._X[:n], X))
         trsm_left_lower(L, n, K12)
         L[n:n + k, :n] = K12.T
-        S = self.kernel_(X, X) - K12.T @ K12
+        S = K22 - K12.T @ K12
         S[np.diag_indices(k)] += noise
         L[n:n + k, n:n + k] = S
         self._X[n:n + k], self._y[n:n + k], self._noise[n:n + k] = X, y, noise
+        self._E[n:n + k] = E
 
         def refill(jitter):  # S is k×k, small: kept rather than rebuilt
             L[n:n + k, n:n + k] = S
@@ -305,6 +354,12 @@ class ExactGP:
         B = np.asfortranarray(self._z[:n].reshape(-1, 1).copy())
         trsm_left_lower(self._L, n, B, transpose=True)
         self.alpha_ = B[:, 0]
+        self._derivative = self._derivative_rows(n)
+        # The weights of the value rows' kernel (derivative rows' entries are 0 there).
+        self._value_alpha = self.alpha_
+        if self._derivative.size:
+            self._value_alpha = self.alpha_.copy()
+            self._value_alpha[self._derivative] = 0.0
 
     # ---------------------------------------------------------------- predict
     def _chunks(self, m: int, arrays: int = 4):
@@ -331,6 +386,16 @@ class ExactGP:
             pairwise_distances(Xq[j:j + w], X, out=D)
             self.kernel_.value(D, out=out_t[j:j + w])
         return out
+
+    def _derivative_cross(self, Xq: np.ndarray) -> np.ndarray:
+        """cov(derivative row, f(q)) = γ(r) e·(x − q), (p, c)."""
+        P = self._derivative
+        return joint_covariance(self.kernel_, self._X[P], self._E[P], Xq)
+
+    def _derivative_gradient(self, Xq: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """Σ over derivative rows of W ∇_q cov(row, f(q)), (c, 3); W (p, c) or (p, 1)."""
+        P = self._derivative
+        return cross_gradient(self.kernel_, self._X[P], self._E[P], Xq, W)
 
     def _check_fitted(self):
         if not hasattr(self, "alpha_"):
@@ -376,6 +441,8 @@ class ExactGP:
         work = np.empty((n, chunks[0].stop - chunks[0].start if chunks else 0), order="F")
         for s in chunks:
             Ks = self._cross_covariance(Xq[s], work[:, : s.stop - s.start])  # (n, c)
+            if self._derivative.size:
+                Ks[self._derivative] = self._derivative_cross(Xq[s])
             np.matmul(self.alpha_, Ks, out=mean[s])
             if return_variance:
                 trsm_left_lower(self._L, n, Ks)  # in place: Ks becomes L⁻¹ k*
@@ -394,8 +461,11 @@ class ExactGP:
         out = np.empty((Xq.shape[0], 3))
         X = self._X[: self._n]
         for s in self._chunks(Xq.shape[0]):
-            W = self.kernel_.grad_factor(pairwise_distances(Xq[s], X)) * self.alpha_  # (c, n)
-            out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X
+            W = self.kernel_.grad_factor(pairwise_distances(Xq[s], X)) * self._value_alpha
+            out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X  # W: (c, n)
+            if self._derivative.size:
+                out[s] += self._derivative_gradient(
+                    Xq[s], self.alpha_[self._derivative, None])
         return out
 
     def mean_and_gradient(self, Xq) -> tuple[np.ndarray, np.ndarray]:
@@ -410,9 +480,13 @@ class ExactGP:
         X = self._X[: self._n]
         for s in self._chunks(Xq.shape[0]):
             r = pairwise_distances(Xq[s], X)  # (c, n)
-            mean[s] = self.kernel_.value(r) @ self.alpha_
-            W = self.kernel_.grad_factor(r) * self.alpha_
+            mean[s] = self.kernel_.value(r) @ self._value_alpha
+            W = self.kernel_.grad_factor(r) * self._value_alpha
             out[s] = W.sum(axis=1)[:, None] * Xq[s] - W @ X
+            if self._derivative.size:
+                a = self.alpha_[self._derivative]
+                mean[s] += a @ self._derivative_cross(Xq[s])
+                out[s] += self._derivative_gradient(Xq[s], a[:, None])
         return mean, out
 
     def predict_full(self, Xq):
@@ -437,14 +511,22 @@ class ExactGP:
             r = pairwise_distances(X, Xq[s])  # (n, c)
             Ks = self.kernel_.value(r)
             G = self.kernel_.grad_factor(r)
+            P = self._derivative
+            if P.size:
+                Ks[P] = self._derivative_cross(Xq[s])
             mean[s] = self.alpha_ @ Ks
             beta = np.asfortranarray(Ks)
             trsm_left_lower(self._L, n, beta)
             var[s] = k0 - np.einsum("ij,ij->j", beta, beta)
             trsm_left_lower(self._L, n, beta, transpose=True)  # now (K + Σ)⁻¹ k*
-            Wm = G * self.alpha_[:, None]
+            Wm = G * self._value_alpha[:, None]
             gmean[s] = Wm.sum(axis=0)[:, None] * Xq[s] - Wm.T @ X
             Wv = G * beta
+            if P.size:  # the value-row formula must not see the derivative rows
+                Wv[P] = 0.0
+                gmean[s] += self._derivative_gradient(Xq[s], self.alpha_[P, None])
             gvar[s] = -2.0 * (Wv.sum(axis=0)[:, None] * Xq[s] - Wv.T @ X)
+            if P.size:
+                gvar[s] -= 2.0 * self._derivative_gradient(Xq[s], beta[P])
         np.maximum(var, 0.0, out=var)
         return mean, self.amplitude_ * var, gmean, self.amplitude_ * gvar
