@@ -141,3 +141,64 @@ def test_make_kernel_and_validation():
             SquaredExponential(length_scale=bad)
         with pytest.raises(ValueError, match="variance"):
             Matern52(variance=bad)
+
+
+def _mixed_second_difference(kernel, x, y, h):
+    """∂²k(x, y)/∂x_a ∂y_b by central differences, (3, 3)."""
+    H = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            ea, eb = h * np.eye(3)[a], h * np.eye(3)[b]
+            H[a, b] = (kernel(x + ea, y + eb) - kernel(x + ea, y - eb)
+                       - kernel(x - ea, y + eb) + kernel(x - ea, y - eb))[0, 0] / (4 * h * h)
+    return H
+
+
+def _hessian(kernel, x, y):
+    d = x[0] - y[0]
+    r = np.array([np.linalg.norm(d)])
+    return -(kernel.grad_factor(r)[0] * np.eye(3) + kernel.hessian_factor(r)[0] * np.outer(d, d))
+
+
+@pytest.mark.parametrize("kernel", ALL_KERNELS, ids=IDS)
+@pytest.mark.parametrize("distance", [0.8, 0.3, 1e-2, 1e-3, 0.0])
+def test_hessian_matches_mixed_second_differences(kernel, distance, rng):
+    # The covariance of two derivative observations, −(γ δ + η d dᵀ), against a numerical
+    # ∂²k/∂x∂y, down to coincident points (where it is −γ(0) I).
+    for _ in range(3):
+        x = rng.uniform(-0.5, 0.5, size=(1, 3))
+        u = rng.normal(size=3)
+        y = x + distance * u / np.linalg.norm(u)
+        H = _hessian(kernel, x, y)
+        # The thin-plate cubic is only C² at r = 0: a step well below r keeps its r³ part
+        # smooth, and near 0 the difference's O(h) error is what the tolerance allows.
+        h = 1e-4 if distance == 0.0 else min(1e-4, distance / 20)
+        fd = _mixed_second_difference(kernel, x, y, h)
+        scale = np.abs(H).max()
+        atol = (2e-3 if distance < 0.05 else 1e-5) * scale
+        np.testing.assert_allclose(H, fd, rtol=1e-4, atol=atol)
+        np.testing.assert_allclose(H, H.T, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("kernel", ALL_KERNELS, ids=IDS)
+def test_hessian_factor_is_derivative_of_grad_factor_over_r(kernel):
+    r = np.linspace(0.05, 1.5, 40)
+    h = 1e-6
+    dgdr = (kernel.grad_factor(r + h) - kernel.grad_factor(r - h)) / (2 * h)
+    eta = kernel.hessian_factor(r)
+    np.testing.assert_allclose(eta, dgdr / r, rtol=1e-6, atol=1e-8 * np.abs(dgdr / r).max())
+    # At r = 0 every kernel's η d dᵀ term vanishes (d = 0); the value returned is finite.
+    assert np.isfinite(kernel.hessian_factor(np.zeros(1))[0])
+    if isinstance(kernel, ThinPlate):
+        assert kernel.hessian_factor(np.zeros(1))[0] == 0.0
+        np.testing.assert_allclose(eta, 6.0 / r, rtol=1e-14)
+
+
+@pytest.mark.parametrize("kernel", ALL_KERNELS, ids=IDS)
+def test_hessian_factor_out_argument(kernel, rng):
+    r = rng.uniform(0, 2, size=(13, 17))
+    r[0, 0] = 0.0
+    expected = kernel.hessian_factor(r.copy())
+    out = np.full((17, 13), np.nan).T
+    assert kernel.hessian_factor(r, out=out) is out
+    np.testing.assert_allclose(out, expected, rtol=1e-15, atol=1e-15)
