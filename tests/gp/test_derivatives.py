@@ -236,3 +236,23 @@ def test_bad_directions_raise_and_change_nothing(rng):
         gp.update(X[:2], y[:2], directions=np.ones((2, 3)))
     assert gp.n_ == 10
     np.testing.assert_array_equal(gp.predict(X)[0], mean)
+
+
+def test_thin_plate_mean_with_derivative_rows(rng):
+    from gpatlas.gp.thin_plate import mean_function, thin_plate_mean, thin_plate_mean_reference
+
+    X, E, y, noise = mixed_rows(rng)
+    alpha = rng.normal(size=30)
+    Xq = np.vstack([rng.uniform(-0.7, 0.7, size=(40, 3)), X[:3]])
+    slow = thin_plate_mean_reference(X, alpha, 3.0, Xq, E)
+    np.testing.assert_allclose(thin_plate_mean(X, alpha, 3.0, Xq, E), slow, rtol=1e-9,
+                               atol=1e-9 * np.abs(slow).max())
+    # The derivative rows matter: without them the sum differs.
+    assert np.abs(thin_plate_mean(X, alpha, 3.0, Xq) - slow).max() > 0.1 * np.abs(slow).max()
+    np.testing.assert_array_equal(thin_plate_mean(X, alpha, 3.0, Xq, np.zeros((30, 3))),
+                                  thin_plate_mean(X, alpha, 3.0, Xq))
+    gp = ExactGP(ThinPlate(R=3.0)).fit(X, y, noise, directions=E)
+    np.testing.assert_allclose(mean_function(gp)(Xq), gp.predict(Xq, return_variance=False),
+                               rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="directions row"):
+        thin_plate_mean(X, alpha, 3.0, Xq, 2 * E)

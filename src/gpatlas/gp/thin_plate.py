@@ -9,13 +9,20 @@ and with r_j² = ‖q‖² − 2 q·x_j + ‖x_j‖² the middle sum is ‖q‖�
 moments A₀ = Σ α_j, A₁ = Σ α_j x_j, A₂ = Σ α_j ‖x_j‖²: O(1) per query. Only Σ α_j r_j³
 needs every pair, and r³ = r² · √r² costs two passes over the (query × point) block instead of
 the five of κ. :func:`thin_plate_mean_reference` is the slow, obviously-correct twin.
+
+A derivative row (x_i, e_i) (:mod:`gpatlas.gp.derivatives`) adds
+α_i γ(r_i) e_i·(x_i − q) = 6 α_i (r_i − R)(e_i·x_i − e_i·q): its R part is again moments
+(Σ α_i e_i·x_i and Σ α_i e_i, O(1) per query), its r part a pairwise pass over the derivative
+rows only (few: a contact normal gives two or three).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from gpatlas.gp.kernels import ThinPlate
+from gpatlas.gp.derivative_reference import reference_covariance
+from gpatlas.gp.derivatives import as_directions
+from gpatlas.gp.kernels import ThinPlate, pairwise_distances
 
 __all__ = ["mean_function", "thin_plate_mean", "thin_plate_mean_reference"]
 
@@ -23,8 +30,10 @@ __all__ = ["mean_function", "thin_plate_mean", "thin_plate_mean_reference"]
 _BLOCK_BYTES = 2**20
 
 
-def thin_plate_mean(X: np.ndarray, alpha: np.ndarray, R: float, Xq: np.ndarray) -> np.ndarray:
-    """Σ_j α_j κ(‖q − x_j‖) for the thin-plate κ of support ``R``, at every query q.
+def thin_plate_mean(X: np.ndarray, alpha: np.ndarray, R: float, Xq: np.ndarray,
+                    directions: np.ndarray | None = None) -> np.ndarray:
+    """Σ_j α_j cov(row_j, f(q)) for the thin-plate κ of support ``R``, at every query q
+    (Σ_j α_j κ(‖q − x_j‖) when every row is a value observation).
 
     Parameters
     ----------
@@ -36,6 +45,9 @@ def thin_plate_mean(X: np.ndarray, alpha: np.ndarray, R: float, Xq: np.ndarray) 
         The kernel's support radius.
     Xq : (m, 3) float
         Queries.
+    directions : (n, 3) float or None
+        The rows' directions (zero: value observation, unit: derivative observation); None:
+        all value observations.
 
     Returns
     -------
@@ -48,6 +60,15 @@ def thin_plate_mean(X: np.ndarray, alpha: np.ndarray, R: float, Xq: np.ndarray) 
     out = np.empty(m)
     if m == 0:
         return out
+    derivative = None
+    if directions is not None:
+        E = as_directions(directions, n)
+        derivative = np.flatnonzero(np.any(E != 0, axis=1))
+        if derivative.size:
+            alpha = alpha.copy()
+            a_d, alpha[derivative] = alpha[derivative], 0.0  # the value pass skips them
+        else:
+            derivative = None
     x2 = np.einsum("ij,ij->i", X, X)
     q2 = np.einsum("ij,ij->i", Xq, Xq)
     a0, a1, a2 = alpha.sum(), alpha @ X, alpha @ x2
@@ -70,13 +91,24 @@ def thin_plate_mean(X: np.ndarray, alpha: np.ndarray, R: float, Xq: np.ndarray) 
     out *= 2.0
     out -= 3.0 * R * (q2 * a0 - 2.0 * (Xq @ a1) + a2)
     out += R**3 * a0
+    if derivative is not None:
+        X_d, E_d = X[derivative], E[derivative]
+        ex = np.einsum("ij,ij->i", E_d, X_d)  # e_i · x_i
+        for s in range(0, m, step):
+            q = Xq[s:s + step]
+            along = ex[None, :] - q @ E_d.T  # e_i · (x_i − q), (c, p)
+            out[s:s + step] += 6.0 * ((pairwise_distances(q, X_d) * along) @ a_d)
+        out -= 6.0 * R * (a_d @ ex - Xq @ (a_d @ E_d))
     return out
 
 
-def thin_plate_mean_reference(X, alpha, R: float, Xq) -> np.ndarray:
-    """Slow twin of :func:`thin_plate_mean`: the kernel summed point by point."""
+def thin_plate_mean_reference(X, alpha, R: float, Xq, directions=None) -> np.ndarray:
+    """Slow twin of :func:`thin_plate_mean`: the kernel summed point by point (with
+    derivative rows, their covariances entry by entry from the reference)."""
     kernel = ThinPlate(R=R)
     X = np.asarray(X, dtype=float)
+    if directions is not None:
+        return reference_covariance(kernel, X, directions, Xq).T @ np.asarray(alpha, float)
     return np.array([float(np.dot(alpha, kernel.value(np.linalg.norm(X - q, axis=1))))
                      for q in np.asarray(Xq, dtype=float)])
 
@@ -87,6 +119,7 @@ def mean_function(gp):
     amplitude), else ``gp.predict(Xq, return_variance=False)``."""
     kernel = gp.kernel_
     if isinstance(kernel, ThinPlate):
-        X, alpha, R = gp.X_, gp.alpha_, kernel.R
-        return lambda Xq: thin_plate_mean(X, alpha, R, Xq)
+        X, alpha, R, E = gp.X_, gp.alpha_, kernel.R, gp.directions_
+        E = E if np.any(E != 0) else None  # value rows only: the plain pass
+        return lambda Xq: thin_plate_mean(X, alpha, R, Xq, E)
     return lambda Xq: gp.predict(Xq, return_variance=False)
