@@ -256,3 +256,75 @@ def test_thin_plate_mean_with_derivative_rows(rng):
                                rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="directions row"):
         thin_plate_mean(X, alpha, 3.0, Xq, 2 * E)
+
+
+HYPER = [("thin_plate", 2.5), ("squared_exponential", 0.45), ("matern52", 0.5)]
+
+
+@pytest.mark.parametrize(("name", "scale"), HYPER, ids=[h[0] for h in HYPER])
+def test_unit_derivative_factors_are_the_kernels_and_their_scale_derivatives(name, scale):
+    from gpatlas.gp.hyper import unit_derivative_factors
+    from gpatlas.gp.kernels import make_kernel
+
+    r = np.linspace(0.0, 1.2, 50)
+    kernel = make_kernel(name, **({"R": scale} if name == "thin_plate"
+                                  else {"length_scale": scale}))
+    gamma, dgamma, eta, deta = unit_derivative_factors(name, scale, r)
+    np.testing.assert_allclose(gamma, kernel.grad_factor(r), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(eta, kernel.hessian_factor(r), rtol=1e-12, atol=1e-12)
+    h = 1e-6
+    up = unit_derivative_factors(name, scale * np.exp(h), r)
+    down = unit_derivative_factors(name, scale * np.exp(-h), r)
+    np.testing.assert_allclose(dgamma, (up[0] - down[0]) / (2 * h), rtol=1e-6,
+                               atol=1e-7 * np.abs(gamma).max())
+    np.testing.assert_allclose(deta, (up[2] - down[2]) / (2 * h), rtol=1e-6,
+                               atol=1e-7 * np.abs(eta).max())
+
+
+def _hyper_rows(rng, n=30):
+    X, E, y, _ = mixed_rows(rng, n)
+    sources = np.where(np.any(E != 0, axis=1), 2, np.arange(n) % 2)  # normals: their own code
+    return X, E, y, sources
+
+
+@pytest.mark.parametrize(("name", "scale"), HYPER, ids=[h[0] for h in HYPER])
+def test_likelihood_with_derivative_rows_equals_the_dense_reference(name, scale, rng):
+    from gpatlas.gp.derivative_reference import reference_log_likelihood
+    from gpatlas.gp.hyper import MarginalLikelihood
+    from gpatlas.gp.kernels import make_kernel
+
+    X, E, y, sources = _hyper_rows(rng)
+    noise = {0: 1e-3, 1: 3e-3, 2: 2e-2}
+    lik = MarginalLikelihood(X, y, sources, name, noise, learn=(0, 2), directions=E)
+    a = 0.7
+    lml, _ = lik(lik.vector(a, scale))
+    key = {"R": scale} if name == "thin_plate" else {"length_scale": scale}
+    variance = [noise[c] for c in sources]
+    ref = reference_log_likelihood(make_kernel(name, **key), X, E, y, variance, amplitude=a)
+    assert lml == pytest.approx(ref, rel=1e-7)  # thin plate: coincident r ~ 1e-8, not 0
+    plain, _ = MarginalLikelihood(X, y, sources, name, noise, learn=(0, 2))(
+        lik.vector(a, scale))
+    assert abs(plain - lml) > 1.0  # the directions matter
+    amplitude, profile, _ = lik.profile(np.log([scale, 1e-3 / a, 2e-2 / a]))
+    assert profile >= lml - 1e-9 and amplitude > 0
+
+
+@pytest.mark.parametrize(("name", "scale"), HYPER, ids=[h[0] for h in HYPER])
+def test_likelihood_gradient_with_derivative_rows_matches_finite_differences(name, scale, rng):
+    from gpatlas.gp.hyper import MarginalLikelihood
+
+    X, E, y, sources = _hyper_rows(rng)
+    lik = MarginalLikelihood(X, y, sources, name, {0: 1e-3, 1: 3e-3, 2: 2e-2},
+                             learn=(0, 1, 2), directions=E)
+    theta = lik.vector(0.7, scale)
+    _, grad = lik(theta)
+    ptheta = np.log([scale, 1e-3, 3e-3, 2e-2])
+    _, _, pgrad = lik.profile(ptheta)
+    h = 1e-4
+    for fn, t, g in [(lambda t: lik(t)[0], theta, grad),
+                     (lambda t: lik.profile(t)[1], ptheta, pgrad)]:
+        for j in range(len(t)):
+            e = h * np.eye(len(t))[j]
+            f = [fn(t + k * e) for k in (-2, -1, 1, 2)]
+            numeric = (f[0] - 8 * f[1] + 8 * f[2] - f[3]) / (12 * h)
+            assert g[j] == pytest.approx(numeric, rel=1e-5, abs=1e-5), j

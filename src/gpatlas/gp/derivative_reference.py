@@ -70,9 +70,10 @@ def reference_posterior(kernel: Kernel, X, E, y, noise, Xq):
     return mean, var, gmean, gvar
 
 
-def reference_log_likelihood(kernel: Kernel, X, E, y, noise) -> float:
-    """log N(y; 0, K + diag(noise)) with the joint covariance K, by a dense determinant."""
-    K = reference_covariance(kernel, X, E, X, E) + np.diag(np.broadcast_to(noise, len(X)))
+def reference_log_likelihood(kernel: Kernel, X, E, y, noise, amplitude: float = 1.0) -> float:
+    """log N(y; 0, a K + diag(noise)) with the joint covariance K, by a dense determinant."""
+    K = amplitude * reference_covariance(kernel, X, E, X, E) \
+        + np.diag(np.broadcast_to(noise, len(X)))
     y = np.asarray(y, float)
     sign, logdet = np.linalg.slogdet(K)
     if sign <= 0:

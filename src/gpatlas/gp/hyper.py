@@ -17,6 +17,12 @@ noise-to-signal ratios ρ, the best amplitude has a closed form for given (s, ρ
 :func:`fit_hyperparameters` maximises the resulting profile over (s, ρ) with L-BFGS-B inside
 bounds; a parameter vector whose K cannot be factorised scores as impossible, so the optimiser
 backs off (the thin-plate kernel is not positive definite for R below the data's span).
+
+Rows may observe directional derivatives (``directions``, :mod:`gpatlas.gp.derivatives`): K
+is then the joint covariance, built by :func:`~gpatlas.gp.derivatives.combine` from κ, γ, η,
+and ∂K/∂ log s by the same (linear) expression from their scale derivatives
+(:func:`unit_derivative_factors`). A derivative row belongs to a source code like any other
+row, so it gets its own noise by being given its own code.
 """
 
 from __future__ import annotations
@@ -28,9 +34,11 @@ from scipy.linalg import LinAlgError, cho_factor, cho_solve
 from scipy.linalg.lapack import dpotri
 from scipy.optimize import minimize
 
+from gpatlas.gp.derivatives import as_directions, combine
 from gpatlas.gp.kernels import pairwise_distances
 
-__all__ = ["HyperFit", "MarginalLikelihood", "fit_hyperparameters", "unit_kernel"]
+__all__ = ["HyperFit", "MarginalLikelihood", "fit_hyperparameters", "unit_derivative_factors",
+           "unit_kernel"]
 
 _LOG_2PI = float(np.log(2 * np.pi))
 _SQRT5 = float(np.sqrt(5.0))
@@ -78,6 +86,37 @@ def unit_kernel(name: str, scale: float, r: np.ndarray) -> tuple[np.ndarray, np.
                      f"matern52")
 
 
+def unit_derivative_factors(name: str, scale: float, r: np.ndarray):
+    """γ = κ'/r and η = γ'/r of the unit kernel, and their derivatives in log s.
+
+    Parameters
+    ----------
+    name, scale, r : as for :func:`unit_kernel`.
+
+    Returns
+    -------
+    gamma, d_gamma, eta, d_eta : arrays of r's shape
+        For the thin-plate kernel η = 6/r is returned as 0 at r = 0, where it multiplies
+        d dᵀ = 0 (see :meth:`gpatlas.gp.kernels.ThinPlate.hessian_factor`).
+    """
+    if name == "thin_plate":
+        R = scale
+        eta = np.divide(6.0, r, out=np.zeros_like(r, dtype=float), where=r > 0)
+        return 6.0 * (r - R), np.full_like(r, -6.0 * R, dtype=float), eta, np.zeros_like(eta)
+    if name == "squared_exponential":
+        q = (r / scale) ** 2
+        value = np.exp(-0.5 * q)
+        s2, s4 = scale**2, scale**4
+        return -value / s2, value * (2.0 - q) / s2, value / s4, value * (q - 4.0) / s4
+    if name == "matern52":
+        t = _SQRT5 * r / scale
+        e = np.exp(-t)
+        g, h = 5.0 / (3.0 * scale**2), 25.0 / (3.0 * scale**4)
+        return -g * (1 + t) * e, -g * (t * t - 2.0 * (1 + t)) * e, h * e, h * (t - 4.0) * e
+    raise ValueError(f"unknown kernel {name!r}; choose thin_plate, squared_exponential or "
+                     f"matern52")
+
+
 class MarginalLikelihood:
     """The log marginal likelihood as a function of the log-parameters.
 
@@ -93,12 +132,19 @@ class MarginalLikelihood:
         Noise variance of every source code present.
     learn : tuple of int
         The source codes whose noise variance is a parameter (the others stay fixed).
+    directions : (n, 3) float or None
+        Zero rows for value observations, unit e for observations of e · ∇f(x) (y then holds
+        that directional derivative); None: all value observations.
 
     The parameter vector is ``[log a, log s, log σ²_c for c in learn]``.
     """
 
-    def __init__(self, X, y, sources, kernel: str, noise: dict, learn: tuple = ()):
+    def __init__(self, X, y, sources, kernel: str, noise: dict, learn: tuple = (),
+                 directions=None):
+        self.X = np.array(X, dtype=float)
         self.D = pairwise_distances(X, X)
+        self.E = as_directions(directions, len(self.X))
+        self._derivative = bool(np.any(self.E != 0))
         self.y = np.asarray(y, dtype=float)
         self.sources = np.asarray(sources)
         self.kernel = kernel
@@ -107,6 +153,15 @@ class MarginalLikelihood:
         if missing:
             raise ValueError(f"no noise variance given for source code(s) {sorted(missing)}")
         self.learn = tuple(int(c) for c in learn)
+
+    def _covariance(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The unit-amplitude covariance of the rows and its derivative in log s."""
+        kappa, dkappa = unit_kernel(self.kernel, s, self.D)
+        if self._derivative:
+            gamma, dgamma, eta, deta = unit_derivative_factors(self.kernel, s, self.D)
+            kappa = combine(kappa, gamma, eta, self.X, self.E, self.X, self.E)
+            dkappa = combine(dkappa, dgamma, deta, self.X, self.E, self.X, self.E)
+        return kappa, dkappa
 
     def vector(self, amplitude: float, scale: float, noise: dict | None = None) -> np.ndarray:
         """The log-parameter vector of these values."""
@@ -123,7 +178,7 @@ class MarginalLikelihood:
     def __call__(self, theta) -> tuple[float, np.ndarray]:
         """``(log p(y), gradient)``; raises ``LinAlgError`` when K is not positive definite."""
         a, s, noise = self.unpack(theta)
-        kappa, dkappa = unit_kernel(self.kernel, s, self.D)
+        kappa, dkappa = self._covariance(s)
         diag = np.array([noise[c] for c in self.sources.tolist()])
         K = a * kappa
         K[np.diag_indices_from(K)] += diag
@@ -157,7 +212,7 @@ class MarginalLikelihood:
         s = float(np.exp(theta[0]))
         ratios = dict(self.noise)
         ratios.update(zip(self.learn, np.exp(theta[1:]).tolist(), strict=True))
-        kappa, dkappa = unit_kernel(self.kernel, s, self.D)
+        kappa, dkappa = self._covariance(s)
         C = kappa.copy()
         C[np.diag_indices_from(C)] += np.array([ratios[c] for c in self.sources.tolist()])
         factor = cho_factor(C, lower=True, check_finite=False)
