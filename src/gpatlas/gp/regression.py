@@ -274,6 +274,7 @@ class ExactGP:
         noise = _as_noise(noise, n)
         E = as_directions(directions, n)
         self._n = 0
+        self._derivative = np.empty(0, dtype=np.intp)  # set by ``_update_alpha`` on success
         self.jitter_ = 0.0
         self.amplitude_ = 1.0
         self._L = None  # the old buffer is released before the new one is allocated
