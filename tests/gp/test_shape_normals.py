@@ -31,9 +31,8 @@ def angle_deg(a, b) -> float:
 
 
 def test_a_normal_turns_the_predicted_surface_towards_it():
-    pts = cap()
-    model = ShapeModel().fit(pts)
-    p = CENTRE + RADIUS * np.array([0.0, np.sin(0.9), np.cos(0.9)])  # on the cap's rim
+    model = ShapeModel(GPParams(normal_noise=0.03)).fit(cap())
+    p = CENTRE + RADIUS * np.array([0.0, 1.0, 0.0])  # on the unseen equator
     before = direction(model, p)
     tilted = before + 0.6 * np.cross(before, [1.0, 0.0, 0.0])
     tilted /= np.linalg.norm(tilted)

@@ -169,8 +169,13 @@ class GPParams(Params):
     far_warning_radius : float
         Warn when data land farther than this from the frame origin (normalised).
     normal_noise : float
-        Standard deviation of a measured normal's components (unit vector), i.e. about the
-        sine of its angular error (0.3: ≈ 17°). Used by :meth:`ShapeModel.add_normals`.
+        Standard deviation of a contact normal's components (a unit vector), relative to the
+        gradient magnitude: about the sine of its angular error (0.1: ≈ 6°, a force sensor's
+        order). Used by :meth:`ShapeModel.add_normals`.
+    camera_normal_noise : float
+        The same for the normals estimated from the camera cloud (``camera_normals``): larger,
+        because a plane fitted to a dozen noisy neighbours also averages over curvature
+        (0.5 gave the smallest error of 0.2 and 0.5 on initial views, issue #15).
     normal_min_gradient : float
         Smallest gradient magnitude (normalised units) a normal observation asks for where
         the model's own gradient is flatter still.
@@ -211,7 +216,8 @@ class GPParams(Params):
     hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
-    normal_noise: float = param(0.3, POSITIVE)
+    normal_noise: float = param(0.1, POSITIVE)
+    camera_normal_noise: float = param(0.5, POSITIVE)
     normal_min_gradient: float = param(0.01, POSITIVE)
     camera_normals: int = param(0, Integer(low=0))
 
@@ -236,8 +242,8 @@ class GPParams(Params):
                    frame_scale_factor=1.0, far_warning_radius=1.9, hyperparameters="fixed",
                    R_max_span_factor=3.0, length_scale_bounds=(0.05, 5.0),
                    noise_ratio_max=1.0, hyper_every=5, hyper_max_points=1500,
-                   hyper_max_iterations=30, normal_noise=0.3, normal_min_gradient=0.01,
-                   camera_normals=0)
+                   hyper_max_iterations=30, normal_noise=0.1, camera_normal_noise=0.5,
+                   normal_min_gradient=0.01, camera_normals=0)
 
     def make_kernel(self, span: float = 0.0, scale: float | None = None) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points, ``scale``
@@ -420,8 +426,8 @@ class ShapeModel:
         self._update_amplitude()
         self._warn_if_far(surface)
         if picked is not None and len(picked):
-            self.add_normals(given[picked], normals[picked])
-            self._updates = 0  # part of the fit: the re-estimation schedule counts updates
+            self._add_normals(given[picked], normals[picked], self.params_.camera_normal_noise,
+                              as_update=False)
         return self
 
 
@@ -463,16 +469,16 @@ class ShapeModel:
         keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
 
-    def add_normals(self, points, normals) -> int:
+    def add_normals(self, points, normals, noise: float | None = None) -> int:
         """Append measured outward surface normals (a force sensor's contact normal, a
         simulated probe's mesh normal) as derivative observations (issue #15).
 
         A normal n at x says that ∇f(x) points along n; its length is not measured. Each
-        normal becomes three rows ∇f(x) / g = n (directions e_k / g), where g is the model's
-        own gradient magnitude at x before the observation (at least
-        ``GPParams.normal_min_gradient``): the observation turns the predicted surface
-        without asking the implicit function for a steepness the rest of the data do not
-        support. The noise is ``GPParams.normal_noise`` per component.
+        normal becomes three rows ∂f/∂u_k (x) = g n_k, where g is the model's own gradient
+        magnitude at x before the observation (at least ``GPParams.normal_min_gradient``):
+        the observation turns the predicted surface without asking the implicit function for
+        a steepness the rest of the data do not support. The noise is
+        ``GPParams.normal_noise`` × g per component.
 
         Parameters
         ----------
@@ -480,11 +486,18 @@ class ShapeModel:
             Where the normals were measured (add them with :meth:`add_surface` too).
         normals : (k, 3) float
             Outward normals; any positive length (made unit).
+        noise : float, optional
+            Their noise (as ``GPParams.normal_noise``, the default).
 
         Returns
         -------
         int : how many normals were added (each is three training rows).
         """
+        return self._add_normals(points, normals, noise, as_update=True)
+
+    def _add_normals(self, points, normals, noise, as_update: bool) -> int:
+        """``add_normals``; with ``as_update=False`` (camera normals, part of ``fit``) the
+        re-estimation schedule does not count it."""
         self._check_fitted()
         pts = as_points(points, "points")
         nrm = as_points(normals, "normals")
@@ -499,16 +512,17 @@ class ShapeModel:
         p = self.params_
         u = self.frame_.to_normalised(pts)
         g = np.maximum(np.linalg.norm(self.gp_.gradient(u), axis=1), p.normal_min_gradient)
-        directions = np.tile(np.eye(3), (len(u), 1)) / np.repeat(g, 3)[:, None]
+        g3 = np.repeat(g, 3)
         # Noise ratios are relative to the amplitude (the covariance is a (k + Σ)).
-        ratio = p.normal_noise**2 / self.gp_.amplitude_
-        self._append(np.repeat(u, 3, axis=0), nrm.reshape(-1), "normal", directions,
-                     np.full(3 * len(u), ratio))
+        sigma = p.normal_noise if noise is None else positive(noise, "noise")
+        ratio = (sigma * g3) ** 2 / self.gp_.amplitude_
+        self._append(np.repeat(u, 3, axis=0), (g[:, None] * nrm).reshape(-1), "normal",
+                     np.tile(np.eye(3), (len(u), 1)), ratio, as_update)
         return len(u)
 
     def _append(self, u: np.ndarray, y: np.ndarray, source: str,
-                directions: np.ndarray | None = None, row_noise: np.ndarray | None = None
-                ) -> int:
+                directions: np.ndarray | None = None, row_noise: np.ndarray | None = None,
+                as_update: bool = True) -> int:
         if len(u) == 0:
             return 0
         p = self.params_
@@ -534,8 +548,8 @@ class ShapeModel:
                 X, y_all, np.concatenate([self._noise_all(), noise]), directions=E)
         self.sources_ = np.concatenate([self.sources_, codes])
         self._row_noise = np.concatenate([self._row_noise, row_noise])
-        self._updates += 1
-        if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
+        self._updates += as_update
+        if as_update and p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
             self._estimate_hyperparameters()
         self._update_amplitude()
         self._warn_if_far(u)
@@ -635,8 +649,9 @@ class ShapeModel:
         if np.any(normal):
             # ∇ in the new frame is (new scale / old scale) × ∇ in the old one.
             u = new.frame_.to_normalised(self.frame_.to_metres(self.gp_.X_[normal]))
-            E = self.gp_.directions_[normal] * (self.frame_.scale / new.frame_.scale)
-            new._append(u, self.gp_.y_[normal], "normal", E, self._row_noise[normal])
+            ratio = new.frame_.scale / self.frame_.scale
+            new._append(u, self.gp_.y_[normal] * ratio, "normal",
+                        self.gp_.directions_[normal], self._row_noise[normal] * ratio**2)
         self.frame_, self.gp_, self.sources_ = new.frame_, new.gp_, new.sources_
         self._row_noise = new._row_noise
         return self
