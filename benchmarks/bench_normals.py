@@ -8,8 +8,9 @@ markdown report and writes ``benchmarks/results/bench_normals.md``.
 
 Campaign: the scanned objects (``../shared/data/scanned``, millimetres; the built-in ones
 where that folder is missing) × atlas-poke and atlas-slide × the seeds, the default preset
-with a fixed budget (``--max-touches``; the variance target 1e-9, so that every run makes
-all its touches and the curves compare like with like) and the per-touch history at 16³.
+with a fixed budget (``--max-touches``) and the goal ``--tolerance 3mm``, which the runs do not
+reach within it (so that every run makes all its touches and the curves compare like with
+like), and the per-touch history at 16³.
 "With normals": ``probe.report_normals`` and ``explorer.use_normals`` on (each touch adds
 at most ``ExplorerParams.normals_per_touch`` normals); "without": the probe reports none.
 
@@ -39,6 +40,10 @@ from gpatlas.presets import get_preset
 
 SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_normals.md"
+#: The goal: the 95 % band within 3 mm of the predicted surface, which today's models do not
+#: reach within the budget, so every run makes all its touches (a tiny variance target would
+#: do that too, but it makes the root chart a solution: every slide would be a poke).
+TOLERANCE_M = 0.003
 SETTINGS = {"no-normals": {"probe.report_normals": False, "explorer.use_normals": False},
             "normals": {"probe.report_normals": True, "explorer.use_normals": True}}
 
@@ -52,7 +57,7 @@ def campaign_objects():
 def preset_for(setting: str, max_touches: int):
     preset = get_preset("default")
     return preset.with_(**SETTINGS[setting], **{"stop.max_touches": max_touches,
-                                               "stop.variance_target": 1e-9,
+                                               "stop.tolerance_m": TOLERANCE_M,
                                                "history_resolution": 16})
 
 
