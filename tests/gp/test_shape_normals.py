@@ -88,7 +88,7 @@ def test_bad_normals_are_refused():
         model.add_normals(p, np.ones((3, 3)))
     with pytest.raises(ValueError, match=r"normals\[1\].*no direction"):
         model.add_normals(p, [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
-    with pytest.raises(ValueError, match="NaN|finite"):
+    with pytest.raises(ValueError, match=r"NaN|finite"):
         model.add_normals(p, [[0.0, 0.0, 1.0], [np.nan, 0.0, 1.0]])
     with pytest.raises(ValueError, match="shape of points"):
         ShapeModel().fit(p.repeat(3, axis=0), normals=np.ones((2, 3)))

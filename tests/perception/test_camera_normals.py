@@ -46,5 +46,5 @@ def test_bad_input_is_named():
         estimate_normals(pts, [0, 0, 1], neighbours=2)
     with pytest.raises(ValueError, match="points"):
         estimate_normals(pts[:2], [0, 0, 1])
-    with pytest.raises(ValueError, match="NaN|finite"):
+    with pytest.raises(ValueError, match=r"NaN|finite"):
         estimate_normals(np.vstack([pts, [np.nan, 0, 0]]), [0, 0, 1])
