@@ -11,8 +11,9 @@ where that folder is missing) × atlas-poke and atlas-slide × the seeds, the de
 with a fixed budget (``--max-touches``) and the goal ``--tolerance 3mm``, which the runs do not
 reach within it (so that every run makes all its touches and the curves compare like with
 like), and the per-touch history at 16³.
-"With normals": ``probe.report_normals`` and ``explorer.use_normals`` on (each touch adds
-at most ``ExplorerParams.normals_per_touch`` normals); "without": the probe reports none.
+"With normals": ``gpatlas.presets.with_normals`` (``--normals`` on the command line: the probe
+reports its normals, and each touch adds at most ``ExplorerParams.normals_per_touch`` of them);
+"without": the preset as it is.
 
 Reported per probe, strategy and setting: the final ``mean_nn_m``, the touches each run
 needed to reach the error the run without normals ended with (the issue's "same error in
@@ -36,7 +37,7 @@ from gpatlas.eval.benchmark import (
     discover_objects,
     run_campaign,
 )
-from gpatlas.presets import get_preset
+from gpatlas.presets import get_preset, with_normals
 
 SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_normals.md"
@@ -44,8 +45,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "bench_normals.md"
 #: reach within the budget, so every run makes all its touches (a tiny variance target would
 #: do that too, but it makes the root chart a solution: every slide would be a poke).
 TOLERANCE_M = 0.003
-SETTINGS = {"no-normals": {"probe.report_normals": False, "explorer.use_normals": False},
-            "normals": {"probe.report_normals": True, "explorer.use_normals": True}}
+SETTINGS = ("no-normals", "normals")
 
 
 def campaign_objects():
@@ -55,10 +55,10 @@ def campaign_objects():
 
 
 def preset_for(setting: str, max_touches: int):
-    preset = get_preset("default")
-    return preset.with_(**SETTINGS[setting], **{"stop.max_touches": max_touches,
-                                               "stop.tolerance_m": TOLERANCE_M,
-                                               "history_resolution": 16})
+    preset = get_preset("default").with_(**{"stop.max_touches": max_touches,
+                                            "stop.tolerance_m": TOLERANCE_M,
+                                            "history_resolution": 16})
+    return with_normals(preset) if setting == "normals" else preset
 
 
 def run_all(args) -> dict:

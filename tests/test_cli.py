@@ -206,3 +206,18 @@ def test_a_run_without_a_report_imports_no_plotting_library():
         "gpatlas.eval.options\n"
         "print(sorted(m for m in ('plotly', 'matplotlib') if m in sys.modules))")
     assert out.strip() == "[]"
+
+
+
+def test_normals_option_sets_the_probe_and_explorer_and_is_kept_for_a_resume():
+    from gpatlas.cli import _benchmark_command
+    from gpatlas.eval.options import ExploreOptions
+
+    options = ExploreOptions(object_name="bowl", normals=True)
+    preset = options.run_spec().preset
+    assert preset.probe.report_normals and preset.explorer.use_normals
+    plain = ExploreOptions(object_name="bowl").run_spec().preset
+    assert not plain.probe.report_normals and not plain.explorer.use_normals
+    assert ExploreOptions(**options.to_dict()) == options  # what the log stores and reads
+    assert _benchmark_command({"seeds": "0", "normals": ""}).endswith("--seeds 0 --normals")
+    assert "--normals" not in _benchmark_command({"seeds": "0", "normals": None})

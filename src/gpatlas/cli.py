@@ -238,6 +238,9 @@ def explore(
     overwrite: Annotated[bool, typer.Option(
         help="Replace the run in --out DIR (without it, a folder that holds a run is "
              "refused: --resume it or pass --overwrite).")] = False,
+    normals: Annotated[bool, typer.Option(
+        help="Add the probe's contact normals to the model as derivative observations "
+             "(the probe reports them; issue #15).")] = False,
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
     (session.sqlite) and a report.
@@ -253,7 +256,7 @@ def explore(
               "variance_target": variance_target, "tolerance": tolerance,
               "max_touches": max_touches, "probe": probe, "seed": seed,
               "history_resolution": history_resolution, "resolution": resolution,
-              "scene": scene}
+              "scene": scene, "normals": normals}
     folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)
@@ -375,7 +378,9 @@ def _benchmark_command(options: dict) -> str:
 
     words = ["gpatlas", "benchmark"]
     for name, value in options.items():
-        if value is not None:
+        if value == "":  # a flag
+            words.append(f"--{name}")
+        elif value is not None:
             words += [f"--{name}", str(value)]
     return shlex.join(words)
 
@@ -435,6 +440,9 @@ def benchmark(
     history_resolution: Annotated[int | None, typer.Option(
         help="Grid of the per-touch metrics (0: none, much faster; default: the "
              "preset's).")] = None,
+    normals: Annotated[bool, typer.Option(
+        help="Add the probe's contact normals to the models as derivative observations "
+             "(issue #15).")] = False,
 ) -> None:
     """Run a campaign (objects × strategies × seeds) and write results.csv and summary.md."""
     from rich.progress import (
@@ -459,14 +467,16 @@ def benchmark(
         raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
     campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
-    preset_arg = preset
-    if history_resolution is not None:
-        from gpatlas.presets import get_preset
+    from gpatlas.presets import get_preset, with_normals
 
+    preset_arg = get_preset(preset)
+    if history_resolution is not None:
         if history_resolution != 0 and not 8 <= history_resolution <= 512:
             raise ValueError(f"--history-resolution must be 0 or in [8, 512], "
                              f"got {history_resolution!r}")
-        preset_arg = get_preset(preset).with_(history_resolution=history_resolution)
+        preset_arg = preset_arg.with_(history_resolution=history_resolution)
+    if normals:
+        preset_arg = with_normals(preset_arg)
     spec = CampaignSpec(campaign_objects, tuple(_split_list(strategies, "--strategies")),
                         tuple(_parse_seeds(seeds)), preset_arg, variance_target, max_touches,
                         probe, tolerance)
@@ -478,7 +488,7 @@ def benchmark(
         "preset": preset, "variance-target": variance_target, "tolerance": tolerance,
         "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
-        "history-resolution": history_resolution,
+        "history-resolution": history_resolution, "normals": "" if normals else None,
         "dask-scheduler": dask_scheduler, "dask-tls-ca": dask_tls_ca,
         "dask-tls-cert": dask_tls_cert, "dask-tls-key": dask_tls_key, "out": out})
     columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),

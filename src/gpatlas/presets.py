@@ -14,7 +14,7 @@ from gpatlas.gp.surface import SurfaceParams
 from gpatlas.sim.camera import CameraParams
 from gpatlas.sim.probe import ProbeParams
 
-__all__ = ["PRESETS", "Preset", "get_preset"]
+__all__ = ["NORMALS", "PRESETS", "Preset", "get_preset", "with_normals"]
 
 
 @dataclass(frozen=True)
@@ -99,3 +99,13 @@ def get_preset(name: str) -> Preset:
     except KeyError:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") \
             from None
+
+
+#: What ``--normals`` changes: the simulated probe reports its contact normals and the
+#: explorer adds them to the model (issue #15).
+NORMALS = {"probe.report_normals": True, "explorer.use_normals": True}
+
+
+def with_normals(preset: Preset) -> Preset:
+    """``preset`` with the probe's contact normals used as observations (:data:`NORMALS`)."""
+    return preset.with_(**NORMALS)

@@ -21,7 +21,7 @@ from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams
 from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE
 from gpatlas.perception.sensor import read_sensor_cloud
-from gpatlas.presets import get_preset
+from gpatlas.presets import get_preset, with_normals
 from gpatlas.sim.objects import load_object
 
 __all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
@@ -34,7 +34,7 @@ FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "max_touches": "--max-touches",
          "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
-         "resolution": "--resolution", "scene": "--scene"}
+         "resolution": "--resolution", "scene": "--scene", "normals": "--normals"}
 _FILE_OPTIONS = ("mesh", "initial_cloud")
 
 
@@ -68,6 +68,8 @@ class ExploreOptions:
         Overrides the preset's per-touch marching-cubes grid (0: no per-touch history).
     resolution : int, optional
         Overrides the preset's final marching-cubes grid.
+    normals : bool
+        Use the probe's contact normals as observations (:func:`gpatlas.presets.with_normals`).
     """
 
     object_name: str | None = None
@@ -84,6 +86,7 @@ class ExploreOptions:
     history_resolution: int | None = None
     resolution: int | None = None
     scene: str | None = None
+    normals: bool = False
 
     def __post_init__(self):
         for key, value in _absolute_paths(asdict(self)).items():
@@ -125,7 +128,9 @@ class ExploreOptions:
         given = _absolute_paths(given or {})
         refuse_resume(folder, [f"{FLAGS[k]} {v!r} (log: {logged.get(k)!r})"
                                for k, v in given.items() if v != logged.get(k)], what="options")
-        return cls(**{k: logged.get(k) for k in FLAGS})
+        values = {k: logged.get(k) for k in FLAGS}
+        values["normals"] = bool(values["normals"])  # absent from logs before issue #15
+        return cls(**values)
 
     def to_dict(self) -> dict:
         """The options as JSON values (file paths absolute)."""
@@ -148,6 +153,8 @@ class ExploreOptions:
             p = p.with_(history_resolution=self.history_resolution)
         if self.resolution is not None:
             p = p.with_(surface=replace(p.surface, resolution=self.resolution))
+        if self.normals:
+            p = with_normals(p)
         return RunSpec(self.object_label, self.strategy, p, self.seed, self.probe, self.scene)
 
 
