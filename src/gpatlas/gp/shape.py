@@ -430,7 +430,6 @@ class ShapeModel:
                               as_update=False)
         return self
 
-
     def add_surface(self, points, source: str = "touch") -> int:
         """Append surface points (target 0). Returns how many were added (after merging)."""
         self._check_fitted()
@@ -513,7 +512,8 @@ class ShapeModel:
         u = self.frame_.to_normalised(pts)
         g = np.maximum(np.linalg.norm(self.gp_.gradient(u), axis=1), p.normal_min_gradient)
         g3 = np.repeat(g, 3)
-        # Noise ratios are relative to the amplitude (the covariance is a (k + Σ)).
+        # Noise ratios are relative to the amplitude (the covariance is a (k + Σ)); this one
+        # is fixed now, with the amplitude of the moment (re-estimates leave it).
         sigma = p.normal_noise if noise is None else positive(noise, "noise")
         ratio = (sigma * g3) ** 2 / self.gp_.amplitude_
         self._append(np.repeat(u, 3, axis=0), (g[:, None] * nrm).reshape(-1), "normal",
