@@ -4,6 +4,8 @@ differences."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -115,16 +117,13 @@ def test_fit_matches_dense_reference(kernel, rng):
     assert gp.ml_amplitude() == pytest.approx(y @ alpha / len(y), rel=1e-8)
 
 
-ORDERS = {
-    "values-then-derivatives": [0, 20, 30],
-    "derivatives-first": "derivatives-first",
-    "one-row-at-a-time": list(range(0, 31)),
-    "mixed-blocks": [0, 5, 8, 9, 16, 30],
-}
+#: Split points of the rows in their given order (the first block is a fit).
+SPLITS = {"one-row-at-a-time": list(range(31)), "mixed-blocks": [0, 5, 8, 9, 16, 30]}
+ORDERS = ["values-then-derivatives", "derivatives-first", *SPLITS]
 
 
 @pytest.mark.parametrize("kernel", KERNELS, ids=KIDS)
-@pytest.mark.parametrize("order", list(ORDERS), ids=list(ORDERS))
+@pytest.mark.parametrize("order", ORDERS)
 def test_fit_and_updates_match_dense_reference(kernel, order, rng):
     X, E, y, noise = mixed_rows(rng)
     d = np.any(E != 0, axis=1)
@@ -135,10 +134,10 @@ def test_fit_and_updates_match_dense_reference(kernel, order, rng):
         perm = np.r_[np.flatnonzero(d), np.flatnonzero(~d)]
         splits = [0, int(d.sum()), 25, 30]
     else:
-        perm, splits = np.arange(30), ORDERS[order]
+        perm, splits = np.arange(30), SPLITS[order]
     X, E, y, noise = X[perm], E[perm], y[perm], noise[perm]
     gp = ExactGP(kernel)
-    for a, b in zip(splits[:-1], splits[1:], strict=True):
+    for a, b in itertools.pairwise(splits):
         gp.update(X[a:b], y[a:b], noise[a:b], directions=E[a:b])
     assert gp.n_ == 30
     np.testing.assert_array_equal(gp.directions_, E)
@@ -232,7 +231,7 @@ def test_bad_directions_raise_and_change_nothing(rng):
     mean = gp.predict(X)[0]
     with pytest.raises(ValueError, match=r"directions must have shape \(2, 3\)"):
         gp.update(X[:2], y[:2], directions=np.ones((3, 3)))
-    with pytest.raises(ValueError, match="norm 1.73"):
+    with pytest.raises(ValueError, match=r"norm 1\.73"):
         gp.update(X[:2], y[:2], directions=np.ones((2, 3)))
     assert gp.n_ == 10
     np.testing.assert_array_equal(gp.predict(X)[0], mean)
