@@ -70,9 +70,9 @@ def main() -> None:
         f"Best of {REPEATS} warm repeats. N = {N_SURFACE} + 15 value rows, thin-plate "
         f"R = {kernel.R}; derivative rows = 3 per contact normal.",
         "",
-        "| contacts (derivative rows) | fit (s) | update +1 contact (s) | predict 10k (s) | "
-        "predict_full 500 (s) |",
-        "|---:|---:|---:|---:|---:|",
+        "| contacts (derivative rows) | fit (s) | update +1 contact (s) | update grew the "
+        "buffer | predict 10k (s) | predict_full 500 (s) |",
+        "|---:|---:|---:|:---:|---:|---:|",
     ]
     print("\n".join(lines), flush=True)
     for contacts in CONTACTS:
@@ -92,9 +92,11 @@ def main() -> None:
                            setup=lambda Xa=Xa, ya=ya, noise=noise, d=directions:
                            ExactGP(kernel).fit(Xa, ya, noise, directions=d))
         gp = ExactGP(kernel).fit(Xa, ya, noise, directions=directions)
+        # fit allocates n rounded up to 8 columns: an update past that copies the factor.
+        grew = "yes" if gp.capacity_ < gp.n_ + 3 else "no"
         t_pred = best_of(lambda _, gp=gp: gp.predict(Xq))
         t_full = best_of(lambda _, gp=gp: gp.predict_full(Xq[:N_FULL]))
-        lines.append(f"| {contacts} ({3 * contacts}) | {t_fit:.3f} | {t_update:.4f} | "
+        lines.append(f"| {contacts} ({3 * contacts}) | {t_fit:.3f} | {t_update:.4f} | {grew} | "
                      f"{t_pred:.3f} | {t_full:.3f} |")
         print(lines[-1], flush=True)
     lines += ["", "Load average at end: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())]
