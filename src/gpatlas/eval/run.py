@@ -17,11 +17,14 @@ from scipy.spatial import cKDTree
 from gpatlas._files import jsonable
 from gpatlas.eval.metrics import (
     DEFAULT_TOLERANCE_M,
+    LEAF_SIZE,
     ci95_coverage,
+    nearest_distances,
     paper_reconstruction,
     paper_rmse,
     reconstruction_points,
     sample_surface,
+    spatial_order,
     surface_metrics,
     z_rms,
 )
@@ -339,17 +342,22 @@ class _TouchHistory:
         self.progress = progress
         self.entries: list[dict] = []
         self.frames: list[SurfaceSnapshot] = []
-        self._tree = cKDTree(ground_truth) if self.params is not None else None
+        self._tree = self._order = None
+        if self.params is not None:  # the ground truth's tree and query order, once per run
+            self._tree = cKDTree(ground_truth, leafsize=LEAF_SIZE)
+            self._order = spatial_order(ground_truth)
 
     def _mean_nn(self, surface) -> float:
         """``mean_nn_m`` of ``surface`` (what ``evaluate_model`` computes, the only metric
-        kept per touch besides the frame's largest variance), with the ground truth's
-        KD-tree built once per run."""
+        kept per touch besides the frame's largest variance): the same samples and distances,
+        with the ground truth's KD-tree and query order built once per run and the queries
+        asked in spatial order (:func:`gpatlas.eval.metrics.nearest_distances`)."""
         recon = reconstruction_points(surface, N_RECONSTRUCTION, self.rng)
         if len(recon) == 0:
             return float("inf")
-        d_rg = self._tree.query(recon)[0]
-        d_gr = cKDTree(recon).query(self.ground_truth)[0]
+        d_rg = nearest_distances(self._tree, recon)
+        d_gr = nearest_distances(cKDTree(recon, leafsize=LEAF_SIZE), self.ground_truth,
+                                 self._order)
         return float(0.5 * (np.mean(d_rg) + np.mean(d_gr)))
 
     def start(self, model, rng: np.random.Generator) -> dict:
