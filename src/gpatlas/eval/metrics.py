@@ -31,7 +31,6 @@ __all__ = [
     "ci_coverage",
     "distances",
     "ground_truth_points",
-    "nearest_distances",
     "paper_reconstruction",
     "paper_reconstruction_reference",
     "paper_rmse",
@@ -166,10 +165,10 @@ def distances(a, b) -> tuple[np.ndarray, np.ndarray]:
     return _nn(a, b), _nn(b, a)
 
 
-#: Leaf size of the KD-trees of :func:`nearest_distances`: query points far from a sampled
-#: surface (a reconstruction's parts that are still wrong) open many leaves, and bigger leaves
-#: cost less per point opened than smaller ones (measured: 64 about 1.5× faster than
-#: scipy's 16 on 20,000 jug samples; the distances are the same, the minimum is exact).
+#: Leaf size of KD-trees of surface samples queried from points far from them (a
+#: reconstruction's parts that are still wrong open many leaves; bigger leaves cost less per
+#: point opened: 64 measured about 1.5× faster than scipy's 16 on 20,000 jug samples, with
+#: the same exact distances).
 LEAF_SIZE = 64
 #: Bits per axis of the Morton code of :func:`spatial_order` (a 1024³ grid).
 _MORTON_BITS = 10
@@ -195,19 +194,6 @@ def spatial_order(points) -> np.ndarray:
     code = (_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1))
             | (_spread_bits(q[:, 2]) << np.uint64(2)))
     return np.argsort(code, kind="stable")
-
-
-def nearest_distances(tree: cKDTree, queries, order: np.ndarray | None = None) -> np.ndarray:
-    """Distance of each of ``queries`` (n, 3) to its nearest point of ``tree``, in the order of
-    ``queries``: the same numbers as ``tree.query(queries)[0]``, found faster by asking in
-    :func:`spatial_order` (``order``, when known, e.g. of a cloud queried again and again):
-    neighbouring queries walk the same tree nodes (measured: 1.3–1.6× less time than in the
-    random order of surface samples)."""
-    q = as_points(queries, "queries")
-    order = spatial_order(q) if order is None else order
-    d = np.empty(len(q))
-    d[order] = tree.query(q[order], k=1)[0]
-    return d
 
 
 def _prf(d_ab: np.ndarray, d_ba: np.ndarray, tau: float) -> tuple[float, float, float]:

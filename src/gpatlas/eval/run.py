@@ -19,7 +19,6 @@ from gpatlas.eval.metrics import (
     DEFAULT_TOLERANCE_M,
     LEAF_SIZE,
     ci95_coverage,
-    nearest_distances,
     paper_reconstruction,
     paper_rmse,
     reconstruction_points,
@@ -51,6 +50,9 @@ _TIPPED = ("sphere", "mujoco", "mujoco-free")
 SCENES = (None, "in-hand")
 N_GROUND_TRUTH = 20000
 N_RECONSTRUCTION = 20000
+#: The per-touch ``mean_nn_m`` (``history``) is estimated from every ``HISTORY_STRIDE``-th
+#: point of each set in space order (``_TouchHistory._mean_nn``).
+HISTORY_STRIDE = 10
 
 
 @dataclass(frozen=True)
@@ -326,6 +328,12 @@ def _simulated_probe(spec: RunSpec, mesh, seed, scene, touch_index):
     return probe, base_probe
 
 
+def _spread_subsample(points: np.ndarray) -> np.ndarray:
+    """Every ``HISTORY_STRIDE``-th of ``points`` along a Morton curve (evenly spread over the
+    surface they sample), in that order (neighbouring queries search the same tree nodes)."""
+    return points[spatial_order(points)[::HISTORY_STRIDE]]
+
+
 class _TouchHistory:
     """The per-touch part of a run: ``result.json``'s ``history`` entries and the surfaces
     for ``frames.npz``, on the ``preset.history_resolution`` grid (none if it is 0).
@@ -342,33 +350,40 @@ class _TouchHistory:
         self.progress = progress
         self.entries: list[dict] = []
         self.frames: list[SurfaceSnapshot] = []
-        self._tree = self._order = None
-        if self.params is not None:  # the ground truth's tree and query order, once per run
+        self._tree = self._queries = None
+        if self.params is not None:
+            # Once per run: the ground truth's tree, and its points the estimate queries.
             self._tree = cKDTree(ground_truth, leafsize=LEAF_SIZE)
-            self._order = spatial_order(ground_truth)
+            self._queries = _spread_subsample(ground_truth)
 
     def _mean_nn(self, surface) -> float:
-        """``mean_nn_m`` of ``surface`` (what ``evaluate_model`` computes, the only metric
-        kept per touch besides the frame's largest variance): the same samples and distances,
-        with the ground truth's KD-tree and query order built once per run and the queries
-        asked in spatial order (:func:`gpatlas.eval.metrics.nearest_distances`)."""
+        """The per-touch estimate of ``mean_nn_m``: the final metric's definition (the
+        symmetric mean of the nearest-neighbour distances between ``N_RECONSTRUCTION``
+        surface samples, drawn as ``evaluate_model`` draws them, and the ground truth), each
+        direction's mean taken over every ``HISTORY_STRIDE``-th of its query points in space
+        order (:func:`_spread_subsample`) against all the points of the other set. The
+        distance to a surface varies smoothly over it, so an evenly spread tenth gives the
+        mean to within 0.1 mm (0.05 mm rms) on the default jug run, at a tenth of the
+        queries (docs/BENCHMARKS.md, issue #14 part 1)."""
         recon = reconstruction_points(surface, N_RECONSTRUCTION, self.rng)
         if len(recon) == 0:
             return float("inf")
-        d_rg = nearest_distances(self._tree, recon)
-        d_gr = nearest_distances(cKDTree(recon, leafsize=LEAF_SIZE), self.ground_truth,
-                                 self._order)
+        d_rg = self._tree.query(_spread_subsample(recon))[0]
+        d_gr = cKDTree(recon, leafsize=LEAF_SIZE).query(self._queries)[0]
         return float(0.5 * (np.mean(d_rg) + np.mean(d_gr)))
 
     def start(self, model, rng: np.random.Generator) -> dict:
-        """Frame 0 and the initial metrics (``initial_*`` fields; {} without a history)."""
+        """Frame 0, the initial metrics (``initial_*`` fields, exact) and the stride of the
+        per-touch ``mean_nn_m`` estimate (``history_mean_nn_stride``); {} without a
+        history."""
         if self.params is None:
             return {}
         surface0 = extract_surface(model, self.params)
         self.frames.append(SurfaceSnapshot.from_mesh(0, surface0))
         m0 = evaluate_model(model, self.ground_truth, rng, mesh=surface0, calibration=False)
         return {"initial_paper_rmse_m": m0["paper_rmse_m"], "initial_mean_nn_m": m0["mean_nn_m"],
-                "initial_max_variance": m0["max_variance"]}
+                "initial_max_variance": m0["max_variance"],
+                "history_mean_nn_stride": HISTORY_STRIDE}
 
     def __call__(self, explorer, record) -> None:
         entry = {"touch": record.index + 1, "contacts": record.observation.n_contacts,

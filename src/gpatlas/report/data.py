@@ -15,7 +15,7 @@ from gpatlas.folders.run import SurfaceSnapshot
 from gpatlas.geometry import unit_rows
 
 __all__ = ["RunData", "chart_discs", "coarsen_mesh", "convergence_series", "disc_outlines",
-           "load_run", "thin", "tree_edges"]
+           "history_error_note", "load_run", "thin", "tree_edges"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,6 +179,14 @@ def _amplitude(run: RunData, touch: int | None) -> float:
     plan = run.plans.get(touch) if touch is not None else None
     plan = plan or run.plan or {}
     return float(plan.get("amplitude", 1.0))
+
+
+def history_error_note(result: dict) -> str:
+    """How a run's per-touch error was computed, to append to its labels: ``""`` (from every
+    sample: runs before the estimate) or ``" (estimate: 1 in N points, evenly spread)"``
+    (``history_mean_nn_stride`` of ``result.json``)."""
+    stride = result.get("history_mean_nn_stride")
+    return f" (estimate: 1 in {int(stride)} points, evenly spread)" if stride else ""
 
 
 def _history_error(entry: dict) -> float | None:

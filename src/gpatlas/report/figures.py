@@ -9,7 +9,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from gpatlas._files import atomic_file
-from gpatlas.report.data import RunData, convergence_series, thin
+from gpatlas.report.data import RunData, convergence_series, history_error_note, thin
 from gpatlas.report.params import ReportParams
 
 __all__ = ["write_convergence_png", "write_surface_png"]
@@ -43,7 +43,8 @@ def write_convergence_png(run: RunData, path, params: ReportParams | None = None
         top.set_ylim(0, 1.1 * float(np.nanmax(var)))
     top.legend(fontsize=7, loc="best")
     top.grid(alpha=0.3)
-    bottom.plot(*s["rmse_mm"], "o-", color="#2ca02c", ms=3, label="after touch k")
+    bottom.plot(*s["rmse_mm"], "o-", color="#2ca02c", ms=3,
+                label="after touch k" + history_error_note(run.result))
     if len(s["final_rmse_mm"][0]):
         bottom.plot(*s["final_rmse_mm"], "*", color="#111111", ms=10, label="final")
     bottom.set_ylabel("mean NN error (mm)")

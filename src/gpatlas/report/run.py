@@ -21,6 +21,7 @@ from gpatlas.report.data import (
     coarsen_mesh,
     convergence_series,
     disc_outlines,
+    history_error_note,
     load_run,
     thin,
     tree_edges,
@@ -186,7 +187,7 @@ def _frame_title(run: RunData, touch: int) -> str:
     where = f"after touch {touch} of {run.n_touches}" if touch else "before the first touch"
     parts = [where, f"max variance {fmt(var)}"]
     if error is not None:
-        parts.append(f"mean NN error {error * 1e3:.2f} mm")
+        parts.append(f"mean NN error {error * 1e3:.2f} mm{history_error_note(run.result)}")
     return " · ".join(parts)
 
 
@@ -343,8 +344,8 @@ def convergence_figure(run: RunData, params: ReportParams | None = None) -> go.F
          mode="lines+markers", line={"color": "#9467bd", "dash": "dot"})
     line("target", "variance target (relative to the GP's amplitude)", 1, mode="lines",
          line={"color": "#d62728", "dash": "dash", "shape": "hv"})
-    line("rmse_mm", "mean NN error after touch k", 2, mode="lines+markers",
-         line={"color": "#2ca02c"})
+    line("rmse_mm", "mean NN error after touch k" + history_error_note(run.result), 2,
+         mode="lines+markers", line={"color": "#2ca02c"})
     line("final_rmse_mm", "final (result.json)", 2, mode="markers",
          marker={"symbol": "star", "size": 12, "color": "#111"})
     fig.update_xaxes(title_text="touch k", row=2, col=1, dtick=_dtick(run))
