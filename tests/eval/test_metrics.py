@@ -24,6 +24,7 @@ from gpatlas.eval.metrics import (
     paper_rmse,
     reconstruction_points,
     sample_surface,
+    spatial_order,
     surface_metrics,
     z_rms,
 )
@@ -308,3 +309,33 @@ def test_paper_rmse_is_the_pooled_mean_of_both_directions():
     # pooled, not the symmetric mean of the two directional means
     assert paper_rmse(rec, gt) != pytest.approx(0.5 * (d.min(axis=1).mean()
                                                        + d.min(axis=0).mean()), rel=1e-6)
+
+
+def spatial_order_reference(points: np.ndarray) -> np.ndarray:
+    """Slow twin of :func:`spatial_order`: each point's 10-bit grid cell per axis, its bits
+    interleaved one by one (x lowest) into a Morton code, points sorted by it."""
+    lo, span = points.min(axis=0), np.ptp(points, axis=0)
+    codes = []
+    for p in points:
+        cell = [int((p[a] - lo[a]) * (1023 / span[a] if span[a] > 0 else 1023))
+                for a in range(3)]
+        codes.append(sum(((cell[a] >> b) & 1) << (3 * b + a)
+                         for b in range(10) for a in range(3)))
+    return np.array(sorted(range(len(points)), key=lambda i: codes[i]))
+
+
+def test_spatial_order_matches_its_slow_reference_twin():
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(500, 3)) * [1.0, 0.01, 30.0]
+    np.testing.assert_array_equal(spatial_order(points), spatial_order_reference(points))
+    flat = points.copy()
+    flat[:, 1] = 2.0  # a zero extent along one axis
+    np.testing.assert_array_equal(spatial_order(flat), spatial_order_reference(flat))
+    assert spatial_order(np.zeros((0, 3))).shape == (0,)
+
+
+def test_spatial_order_keeps_consecutive_points_close():
+    points = fibonacci_sphere(4000)
+    steps = np.linalg.norm(np.diff(points[spatial_order(points)], axis=0), axis=1)
+    random_steps = np.linalg.norm(np.diff(points, axis=0), axis=1)  # golden-angle order
+    assert np.median(steps) < 0.2 * np.median(random_steps)

@@ -116,10 +116,14 @@ def test_the_history_does_not_change_the_touches(tmp_path):
         assert with_history[key] == without[key], key
 
 
-def test_the_history_mean_nn_is_evaluate_models():
-    """The per-touch ``mean_nn_m`` (a cached ground-truth tree, nothing else computed)
-    equals ``evaluate_model``'s for the same surface and generator state."""
-    from gpatlas.eval.run import _TouchHistory, evaluate_model
+def test_the_history_mean_nn_estimates_evaluate_models():
+    """The per-touch ``mean_nn_m``: evaluate_model's samples (same generator state), each
+    direction's mean over every HISTORY_STRIDE-th of its points in Morton order against all
+    of the other set (brute force here); close to evaluate_model's 20,000-point value."""
+    from scipy.spatial.distance import cdist
+
+    from gpatlas.eval.metrics import reconstruction_points, spatial_order
+    from gpatlas.eval.run import HISTORY_STRIDE, N_RECONSTRUCTION, _TouchHistory, evaluate_model
     from gpatlas.geometry import fibonacci_sphere
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import extract_surface
@@ -128,7 +132,19 @@ def test_the_history_mean_nn_is_evaluate_models():
     surface = extract_surface(model, SurfaceParams(resolution=24))
     gt = 0.05 * fibonacci_sphere(3000)
     history = _TouchHistory(_preset(history=24), gt, np.random.default_rng(5))
-    expected = evaluate_model(model, gt, np.random.default_rng(5), mesh=surface,
-                              calibration=False, paper=False)["mean_nn_m"]
-    assert history._mean_nn(surface) == pytest.approx(expected, rel=1e-12)
-    assert expected > 0
+    estimate = history._mean_nn(surface)
+    drawn = np.random.default_rng(5)
+    recon = reconstruction_points(surface, N_RECONSTRUCTION, drawn)
+    # it draws what evaluate_model draws: the run's later metrics see the same numbers
+    assert history.rng.bit_generator.state == drawn.bit_generator.state
+    r_sub = recon[spatial_order(recon)[::HISTORY_STRIDE]]
+    g_sub = gt[spatial_order(gt)[::HISTORY_STRIDE]]
+    assert len(r_sub) == N_RECONSTRUCTION // HISTORY_STRIDE and len(g_sub) == 300
+    brute = 0.5 * (cdist(r_sub, gt).min(axis=1).mean() + cdist(g_sub, recon).min(axis=1).mean())
+    assert estimate == pytest.approx(brute, rel=1e-12)
+    exact = evaluate_model(model, gt, np.random.default_rng(5), mesh=surface,
+                           calibration=False, paper=False)["mean_nn_m"]
+    assert exact > 0 and estimate != exact
+    assert estimate == pytest.approx(exact, rel=0.02)
+
+

@@ -40,6 +40,7 @@ from gpatlas.report.run import (
     RIMS,
     SURFACE,
     TREE,
+    convergence_figure,
     frame_touches,
     view_figure,
 )
@@ -278,6 +279,28 @@ def test_convergence_series_matches_files(run_folder):
                                [t["variance_target"] * a
                                 for t, a in zip(touches, amplitude, strict=True)])
     assert s["final_rmse_mm"][1][0] == pytest.approx(result["mean_nn_m"] * 1e3)
+
+
+def test_the_per_touch_error_is_labelled_an_estimate(run_folder, tmp_path):
+    """The per-touch mean NN error is an estimate (result.json's history_mean_nn_stride): the
+    convergence plot and the slider's titles say so; a run without the field (older runs:
+    every sample) is not labelled."""
+    result = json.loads((run_folder / "result.json").read_text())
+    assert result["history_mean_nn_stride"] == 10
+    note = "(estimate: 1 in 10 points, evenly spread)"
+    run = load_run(run_folder)
+    names = [t.name for t in convergence_figure(run).data]
+    assert any(n.startswith("mean NN error after touch k") and n.endswith(note) for n in names)
+    titles = [f.layout.title.text for f in view_figure(run).frames]
+    assert note not in titles[0]  # before the first touch: no history entry
+    assert all(note in t for t in titles[1:])
+    folder = tmp_path / "older"
+    shutil.copytree(run_folder, folder)
+    del result["history_mean_nn_stride"]
+    (folder / "result.json").write_text(json.dumps(result))
+    older = load_run(folder)
+    assert not any("estimate" in t.name for t in convergence_figure(older).data)
+    assert not any("estimate" in f.layout.title.text for f in view_figure(older).frames)
 
 
 def test_run_without_optional_files(run_folder, tmp_path):
