@@ -403,6 +403,49 @@ def test_coarsen_mesh_keeps_shape():
     assert small_f is sphere.faces or np.array_equal(small_f, sphere.faces)
 
 
+def coarsen_mesh_reference(vertices, faces, max_faces):
+    """Slow twin of coarsen_mesh: the same clustering with row-wise np.unique(axis=0)."""
+    extent = float(np.ptp(vertices, axis=0).max())
+    cell = extent / np.sqrt(max_faces)
+    for _ in range(20):
+        keys = np.floor(vertices / cell).astype(np.int64)
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        f = inverse[faces]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+        f = f[np.sort(first)]
+        if len(f) <= max_faces:
+            break
+        cell *= 1.3
+    counts = np.bincount(inverse)
+    merged = np.stack([np.bincount(inverse, weights=vertices[:, i]) for i in range(3)], 1)
+    return merged / counts[:, None], f
+
+
+def test_coarsen_mesh_matches_its_slow_reference_twin():
+    mesh = trimesh.creation.torus(0.05, 0.02, major_sections=80, minor_sections=40)
+    mesh.vertices += [0.3, -0.2, 0.1]  # negative and positive grid keys
+    for max_faces in (300, 2000):
+        verts, faces = coarsen_mesh(mesh.vertices, mesh.faces, max_faces)
+        ref_verts, ref_faces = coarsen_mesh_reference(mesh.vertices, mesh.faces, max_faces)
+        np.testing.assert_array_equal(faces, ref_faces)
+        np.testing.assert_array_equal(verts, ref_verts)
+
+
+def test_row_codes_sort_as_the_rows():
+    """One code per row in the rows' lexicographic order, also past 63 bits of codes."""
+    from gpatlas.report.data import _row_codes
+
+    rng = np.random.default_rng(3)
+    for high in (50, 2**40):
+        rows = rng.integers(0, high, size=(400, 3))
+        rows[::7] = rows[3]  # repeated rows
+        _, inverse = np.unique(_row_codes(rows), return_inverse=True)
+        _, expected = np.unique(rows, axis=0, return_inverse=True)
+        np.testing.assert_array_equal(inverse.reshape(-1), expected.reshape(-1))
+
+
 def test_thin_is_deterministic_and_bounded():
     pts = np.arange(3000.0).reshape(-1, 3)
     out = thin(pts, 300)

@@ -273,6 +273,17 @@ def tree_edges(centres, parents) -> np.ndarray:
     return seg.reshape(-1, 3)[:-1]
 
 
+def _row_codes(rows: np.ndarray) -> np.ndarray:
+    """One int64 per row of non-negative integers (k, 3), ordered as the rows are
+    lexicographically (what ``np.unique(rows, axis=0)`` sorts by, at a fraction of its
+    cost); the rows themselves, viewed as one structured value each, when the codes would
+    not fit in 63 bits."""
+    size = rows.max(axis=0).astype(object) + 1 if len(rows) else np.ones(3, dtype=object)
+    if size[0] * size[1] * size[2] >= 2**63:
+        return np.ascontiguousarray(rows).view([("", rows.dtype)] * 3).reshape(-1)
+    return (rows[:, 0] * int(size[1]) + rows[:, 1]) * int(size[2]) + rows[:, 2]
+
+
 def coarsen_mesh(vertices, faces, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """Vertex clustering: snap vertices to a grid (coarser until at most ``max_faces`` faces
     remain), merge each cell's vertices to their mean, drop collapsed and repeated faces."""
@@ -284,13 +295,13 @@ def coarsen_mesh(vertices, faces, max_faces: int) -> tuple[np.ndarray, np.ndarra
     cell = extent / np.sqrt(max_faces)  # a closed surface of area ~ extent² has ~ 2/cell² faces
     for _ in range(20):
         keys = np.floor(vertices / cell).astype(np.int64)
-        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+        _, inverse = np.unique(_row_codes(keys - keys.min(axis=0)), return_inverse=True)
         inverse = inverse.reshape(-1)
         f = inverse[faces]
         keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
         f = f[keep]
         if len(f):  # one copy of faces that became the same triangle, winding kept
-            _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+            _, first = np.unique(_row_codes(np.sort(f, axis=1)), return_index=True)
             f = f[np.sort(first)]
         if len(f) <= max_faces:
             break

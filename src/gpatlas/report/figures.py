@@ -17,6 +17,12 @@ __all__ = ["write_convergence_png", "write_surface_png"]
 #: Figure sizes, inches.
 CONVERGENCE_SIZE = (7.0, 5.0)
 SURFACE_SIZE = (6.5, 5.5)
+#: Fixed places (figure fractions) of the plots: what matplotlib's constrained layout chose,
+#: without its extra pass over every artist at each save (a second projection of all the
+#: surface's faces: 40 % of the surface PNG's time).
+CONVERGENCE_MARGINS = {"left": 0.13, "right": 0.98, "bottom": 0.1, "top": 0.92, "hspace": 0.08}
+SURFACE_AXES = (-0.02, 0.04, 0.86, 0.92)
+SURFACE_COLOURBAR = (0.85, 0.2, 0.025, 0.6)
 
 
 def _save(fig: Figure, path: Path, dpi: int) -> None:
@@ -30,8 +36,8 @@ def write_convergence_png(run: RunData, path, params: ReportParams | None = None
     """Max variance (surface and atlas) with the variance target, and paper RMSE, vs touch."""
     params = params or ReportParams()
     s = convergence_series(run)
-    fig = Figure(figsize=CONVERGENCE_SIZE, layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True)
+    fig = Figure(figsize=CONVERGENCE_SIZE)
+    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw=CONVERGENCE_MARGINS)
     top.plot(*s["surface_variance"], "o-", color="#1f77b4", ms=3, label="reconstructed surface")
     top.plot(*s["atlas_variance"], "s:", color="#9467bd", ms=3,
              label="planner's atlas (planning touch k+1)")
@@ -71,8 +77,8 @@ def write_surface_png(run: RunData, path, params: ReportParams | None = None) ->
     surface = run.surface
     if surface is None or len(surface.faces) > params.png_max_faces:
         surface = run.frames[-1] if run.frames else surface
-    fig = Figure(figsize=SURFACE_SIZE, layout="constrained")
-    ax = fig.add_subplot(projection="3d")
+    fig = Figure(figsize=SURFACE_SIZE)
+    ax = fig.add_axes(SURFACE_AXES, projection="3d")
     cmap = matplotlib.colormaps[params.colorscale.lower()]
     contacts = run.contacts()
     pts = [contacts, run.initial_cloud]
@@ -89,7 +95,7 @@ def write_surface_png(run: RunData, path, params: ReportParams | None = None) ->
         colours[:, :3] *= shade[:, None]
         ax.add_collection3d(Poly3DCollection(tri, facecolors=colours, edgecolors="none"))
         sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-        fig.colorbar(sm, ax=ax, shrink=0.6, label="GP variance")
+        fig.colorbar(sm, cax=fig.add_axes(SURFACE_COLOURBAR), label="GP variance")
         pts.append(surface.vertices)
     else:
         cloud = thin(run.initial_cloud, params.max_cloud_points)

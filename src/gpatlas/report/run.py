@@ -295,16 +295,19 @@ def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
     frames = []
     for k in touches:
         atlas = _atlas_traces(_frame_plan(run, k), params) if run.plans else []
-        frames.append(go.Frame(
-            name=str(k), traces=list(ANIMATED + ATLAS) if run.plans else list(ANIMATED),
-            layout={"title": {"text": _frame_title(run, k)},
-                    "coloraxis": _colour_range(frames_by_touch[k])},
-            data=[_surface_trace(frames_by_touch[k], params),
+        traces = [_surface_trace(frames_by_touch[k], params),
                   _points_trace(run.contacts(k), "touch contacts", COLOURS["contacts"], 3.5,
                                 params),
                   _points_trace(thin(run.free_space(k), params.max_cloud_points),
                                 "free-space points", COLOURS["free_space"], 2.2, params),
-                  _action_trace(run, k, params), *atlas]))
+                  _action_trace(run, k, params), *atlas]
+        # Plain dicts of the traces (validated once, as they were built): a go.Frame would
+        # copy and validate them again, and fig.frames once more.
+        frames.append({"name": str(k),
+                       "traces": list(ANIMATED + ATLAS) if run.plans else list(ANIMATED),
+                       "layout": {"title": {"text": _frame_title(run, k)},
+                                  "coloraxis": _colour_range(frames_by_touch[k])},
+                       "data": [t.to_plotly_json() for t in traces]})
     fig.frames = frames
     still = {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
              "transition": {"duration": 0}}
