@@ -125,3 +125,24 @@ def test_read_plans_from_the_session_log(tmp_path):
     (tmp_path / run_folder.SESSION).write_bytes(b"not a database" * 100)
     with pytest.raises(ValueError, match=r"session\.sqlite: cannot read the logged plans"):
         run_folder.read_plans(tmp_path)
+
+
+def test_frames_npz_holds_what_savez_compressed_would(written, tmp_path):
+    """frames.npz (written at a faster zlib level): deflated members with the names and
+    arrays np.savez_compressed writes."""
+    import zipfile
+
+    folder, c = written
+    with zipfile.ZipFile(folder / run_folder.FRAMES) as archive:
+        assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_DEFLATED}
+    arrays = {}
+    for frame in c["frames"]:
+        arrays[f"vertices_{frame.touch}"] = frame.vertices.astype(np.float32)
+        arrays[f"faces_{frame.touch}"] = frame.faces.astype(np.int32)
+        arrays[f"variance_{frame.touch}"] = frame.variance.astype(np.float32)
+    np.savez_compressed(tmp_path / "reference.npz", **arrays)
+    with np.load(folder / run_folder.FRAMES) as ours, np.load(tmp_path / "reference.npz") as ref:
+        assert sorted(ours.files) == sorted(ref.files)
+        for name in ref.files:
+            assert ours[name].dtype == ref[name].dtype
+            np.testing.assert_array_equal(ours[name], ref[name])
