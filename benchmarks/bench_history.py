@@ -72,6 +72,7 @@ def main(argv=None) -> None:
     versions.append(("new", sys.executable, None))
     cpu = {(label, kind): [] for label, _, _ in versions for kind in ("full", "lean")}
     same, counts = {}, {}
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
             for label, python, path in versions:
@@ -94,7 +95,10 @@ def main(argv=None) -> None:
                       f"--head-src SRC{' --all-touches' if args.all_touches else ''}`", "",
                       f"Command: `gpatlas {' '.join(command)} --out DIR` with and without "
                       f"`{' '.join(LEAN)}`; best of {args.repeats} runs per cell, runs "
-                      "alternated, CPU = user + system time of the process.", "", *rows, ""])
+                      "alternated, CPU = user + system time of the process. Load average "
+                      "(1, 5, 15 min) before: " + ", ".join(f"{x:.2f}" for x in load_before)
+                      + "; after: " + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + ".",
+                      "", *rows, ""])
     print(text)
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(text)

@@ -167,8 +167,8 @@ def distances(a, b) -> tuple[np.ndarray, np.ndarray]:
 
 #: Leaf size of KD-trees of surface samples queried from points far from them (a
 #: reconstruction's parts that are still wrong open many leaves; bigger leaves cost less per
-#: point opened: 64 measured about 1.5× faster than scipy's 16 on 20,000 jug samples, with
-#: the same exact distances).
+#: point opened: 64 measured 1.2-1.5× faster than scipy's 16 on 20,000 jug samples; the
+#: distances are the same, exact).
 LEAF_SIZE = 64
 #: Bits per axis of the Morton code of :func:`spatial_order` (a 1024³ grid).
 _MORTON_BITS = 10

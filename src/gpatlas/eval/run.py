@@ -363,7 +363,7 @@ class _TouchHistory:
         direction's mean taken over every ``HISTORY_STRIDE``-th of its query points in space
         order (:func:`_spread_subsample`) against all the points of the other set. The
         distance to a surface varies smoothly over it, so an evenly spread tenth gives the
-        mean to within 0.1 mm (0.05 mm rms) on the default jug run, at a tenth of the
+        mean to within 0.12 mm (0.05 mm rms) on the default jug run, at a tenth of the
         queries (docs/BENCHMARKS.md, issue #14 part 1)."""
         recon = reconstruction_points(surface, N_RECONSTRUCTION, self.rng)
         if len(recon) == 0:
