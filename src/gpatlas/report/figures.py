@@ -18,8 +18,8 @@ __all__ = ["write_convergence_png", "write_surface_png"]
 CONVERGENCE_SIZE = (7.0, 5.0)
 SURFACE_SIZE = (6.5, 5.5)
 #: Fixed places (figure fractions) of the plots, close to what constrained layout chooses
-#: for these figures, without its extra pass over every artist at each save (a second projection of all the
-#: surface's faces: 40 % of the surface PNG's time).
+#: for these figures, without its extra pass over every artist at each save (a second
+#: projection of all the surface's faces: 40 % of the surface PNG's time).
 CONVERGENCE_MARGINS = {"left": 0.13, "right": 0.98, "bottom": 0.1, "top": 0.92, "hspace": 0.08}
 SURFACE_AXES = (-0.02, 0.04, 0.86, 0.92)
 SURFACE_COLOURBAR = (0.85, 0.2, 0.025, 0.6)
