@@ -92,7 +92,8 @@ def main(argv=None) -> None:
                     f"{full / lean:.2f} | {'yes' if same[label] else 'NO'} |")
     text = "\n".join(["# Per-touch history: CPU of a default run (issue #14, part 1)", "",
                       "`python benchmarks/bench_history.py --baseline-python OLD/bin/python "
-                      f"--head-src SRC{' --all-touches' if args.all_touches else ''}`", "",
+                      f"{'--head-src SRC ' if args.head_src else ''}"
+                      f"{'--all-touches' if args.all_touches else ''}".rstrip() + "`", "",
                       f"Command: `gpatlas {' '.join(command)} --out DIR` with and without "
                       f"`{' '.join(LEAN)}`; best of {args.repeats} runs per cell, runs "
                       "alternated, CPU = user + system time of the process. Load average "
