@@ -40,6 +40,7 @@ from gpatlas.report.run import (
     RIMS,
     SURFACE,
     TREE,
+    convergence_figure,
     frame_touches,
     view_figure,
 )
@@ -280,6 +281,28 @@ def test_convergence_series_matches_files(run_folder):
     assert s["final_rmse_mm"][1][0] == pytest.approx(result["mean_nn_m"] * 1e3)
 
 
+def test_the_per_touch_error_is_labelled_an_estimate(run_folder, tmp_path):
+    """The per-touch mean NN error is an estimate (result.json's history_mean_nn_stride): the
+    convergence plot and the slider's titles say so; a run without the field (older runs:
+    every sample) is not labelled."""
+    result = json.loads((run_folder / "result.json").read_text())
+    assert result["history_mean_nn_stride"] == 10
+    note = "(estimate: 1 in 10 points, evenly spread)"
+    run = load_run(run_folder)
+    names = [t.name for t in convergence_figure(run).data]
+    assert any(n.startswith("mean NN error after touch k") and n.endswith(note) for n in names)
+    titles = [f.layout.title.text for f in view_figure(run).frames]
+    assert note not in titles[0]  # before the first touch: no history entry
+    assert all(note in t for t in titles[1:])
+    folder = tmp_path / "older"
+    shutil.copytree(run_folder, folder)
+    del result["history_mean_nn_stride"]
+    (folder / "result.json").write_text(json.dumps(result))
+    older = load_run(folder)
+    assert not any("estimate" in t.name for t in convergence_figure(older).data)
+    assert not any("estimate" in f.layout.title.text for f in view_figure(older).frames)
+
+
 def test_run_without_optional_files(run_folder, tmp_path):
     """Only result.json: still a report (no slider, no atlas), offline."""
     folder = tmp_path / "bare"
@@ -378,6 +401,49 @@ def test_coarsen_mesh_keeps_shape():
                   & (faces[:, 0] != faces[:, 2]))
     _, small_f = coarsen_mesh(sphere.vertices, sphere.faces, 10**6)
     assert small_f is sphere.faces or np.array_equal(small_f, sphere.faces)
+
+
+def coarsen_mesh_reference(vertices, faces, max_faces):
+    """Slow twin of coarsen_mesh: the same clustering with row-wise np.unique(axis=0)."""
+    extent = float(np.ptp(vertices, axis=0).max())
+    cell = extent / np.sqrt(max_faces)
+    for _ in range(20):
+        keys = np.floor(vertices / cell).astype(np.int64)
+        _, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        f = inverse[faces]
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+        f = f[np.sort(first)]
+        if len(f) <= max_faces:
+            break
+        cell *= 1.3
+    counts = np.bincount(inverse)
+    merged = np.stack([np.bincount(inverse, weights=vertices[:, i]) for i in range(3)], 1)
+    return merged / counts[:, None], f
+
+
+def test_coarsen_mesh_matches_its_slow_reference_twin():
+    mesh = trimesh.creation.torus(0.05, 0.02, major_sections=80, minor_sections=40)
+    mesh.vertices += [0.3, -0.2, 0.1]  # negative and positive grid keys
+    for max_faces in (300, 2000):
+        verts, faces = coarsen_mesh(mesh.vertices, mesh.faces, max_faces)
+        ref_verts, ref_faces = coarsen_mesh_reference(mesh.vertices, mesh.faces, max_faces)
+        np.testing.assert_array_equal(faces, ref_faces)
+        np.testing.assert_array_equal(verts, ref_verts)
+
+
+def test_row_codes_sort_as_the_rows():
+    """One code per row in the rows' lexicographic order, also past 63 bits of codes."""
+    from gpatlas.report.data import _row_codes
+
+    rng = np.random.default_rng(3)
+    for high in (50, 2**40):
+        rows = rng.integers(0, high, size=(400, 3))
+        rows[::7] = rows[3]  # repeated rows
+        _, inverse = np.unique(_row_codes(rows), return_inverse=True)
+        _, expected = np.unique(rows, axis=0, return_inverse=True)
+        np.testing.assert_array_equal(inverse.reshape(-1), expected.reshape(-1))
 
 
 def test_thin_is_deterministic_and_bounded():

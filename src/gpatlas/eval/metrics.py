@@ -36,6 +36,7 @@ __all__ = [
     "paper_rmse",
     "reconstruction_points",
     "sample_surface",
+    "spatial_order",
     "surface_metrics",
     "z_rms",
 ]
@@ -162,6 +163,37 @@ def distances(a, b) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(d, dtype=float)
 
     return _nn(a, b), _nn(b, a)
+
+
+#: Leaf size of KD-trees of surface samples queried from points far from them (a
+#: reconstruction's parts that are still wrong open many leaves; bigger leaves cost less per
+#: point opened: 64 measured 1.2-1.5× faster than scipy's 16 on 20,000 jug samples; the
+#: distances are the same, exact).
+LEAF_SIZE = 64
+#: Bits per axis of the Morton code of :func:`spatial_order` (a 1024³ grid).
+_MORTON_BITS = 10
+
+
+def _spread_bits(q: np.ndarray) -> np.ndarray:
+    """Insert two zero bits after each of the low ``_MORTON_BITS`` bits of ``q`` (uint64)."""
+    q = q & np.uint64(0x3FF)
+    for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+        q = (q | (q << np.uint64(shift))) & np.uint64(mask)
+    return q
+
+
+def spatial_order(points) -> np.ndarray:
+    """Indices that visit ``points`` (n, 3) along a Morton (Z-order) curve over their bounding
+    box, so that consecutive points are near each other; (n,) int."""
+    p = as_points(points, "points")
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo, span = p.min(axis=0), np.ptp(p, axis=0)
+    scale = (2**_MORTON_BITS - 1) / np.where(span > 0, span, 1.0)
+    q = ((p - lo) * scale).astype(np.uint64)
+    code = (_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1))
+            | (_spread_bits(q[:, 2]) << np.uint64(2)))
+    return np.argsort(code, kind="stable")
 
 
 def _prf(d_ab: np.ndarray, d_ba: np.ndarray, tau: float) -> tuple[float, float, float]:

@@ -21,6 +21,7 @@ from gpatlas.report.data import (
     coarsen_mesh,
     convergence_series,
     disc_outlines,
+    history_error_note,
     load_run,
     thin,
     tree_edges,
@@ -186,7 +187,7 @@ def _frame_title(run: RunData, touch: int) -> str:
     where = f"after touch {touch} of {run.n_touches}" if touch else "before the first touch"
     parts = [where, f"max variance {fmt(var)}"]
     if error is not None:
-        parts.append(f"mean NN error {error * 1e3:.2f} mm")
+        parts.append(f"mean NN error {error * 1e3:.2f} mm{history_error_note(run.result)}")
     return " · ".join(parts)
 
 
@@ -294,16 +295,19 @@ def _add_slider(fig, run, touches, frames_by_touch, params) -> None:
     frames = []
     for k in touches:
         atlas = _atlas_traces(_frame_plan(run, k), params) if run.plans else []
-        frames.append(go.Frame(
-            name=str(k), traces=list(ANIMATED + ATLAS) if run.plans else list(ANIMATED),
-            layout={"title": {"text": _frame_title(run, k)},
-                    "coloraxis": _colour_range(frames_by_touch[k])},
-            data=[_surface_trace(frames_by_touch[k], params),
+        traces = [_surface_trace(frames_by_touch[k], params),
                   _points_trace(run.contacts(k), "touch contacts", COLOURS["contacts"], 3.5,
                                 params),
                   _points_trace(thin(run.free_space(k), params.max_cloud_points),
                                 "free-space points", COLOURS["free_space"], 2.2, params),
-                  _action_trace(run, k, params), *atlas]))
+                  _action_trace(run, k, params), *atlas]
+        # Plain dicts of the traces (validated once, as they were built): a go.Frame would
+        # copy and validate them again, and fig.frames once more.
+        frames.append({"name": str(k),
+                       "traces": list(ANIMATED + ATLAS) if run.plans else list(ANIMATED),
+                       "layout": {"title": {"text": _frame_title(run, k)},
+                                  "coloraxis": _colour_range(frames_by_touch[k])},
+                       "data": [t.to_plotly_json() for t in traces]})
     fig.frames = frames
     still = {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
              "transition": {"duration": 0}}
@@ -343,8 +347,8 @@ def convergence_figure(run: RunData, params: ReportParams | None = None) -> go.F
          mode="lines+markers", line={"color": "#9467bd", "dash": "dot"})
     line("target", "variance target (relative to the GP's amplitude)", 1, mode="lines",
          line={"color": "#d62728", "dash": "dash", "shape": "hv"})
-    line("rmse_mm", "mean NN error after touch k", 2, mode="lines+markers",
-         line={"color": "#2ca02c"})
+    line("rmse_mm", "mean NN error after touch k" + history_error_note(run.result), 2,
+         mode="lines+markers", line={"color": "#2ca02c"})
     line("final_rmse_mm", "final (result.json)", 2, mode="markers",
          marker={"symbol": "star", "size": 12, "color": "#111"})
     fig.update_xaxes(title_text="touch k", row=2, col=1, dtick=_dtick(run))
