@@ -15,9 +15,8 @@ like), and the per-touch history at 16³.
 reports its normals, and each touch adds at most ``ExplorerParams.normals_per_touch`` of them);
 "without": the preset as it is.
 
-Reported per probe, strategy and setting: the final ``mean_nn_m``, the touches each run
-needed to reach the error the run without normals ended with (the issue's "same error in
-fewer touches"), and the wall time per touch.
+Reported per probe, strategy and setting: the final ``mean_nn_m`` (and in how many paired runs
+it is lower with normals), the mean per-touch error curve, and the wall time per touch.
 """
 
 from __future__ import annotations
@@ -89,10 +88,11 @@ def read_runs(folder: Path) -> dict:
     return runs
 
 
-def touches_to(curve: np.ndarray, error: float) -> int | None:
-    """First touch count whose error is at most ``error`` (None if never)."""
-    hit = np.flatnonzero(curve <= error + 1e-12)
-    return int(hit[0]) if len(hit) else None
+def _curve_summary(runs: dict, keys: list) -> str:
+    """Mean per-touch error (mm) at the start, after 5 touches and at the end."""
+    curves = [runs[k]["curve"] for k in keys]
+    at = [np.nanmean([c[min(i, len(c) - 1)] for c in curves]) * 1e3 for i in (0, 5, -1)]
+    return " / ".join(f"{v:.2f}" for v in at)
 
 
 def report(result: dict, args, seconds: float) -> str:
@@ -103,12 +103,15 @@ def report(result: dict, args, seconds: float) -> str:
              f"{os.cpu_count()} CPUs; load average at the end {os.getloadavg()[0]:.1f}.", "",
              f"{result['group']} objects ({len(result['objects'])}), atlas-poke and atlas-slide, "
              f"seeds {args.seeds}, budget {args.max_touches} touches (all made), default preset.",
-             "'touches to match': per run with normals, the touches it needed to reach the final "
-             "error of the same run (object, strategy, seed) without normals; runs that never "
-             f"reached it count as {args.max_touches} (the budget) and are counted.", "",
+             "'mean_nn mm': the final surface (64³), result.json's value; 'better': the "
+             "runs (object, strategy, seed) whose final error is lower with normals; 'history': "
+             "mean of the per-touch curves (16³ frames, coarser: not comparable with the final "
+             "value) before any touch, after 5 and after all touches.", "",
              "| probe | strategy | runs | mean_nn mm, no normals | mean_nn mm, normals | "
-             "better with normals | touches to match (mean) | never matched | "
-             "wall s per touch, no normals / normals |", "|---|---|---|---|---|---|---|---|---|"]
+             "better with normals | history mm, no normals (0 / 5 / end) | "
+             "history mm, normals (0 / 5 / end) | "
+             "wall s per touch, no normals / normals |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for probe in args.probes:
         off = read_runs(result["folders"][probe, "no-normals"])
         on = read_runs(result["folders"][probe, "normals"])
@@ -118,16 +121,12 @@ def report(result: dict, args, seconds: float) -> str:
                 continue
             f_off = np.array([off[k]["final"] for k in keys]) * 1e3
             f_on = np.array([on[k]["final"] for k in keys]) * 1e3
-            need = [touches_to(on[k]["curve"], off[k]["final"]) for k in keys]
-            never = sum(n is None for n in need)
-            need = np.array([args.max_touches if n is None else n for n in need], float)
             w_off = np.mean([off[k]["wall_per_touch"] for k in keys])
             w_on = np.mean([on[k]["wall_per_touch"] for k in keys])
             lines.append(
                 f"| {probe} | {strategy} | {len(keys)} | {f_off.mean():.2f} ± {f_off.std():.2f} "
                 f"| {f_on.mean():.2f} ± {f_on.std():.2f} | {int(np.sum(f_on < f_off))} of "
-                f"{len(keys)} | {need.mean():.1f} of {args.max_touches} "
-                f"({1 - need.mean() / args.max_touches:+.0%} fewer) | {never} | "
+                f"{len(keys)} | {_curve_summary(off, keys)} | {_curve_summary(on, keys)} | "
                 f"{w_off:.2f} / {w_on:.2f} |")
     return "\n".join(lines) + "\n"
 
