@@ -146,8 +146,12 @@ class GPParams(Params):
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
-        ``fixed`` (``free_space_fixed_m``, the robot code's guess of 0.03 m). Never the true
-        distance to the surface, which a robot does not know.
+        ``fixed`` (``free_space_fixed_m``, the robot code's guess of 0.03 m), or ``matched``:
+        the clearance times the model's own gradient magnitude at the point (at least
+        ``normal_min_gradient``), a label in the units of f, which is flat near its surface
+        (as a normal's magnitude is matched in :meth:`ShapeModel.add_normals`;
+        ``benchmarks/bench_free_space.py`` compares them). Never the true distance to the
+        surface, which a robot does not know.
     free_space_fixed_m : float
     free_space_cap : float
         Largest free-space target (normalised).
@@ -201,7 +205,7 @@ class GPParams(Params):
     noise_touch: float = param(0.0005, POSITIVE)
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
-    free_space_label: str = param("clearance", Options("clearance", "fixed"))
+    free_space_label: str = param("clearance", Options("clearance", "fixed", "matched"))
     free_space_fixed_m: float = param(0.03, POSITIVE)
     free_space_cap: float = param(0.2, POSITIVE)
     free_space_max_radius: float = param(1.5, POSITIVE)
@@ -464,6 +468,9 @@ class ShapeModel:
             labels = clearance / self.frame_.scale
         labels = np.minimum(labels, p.free_space_cap)
         u = self.frame_.to_normalised(pts)
+        if p.free_space_label == "matched":
+            labels = labels * np.maximum(np.linalg.norm(self.gp_.gradient(u), axis=1),
+                                         p.normal_min_gradient)
         keep = self._not_duplicate_mask(u, self.gp_.X_)
         keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
