@@ -147,6 +147,11 @@ def test_free_space_labels_come_from_clearance_and_are_capped():
     fixed.fit(sphere(200))
     fixed.add_free_space(pts, clearance)
     np.testing.assert_allclose(fixed.gp_.y_[-3:], min(0.006 / fixed.frame_.scale, 0.2))
+    matched = ShapeModel(GPParams(free_space_label="matched")).fit(sphere(200))
+    g = np.linalg.norm(matched.gp_.gradient(matched.frame_.to_normalised(pts)), axis=1)
+    matched.add_free_space(pts, clearance)
+    np.testing.assert_allclose(matched.gp_.y_[-3:],
+                               np.minimum(clearance / s, p.free_space_cap) * g)
     with pytest.raises(ValueError, match="clearance"):
         m.add_free_space(pts, clearance[:2])
     with pytest.raises(ValueError, match="clearance"):
