@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpatlas.actions import Observation, Poke
+from gpatlas.actions import Poke
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.strategies import Proposal
 from gpatlas.sim.camera import DepthCamera
@@ -41,7 +41,7 @@ def _lid(model, x, y, z_floor, z_rim) -> np.ndarray:
     return z[f <= Z95 * np.sqrt(v)]
 
 
-def _explore(use_free_space: bool, where: str = "band"):
+def _explore(use_free_space: bool):
     bowl = make_object("bowl")
     lo, hi = bowl.bounds
     centre = (lo + hi) / 2
@@ -52,8 +52,7 @@ def _explore(use_free_space: bool, where: str = "band"):
                                                        [0, 0, -1])).contacts[0, 2]
     explorer = Explorer(_PokeDown([centre[0], centre[1], hi[2] - 0.005]),
                         stop=StopCriteria(max_touches=1),
-                        params=ExplorerParams(use_free_space=use_free_space,
-                                              free_space_where=where)).start(cloud)
+                        params=ExplorerParams(use_free_space=use_free_space)).start(cloud)
     before = _lid(explorer.model_, centre[0], centre[1], floor, hi[2])
     record = explorer.run(RayProbe(bowl, ProbeParams())).records[0]
     after = _lid(explorer.model_, centre[0], centre[1], floor, hi[2])
@@ -71,24 +70,3 @@ def test_a_poke_through_the_phantom_lid_removes_it():
 def test_without_free_space_the_lid_stays():
     before, after, _, _ = _explore(use_free_space=False)
     assert before.size > 10 and after.size > 0.5 * before.size
-
-
-def test_inside_rule_picks_only_points_the_model_puts_inside():
-    bowl = make_object("bowl")
-    lo, hi = bowl.bounds
-    centre = (lo + hi) / 2
-    cloud = DepthCamera().capture(bowl, np.random.default_rng(0),
-                                  eye=centre + np.array([0.5, 0.0, 0.12]), target=centre)
-    z = np.linspace(hi[2] + 0.05, lo[2] - 0.05, 40)
-    path = np.column_stack([np.full_like(z, centre[0]), np.full_like(z, centre[1]), z])
-    obs = Observation(free_space=path, free_space_clearance=np.linspace(0.1, 0.0, 40),
-                      status="no_contact")
-    picks = {}
-    for where in ("band", "inside"):
-        ex = Explorer(_PokeDown(centre), params=ExplorerParams(
-            free_space_where=where, free_space_per_touch=0)).start(cloud)
-        f, v = ex.model_.value_and_variance(path)
-        picks[where] = ex._contradicted_free_space(obs)
-    assert np.all(f[picks["inside"]] < 0) and len(picks["inside"]) > 0
-    assert set(picks["inside"]) < set(picks["band"])
-    assert np.all(f[picks["band"]] <= Z95 * np.sqrt(v[picks["band"]]))
