@@ -9,8 +9,7 @@ folder exists; millimetres), atlas-poke with the default preset, the ray probe, 
 ``--tolerance 3mm`` (not reached: every run makes all its touches) and ``--max-touches``
 touches: the final ``mean_nn_m`` with ``ExplorerParams.use_free_space`` on (the default: at
 most 3 points of each touch's path) for each ``GPParams.free_space_label`` in ``--labels``
-(the default's is ``clearance``; ``LABEL+inside`` also sets ``ExplorerParams.free_space_where``
-to ``inside``), and off.
+(the default's is ``clearance``), and off.
 """
 
 from __future__ import annotations
@@ -42,9 +41,7 @@ def final_error_mm(name, mesh, label: str | None, seed: int, touches: int) -> fl
         "explorer.use_free_space": label is not None, "stop.max_touches": touches,
         "stop.tolerance_m": 0.003, "history_resolution": 0})
     if label is not None:
-        label, _, where = label.partition("+")
-        preset = preset.with_(**{"gp.free_space_label": label,
-                                 "explorer.free_space_where": where or "band"})
+        preset = preset.with_(**{"gp.free_space_label": label})
     return run_simulated(RunSpec(name, "atlas-poke", preset, seed, "ray"), mesh)["mean_nn_m"] * 1e3
 
 

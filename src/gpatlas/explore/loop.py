@@ -29,16 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import gpatlas
-from gpatlas._params import (
-    POSITIVE,
-    Boolean,
-    Integer,
-    Options,
-    Ordered,
-    Params,
-    maybe,
-    param,
-)
+from gpatlas._params import POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import Observation, Poke, Slide, action_from_dict
 from gpatlas.atlas.goal import Goal
@@ -121,11 +112,6 @@ class ExplorerParams(Params):
         inside, so a phantom surface the probe passed through disappears.
     free_space_per_touch : int
         At most this many free-space points per touch, spread along the path (0 = all).
-    free_space_where : str
-        Which of the path's points are worth adding: ``band`` — where the model allows the
-        surface (|μ| ≤ 1.96 σ) or puts the inside (μ < 0); ``inside`` — only where it puts
-        the inside (a phantom lid the probe passed through), leaving alone the points near
-        the surface that the model's band merely covers (``benchmarks/bench_free_space.py``).
     use_normals : bool
         Add the contact normals a probe reports (``Observation.contact_normals``: a force
         sensor's, or a simulated probe's mesh normal) as derivative observations
@@ -163,7 +149,6 @@ class ExplorerParams(Params):
 
     use_free_space: bool = param(True, Boolean())
     free_space_per_touch: int = param(3, Integer(low=0))
-    free_space_where: str = param("band", Options("band", "inside"))
     use_normals: bool = param(False, Boolean())
     normals_per_touch: int = param(5, Integer(low=1))
     naive_probe_directions: int = param(14, Integer(low=0))
@@ -178,8 +163,7 @@ class ExplorerParams(Params):
     @classmethod
     def paper(cls) -> ExplorerParams:
         """The original's: no free-space points (every value spelled out)."""
-        return cls(use_free_space=False, free_space_per_touch=2, free_space_where="band",
-                   use_normals=False,
+        return cls(use_free_space=False, free_space_per_touch=2, use_normals=False,
                    normals_per_touch=5, naive_probe_directions=14,
                    min_initial_contacts=3, renormalise_radius=1.6, planner_retries=2,
                    contradiction_depth=0.2, max_reach=5.0)
@@ -815,13 +799,10 @@ class Explorer:
     def _contradicted_free_space(self, obs: Observation) -> np.ndarray:
         """Indices of the free-space points worth adding: where the probe passed but the model
         allows the surface (|μ| ≤ 1.96 σ) or puts the inside (μ < 0) — a phantom lid over an
-        open container, say (``free_space_where``). At most ``free_space_per_touch`` of them
-        (0: all), spread evenly along the path; the others add nothing the model does not
-        already believe."""
+        open container, say. At most ``free_space_per_touch`` of them (0: all), spread evenly
+        along the path; the others add nothing the model does not already believe."""
         f, var = self.model_.value_and_variance(obs.free_space)
-        limit = Z95 * np.sqrt(np.maximum(var, 0.0)) if self.params_.free_space_where == "band" \
-            else 0.0
-        candidates = np.flatnonzero(f <= limit)
+        candidates = np.flatnonzero(f <= Z95 * np.sqrt(np.maximum(var, 0.0)))
         k = self.params_.free_space_per_touch
         if k and len(candidates) > k:
             candidates = candidates[np.linspace(0, len(candidates) - 1, k).round().astype(int)]
