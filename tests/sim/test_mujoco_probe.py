@@ -224,9 +224,11 @@ def test_a_simulated_run_with_the_mujoco_probe_matches_the_sphere_probe(tmp_path
     assert runs["mujoco"]["contacts"] > 0
     assert "object_moved_m" not in runs["mujoco"]
     # The same model plans the same first slide, and the same tip geometry first touches the
-    # surface where the exact sweep does. (Along the slide the two part: here 17 contacts
-    # each over ~57 mm, but up to 6 cm apart, an open question noted on issue #15; later
-    # touches follow the models that differ by it.)
+    # surface where the exact sweep does. (Along the slide the two part, up to 7 cm: the
+    # first sample meets the mug's inner wall from inside the cavity; when the path's
+    # direction turns, the MuJoCo tip, pressing on from where it is, crosses the cavity to
+    # the opposite inner wall within its travel limit, while the sphere probe re-approaches
+    # each sample from outside and meets the outer wall. Noted on issue #15.)
     assert first["mujoco"]["action"] == first["sphere"]["action"]
     a, b = (np.array(first[k]["observation"]["contacts"]) for k in ("mujoco", "sphere"))
     assert len(a) and len(b)
