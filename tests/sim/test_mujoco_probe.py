@@ -224,15 +224,16 @@ def test_a_simulated_run_with_the_mujoco_probe_matches_the_sphere_probe(tmp_path
     assert runs["mujoco"]["contacts"] > 0
     assert "object_moved_m" not in runs["mujoco"]
     # The same model plans the same first slide, and the same tip geometry first touches the
-    # surface where the exact sweep does. (Along the slide the two part, up to 7 cm: the
-    # first sample meets the mug's inner wall from inside the cavity; when the path's
-    # direction turns, the MuJoCo tip, pressing on from where it is, crosses the cavity to
-    # the opposite inner wall within its travel limit, while the sphere probe re-approaches
-    # each sample from outside and meets the outer wall. Noted on issue #15.)
+    # surface where the exact sweep does; along the slide the dragged tip stays near the
+    # sphere probe's contacts (friction and the servo's lag part them by millimetres). Without
+    # MujocoProbeParams.slide_press_limit they parted by up to 7 cm: the first sample meets
+    # the mug's inner wall from inside the cavity, and when the path turned the pressing tip
+    # crossed the cavity to the opposite wall (issue #15).
     assert first["mujoco"]["action"] == first["sphere"]["action"]
     a, b = (np.array(first[k]["observation"]["contacts"]) for k in ("mujoco", "sphere"))
-    assert len(a) and len(b)
+    assert len(a) == len(b) > 10
     assert np.linalg.norm(a[0] - b[0]) < 1.5e-3
+    assert np.median(np.linalg.norm(a - b, axis=1)) < 0.015
 
 
 @pytest.mark.slow

@@ -46,9 +46,9 @@ Slide: the waypoint path is resampled as for the geometric probes. The first sam
 the tip then moves tangentially (at ``slide_speed``) to each next sample while a force servo
 presses it along the sample's direction with ``slide_force``; at each sample the sensor is read
 and a contact recorded when the force exceeds ``contact_force``. A sample reached without
-contact (the surface fell away) is retried as a poke from its approach start (the robot lifts
-and re-approaches); if that finds nothing either, the sample is skipped and counted in the
-message.
+contact within ``slide_press_limit`` beyond it (the surface fell away) is retried as a poke
+from its approach start (the robot lifts and re-approaches); if that finds nothing either,
+the sample is skipped and counted in the message.
 
 Object: ``mode="clamped"`` (fixed in the world) or ``mode="free"`` (resting on a table at the
 mesh's lowest point under gravity, with ``friction``, mass ``object_mass``). When free, touches
@@ -103,6 +103,11 @@ class MujocoProbeParams(Params):
         Force above which contact is declared (N); the real system used 1 N.
     slide_force : float
         Normal force held while sliding (N); at least ``contact_force``.
+    slide_press_limit : float
+        How far beyond a slide sample (along its direction) the pressing tip may go (m);
+        with no contact by then the surface fell away, and the tip lifts and re-approaches.
+        Without the limit a tip that meets a mug's inner wall from inside the cavity pressed
+        on across it to the opposite wall when the path turned (issue #15).
     friction : float
         Coulomb friction coefficient of tip-object and object-table contacts.
     force_noise_std : float
@@ -131,6 +136,7 @@ class MujocoProbeParams(Params):
     slide_speed: float = param(0.02, POSITIVE)
     contact_force: float = param(1.0, POSITIVE)
     slide_force: float = param(2.0, POSITIVE)
+    slide_press_limit: float = param(0.02, POSITIVE)
     friction: float = param(0.5, NON_NEGATIVE)
     force_noise_std: float = param(0.0, NON_NEGATIVE)
     object_mass: float = param(0.3, POSITIVE)
@@ -511,7 +517,8 @@ class MujocoProbe:
             felt = None
             if k > 0 and results[-1][1] is not None and inside[-1:] != [k - 1]:
                 # in contact: press along to the next sample
-                limit = (points[k] + (p.max_travel - p.tip_radius) * dirs[k]) @ dirs[k]
+                press = min(p.max_travel, self.physics.slide_press_limit)
+                limit = (points[k] + (press - p.tip_radius) * dirs[k]) @ dirs[k]
                 felt = self._press_to(points[k] - p.tip_radius * dirs[k], dirs[k], limit)
             stop = p.travel
             if felt is None:  # the first sample, or the surface was lost: lift, re-approach
