@@ -24,21 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from _objects import evaluation_objects
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.sim.camera import DepthCamera
-from gpatlas.sim.objects import builtin_objects, load_object, make_object
-
-SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
-
-
-def objects():
-    for name in builtin_objects():
-        yield "built-in", name, make_object(name)
-    for path in sorted(SCANNED.glob("*.stl")) if SCANNED.exists() else []:
-        yield "scanned", path.stem, load_object(str(path), units="mm")
-
 
 #: (label, hyperparameters, camera noise ratio); the touch ratio is half the camera's.
 VARIANTS = (("fixed 0.01", "fixed", 0.01), ("ml ≥ 0.01", "ml", 0.01),
@@ -64,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore")
     rows = []
-    for group, name, mesh in objects():
+    for group, name, mesh in evaluation_objects():
         truth = sample_surface(mesh, 5000, np.random.default_rng(12345))
         for seed in range(args.seeds):
             cloud = DepthCamera().capture(mesh, np.random.default_rng(seed))

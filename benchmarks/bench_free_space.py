@@ -20,19 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from _objects import evaluation_objects
 from gpatlas.eval.run import RunSpec, run_simulated
 from gpatlas.presets import get_preset
-from gpatlas.sim.objects import builtin_objects, load_object, make_object
 
-SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
 RESULTS = Path(__file__).resolve().parent / "results" / "bench_free_space.md"
-
-
-def objects():
-    for name in builtin_objects():
-        yield "built-in", name, make_object(name)
-    for path in sorted(SCANNED.glob("*.stl")) if SCANNED.exists() else []:
-        yield "scanned", path.stem, load_object(str(path), units="mm")
 
 
 def final_error_mm(name, mesh, label: str | None, seed: int, touches: int) -> float:
@@ -58,7 +50,7 @@ def main() -> None:
     names.append("off")
     warnings.simplefilter("ignore")
     rows = []
-    for group, name, mesh in objects():
+    for group, name, mesh in evaluation_objects():
         for seed in seeds:
             errors = [final_error_mm(name, mesh, s, seed, args.max_touches) for s in settings]
             rows.append((group, name, seed, errors))

@@ -39,21 +39,13 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from _objects import SCANNED, evaluation_objects
 from gpatlas.actions import Poke, Slide
 from gpatlas.sim.mujoco_probe import MujocoProbe, MujocoProbeParams
-from gpatlas.sim.objects import builtin_objects, load_object, make_object
 from gpatlas.sim.probe import ProbeParams, SphereProbe
 
-SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
 OUT = Path(__file__).resolve().parent / "results" / "bench_mujoco_probe.md"
 PARAMS = ProbeParams(report_normals=True)
-
-
-def objects(scanned: Path):
-    for name in builtin_objects():
-        yield "built-in", name, make_object(name)
-    for path in sorted(scanned.glob("*.stl")) if scanned.exists() else []:
-        yield "scanned", path.stem, load_object(str(path), units="mm")
 
 
 def _angle_deg(a, b):
@@ -131,7 +123,7 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     rows = []
-    for kind, name, mesh in objects(args.scanned):
+    for kind, name, mesh in evaluation_objects(args.scanned):
         r = measure(mesh, args.pokes, rng)
         rows.append((kind, name, r))
         print(kind, name, {k: round(float(v), 3) for k, v in r.items()}, flush=True)
