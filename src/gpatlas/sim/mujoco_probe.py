@@ -68,7 +68,13 @@ import trimesh
 
 from gpatlas._params import NON_NEGATIVE, POSITIVE, Options, Params, Real, Rule, param
 from gpatlas.actions import Observation, Poke, Slide
-from gpatlas.sim.probe import ProbeParams, SphereProbe, _free_space, _slide_samples
+from gpatlas.sim.probe import (
+    ProbeParams,
+    SphereProbe,
+    _free_space,
+    _slide_samples,
+    _touch_message,
+)
 from gpatlas.sim.raycast import RayCaster
 
 __all__ = ["FreeObjectMujocoProbe", "MujocoProbe", "MujocoProbeParams", "contact_from_wrench"]
@@ -567,18 +573,11 @@ class MujocoProbe:
         else:
             free, clearance = _free_space(tips[0], dirs[0], stop0, p.free_space_spacing,
                                           exclude_last=felt0 is not None)
-        slide = len(results) > 1
-        messages = []
-        if inside:
-            messages.append("started inside" if not slide else
-                            f"started inside at {len(inside)} sample(s)")
-        if slide:
-            messages.append(f"{hit.count(False)} of {len(hit)} slide samples found no "
-                            "contact (skipped)")
         return Observation(contacts=contacts, free_space=free, free_space_clearance=clearance,
                            contact_normals=normals if p.report_normals else None,
                            contact_forces=forces, status="contact" if any(hit) else "no_contact",
-                           message="; ".join(messages))
+                           message=_touch_message(len(inside), hit.count(False), len(hit),
+                                                  slide=len(results) > 1))
 
 
 class FreeObjectMujocoProbe(MujocoProbe):

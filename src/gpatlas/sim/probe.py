@@ -140,6 +140,17 @@ def tilted_normals(normals, std_deg, rng):
     return tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
 
 
+def _touch_message(inside: int, missed: int, samples: int, slide: bool) -> str:
+    """The observation's message, the same for every probe: samples that started inside the
+    object, and for a slide the samples that found no contact."""
+    messages = []
+    if inside:
+        messages.append(f"started inside at {inside} sample(s)" if slide else "started inside")
+    if slide:
+        messages.append(f"{missed} of {samples} slide samples found no contact (skipped)")
+    return "; ".join(messages)
+
+
 def _free_space(start, direction, stop, spacing, exclude_last):
     """Tip positions every ``spacing`` from ``start`` and their distance to ``stop``.
 
@@ -235,17 +246,11 @@ class _BaseProbe:
         else:
             free, clearance = _free_space(starts[0], directions[0], p.travel,
                                           p.free_space_spacing, exclude_last=False)
-        messages = []
-        if np.any(sweep["inside"] & hit):
-            messages.append("started inside" if not slide else
-                            f"started inside at {int(np.sum(sweep['inside'] & hit))} sample(s)")
-        if slide:
-            messages.append(f"{int(np.sum(~hit))} of {hit.shape[0]} slide samples found no "
-                            "contact (skipped)")
         return Observation(contacts=contacts, free_space=free, free_space_clearance=clearance,
                            contact_normals=normals,
                            status="contact" if np.any(hit) else "no_contact",
-                           message="; ".join(messages))
+                           message=_touch_message(int(np.sum(sweep["inside"] & hit)),
+                                                  int(np.sum(~hit)), hit.shape[0], slide))
 
     def _poke(self, action: Poke) -> Observation:
         d = action.direction[None, :]
