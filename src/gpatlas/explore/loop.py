@@ -805,7 +805,7 @@ class Explorer:
         candidates = np.flatnonzero(f <= Z95 * np.sqrt(np.maximum(var, 0.0)))
         k = self.params_.free_space_per_touch
         if k and len(candidates) > k:
-            candidates = candidates[np.linspace(0, len(candidates) - 1, k).round().astype(int)]
+            candidates = candidates[spread_indices(len(candidates), k)]
         return candidates
 
     def _finish(self, reason: str):

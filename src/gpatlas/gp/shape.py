@@ -584,8 +584,7 @@ class ShapeModel:
                               & (self.sources_ != _SOURCE_CODE["normal"]))
         room = max(self.params_.hyper_max_points - len(rest), 3)
         if len(surface) > room:
-            surface = surface[np.unique(np.linspace(0, len(surface) - 1, room).round()
-                                        .astype(int))]
+            surface = surface[spread_indices(len(surface), room)]
         return np.sort(np.concatenate([surface, rest]))
 
     def _estimate_hyperparameters(self, data=None) -> bool:

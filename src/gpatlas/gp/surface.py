@@ -20,6 +20,7 @@ from skimage.measure import marching_cubes
 
 from gpatlas._params import NON_NEGATIVE, POSITIVE, Integer, Params, param
 from gpatlas._validate import NumericalWarning, positive
+from gpatlas.geometry import spread_indices
 from gpatlas.gp.thin_plate import mean_function
 
 __all__ = ["SurfaceParams", "active_cells", "band_values", "extract_surface", "grid_values",
@@ -201,7 +202,7 @@ def vertex_variance(model, vertices_u: np.ndarray, at_most: int | None = None
     vertices)."""
     if at_most is None or len(vertices_u) <= at_most:
         return model.gp_.predict(vertices_u)[1]
-    pick = np.unique(np.linspace(0, len(vertices_u) - 1, at_most).round().astype(int))
+    pick = spread_indices(len(vertices_u), at_most)
     exact = model.gp_.predict(vertices_u[pick])[1]
     _, nearest = cKDTree(vertices_u[pick]).query(vertices_u)
     return exact[nearest]

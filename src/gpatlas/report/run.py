@@ -14,6 +14,7 @@ from plotly.subplots import make_subplots
 from gpatlas._files import write_text_atomic
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.run import SurfaceSnapshot
+from gpatlas.geometry import spread_indices
 from gpatlas.report._html import details, fmt, page, plot_div, table
 from gpatlas.report.data import (
     RunData,
@@ -77,8 +78,7 @@ def frame_touches(run: RunData, params: ReportParams) -> list[int]:
     touches = [f.touch for f in run.frames]
     if len(touches) <= params.max_frames:
         return touches
-    pick = np.unique(np.round(np.linspace(0, len(touches) - 1, params.max_frames)).astype(int))
-    return [touches[i] for i in pick]
+    return [touches[i] for i in spread_indices(len(touches), params.max_frames)]
 
 
 def _surface_trace(frame: SurfaceSnapshot | None, params: ReportParams,
