@@ -154,6 +154,15 @@ def test_the_variance_target_option_keeps_its_old_name_as_an_alias(tmp_path, com
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
 
 
+@pytest.mark.parametrize("command", ["explore", "benchmark"])
+def test_a_bad_set_option_is_refused_before_anything_is_written(tmp_path, command):
+    args = {"explore": ["--object", "mug", "--out", str(tmp_path / "r")],
+            "benchmark": ["--objects", "mug", "--out", str(tmp_path / "c")]}[command]
+    line = _bad([command, *args, "--set", "gp.noise_camera=0"])
+    assert "--set: GPParams.noise_camera must be > 0, got 0" in line
+    assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
+
+
 def test_plan_solves_for_the_variance_target_under_either_name(tmp_path):
     rng = np.random.default_rng(1)
     d = rng.normal(size=(400, 3))
@@ -221,3 +230,10 @@ def test_normals_option_sets_the_probe_and_explorer_and_is_kept_for_a_resume():
     assert ExploreOptions(**options.to_dict()) == options  # what the log stores and reads
     assert _benchmark_command({"seeds": "0", "normals": ""}).endswith("--seeds 0 --normals")
     assert "--normals" not in _benchmark_command({"seeds": "0", "normals": None})
+
+
+def test_benchmark_command_repeats_the_set_option():
+    from gpatlas.cli import _benchmark_command
+
+    command = _benchmark_command({"seeds": "0", "set": ["gp.noise_camera=1e-5", "a.b=x y"]})
+    assert command.endswith("--seeds 0 --set gp.noise_camera=1e-5 --set 'a.b=x y'")

@@ -64,6 +64,10 @@ VarianceTargetOption = Annotated[float | None, typer.Option(
     "--variance-target", "--max-variance",
     help="Make the goal a variance target V_max, the original's (both presets' goal; "
          "--max-variance is an alias).")]
+SetOption = Annotated[list[str] | None, typer.Option(
+    "--set",
+    help="Change one of the preset's parameters, KEY=VALUE with a dotted name (e.g. --set "
+         "gp.noise_camera=1e-5 --set atlas.max_charts=500); repeat for more.")]
 ToleranceOption = Annotated[str | None, typer.Option(
     "--tolerance",
     help="Make the goal a tolerance: the surface known to within this length everywhere, "
@@ -241,6 +245,7 @@ def explore(
     normals: Annotated[bool, typer.Option(
         help="Add the probe's contact normals to the model as derivative observations "
              "(the probe reports them; issue #15).")] = False,
+    settings: SetOption = None,
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
     (session.sqlite) and a report.
@@ -256,7 +261,7 @@ def explore(
               "variance_target": variance_target, "tolerance": tolerance,
               "max_touches": max_touches, "probe": probe, "seed": seed,
               "history_resolution": history_resolution, "resolution": resolution,
-              "scene": scene, "normals": normals}
+              "scene": scene, "normals": normals, "settings": tuple(settings or ())}
     folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)
@@ -380,6 +385,9 @@ def _benchmark_command(options: dict) -> str:
     for name, value in options.items():
         if value == "":  # a flag
             words.append(f"--{name}")
+        elif isinstance(value, list):  # a repeated option
+            for item in value:
+                words += [f"--{name}", str(item)]
         elif value is not None:
             words += [f"--{name}", str(value)]
     return shlex.join(words)
@@ -443,6 +451,7 @@ def benchmark(
     normals: Annotated[bool, typer.Option(
         help="Add the probe's contact normals to the models as derivative observations "
              "(issue #15).")] = False,
+    settings: SetOption = None,
 ) -> None:
     """Run a campaign (objects × strategies × seeds) and write results.csv and summary.md."""
     from rich.progress import (
@@ -467,9 +476,10 @@ def benchmark(
         raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
     campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
+    from gpatlas.eval.options import apply_settings
     from gpatlas.presets import get_preset, with_normals
 
-    preset_arg = get_preset(preset)
+    preset_arg = apply_settings(get_preset(preset), settings)
     if history_resolution is not None:
         if history_resolution != 0 and not 8 <= history_resolution <= 512:
             raise ValueError(f"--history-resolution must be 0 or in [8, 512], "
@@ -489,6 +499,7 @@ def benchmark(
         "max-touches": max_touches,
         "probe": probe, "workers": workers if dask_scheduler is None else None,
         "history-resolution": history_resolution, "normals": "" if normals else None,
+        "set": list(settings or ()) or None,
         "dask-scheduler": dask_scheduler, "dask-tls-ca": dask_tls_ca,
         "dask-tls-cert": dask_tls_cert, "dask-tls-key": dask_tls_key, "out": out})
     columns = [TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),

@@ -376,7 +376,8 @@ def test_cli_mesh_dir_campaign_end_to_end(mesh_dirs, tmp_path):
     (meshes / "c.obj").unlink()
     out = tmp_path / "out"
     args = ["--mesh-dir", str(meshes), "--initial-dir", str(initial), "--units", "mm",
-            "--strategies", "random", "--seeds", "0", "--max-touches", "0", "--out", str(out)]
+            "--strategies", "random", "--seeds", "0", "--max-touches", "0", "--out", str(out),
+            "--set", "gp.noise_camera=0.002"]
     result = _invoke(args)
     assert result.exit_code == 0, result.output
     rows = read_results_csv(out / "results.csv")
@@ -389,6 +390,10 @@ def test_cli_mesh_dir_campaign_end_to_end(mesh_dirs, tmp_path):
     command = summary.split("```\n")[1].splitlines()[0]
     assert command.startswith("gpatlas benchmark --mesh-dir ")
     assert "--initial-dir" in command and "--units mm" in command and "--max-touches 0" in command
+    assert "--set gp.noise_camera=0.002" in command
+    from gpatlas.eval.run import logged_run
+
+    assert logged_run(out / "runs" / rows[0]["run_id"])["preset"]["gp"]["noise_camera"] == 0.002
     assert "| a |" in result.stdout
     # the recorded command is complete: running it again resumes (nothing to do)
     mtime = (out / "runs" / rows[0]["run_id"] / "result.json").stat().st_mtime_ns

@@ -49,6 +49,10 @@ def logged_folder(tmp_path_factory, cup_mesh):
     ({"preset": "fastest"}, "unknown preset 'fastest'"),
     ({"object_name": None}, "give exactly one of --object NAME or --mesh FILE"),
     ({"mesh": "cup.stl"}, "give exactly one of --object NAME or --mesh FILE"),
+    ({"settings": ("gp.noise_camera",)}, "--set must be KEY=VALUE .* got 'gp.noise_camera'"),
+    ({"settings": ("gp.noise_camra=1e-5",)}, "--set: GPParams has no parameter 'noise_camra'"),
+    ({"settings": ("gp.noise_camera=-1",)}, "--set: GPParams.noise_camera must be > 0, got -1"),
+    ({"settings": ("gp.kernel=cubic",)}, "--set: GPParams.kernel must be one of .* 'cubic'"),
 ])
 def test_bad_options_are_refused_naming_the_flag(changes, message):
     with pytest.raises(ValueError, match=message):
@@ -70,6 +74,24 @@ def test_run_spec_applies_the_overrides():
     assert spec.preset.gp == paper.gp and spec.preset.camera == paper.camera
     default = ExploreOptions(object_name="mug").run_spec().preset
     assert default.to_dict() == get_preset("default").to_dict()
+
+
+def test_settings_change_the_preset_before_the_options():
+    options = ExploreOptions(object_name="mug", tolerance="4mm", settings=(
+        "gp.noise_camera=1e-5", "gp.kernel=matern52", "gp.length_scale_bounds=[0.1, 2]",
+        "stop.tolerance_m=0.009", "explorer.use_free_space=false"))
+    preset = options.run_spec().preset
+    assert preset.gp.noise_camera == 1e-5 and preset.gp.kernel == "matern52"
+    assert preset.gp.length_scale_bounds == (0.1, 2.0)
+    assert preset.explorer.use_free_space is False
+    assert preset.stop.tolerance_m == pytest.approx(0.004)  # --tolerance wins over --set
+    others = get_preset("default").to_dict()
+    changed = preset.to_dict()
+    for group, name in (("gp", "noise_camera"), ("gp", "kernel"), ("gp", "length_scale_bounds"),
+                        ("stop", "tolerance_m"), ("explorer", "use_free_space")):
+        others[group].pop(name), changed[group].pop(name)
+    assert changed == others  # nothing else moved
+    assert ExploreOptions(**options.to_dict()) == options  # what the log stores and reads
 
 
 def test_run_spec_validates_the_strategy():
@@ -123,6 +145,14 @@ def test_resuming_with_other_options_is_refused_naming_each(logged_folder):
     with pytest.raises(ValueError, match=r"refusing to resume with different options: "
                                          r"--seed 3 \(log: 2\); --strategy 'atlas-poke'"):
         ExploreOptions.resumed(folder, {"seed": 3, "strategy": "atlas-poke"})
+
+
+def test_a_resume_compares_the_settings(logged_folder):
+    folder, options = logged_folder
+    assert options.settings == ()
+    assert ExploreOptions.resumed(folder, {"settings": []}) == options
+    with pytest.raises(ValueError, match=r"--set \['gp.noise_camera=1e-05'\] \(log: \[\]\)"):
+        ExploreOptions.resumed(folder, {"settings": ["gp.noise_camera=1e-05"]})
 
 
 def test_resuming_refuses_a_changed_mesh_file(tmp_path):

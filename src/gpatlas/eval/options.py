@@ -8,6 +8,7 @@ every decision is made here. Messages name the flags (``--max-variance``, see :d
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -24,8 +25,8 @@ from gpatlas.perception.sensor import read_sensor_cloud
 from gpatlas.presets import get_preset, with_normals
 from gpatlas.sim.objects import load_object
 
-__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
-           "prepare_run"]
+__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "apply_settings", "explore_folder",
+           "load_target", "parse_settings", "prepare_run"]
 
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
 FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
@@ -34,7 +35,8 @@ FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "max_touches": "--max-touches",
          "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
-         "resolution": "--resolution", "scene": "--scene", "normals": "--normals"}
+         "resolution": "--resolution", "scene": "--scene", "normals": "--normals",
+         "settings": "--set"}
 _FILE_OPTIONS = ("mesh", "initial_cloud")
 
 
@@ -70,6 +72,9 @@ class ExploreOptions:
         Overrides the preset's final marching-cubes grid.
     normals : bool
         Use the probe's contact normals as observations (:func:`gpatlas.presets.with_normals`).
+    settings : tuple of str
+        ``KEY=VALUE`` changes of the preset's parameters (``--set gp.noise_camera=1e-5``,
+        :func:`apply_settings`), applied before the options above.
     """
 
     object_name: str | None = None
@@ -87,16 +92,18 @@ class ExploreOptions:
     resolution: int | None = None
     scene: str | None = None
     normals: bool = False
+    settings: tuple[str, ...] = ()
 
     def __post_init__(self):
         for key, value in _absolute_paths(asdict(self)).items():
             object.__setattr__(self, key, value)
-        get_preset(self.preset)  # validates the name
+        object.__setattr__(self, "settings", tuple(self.settings or ()))
+        apply_settings(get_preset(self.preset), self.settings)  # the name and the settings
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
         if self.max_touches is not None and self.max_touches < 0:
             raise ValueError(f"--max-touches must be >= 0, got {self.max_touches!r}")
-        self._stop()  # validates the overrides of the stop criteria
+        self._preset()  # validates the overrides of the stop criteria
         if self.history_resolution is not None:
             if self.history_resolution < 0:
                 raise ValueError(f"--history-resolution must be >= 0, "
@@ -126,29 +133,33 @@ class ExploreOptions:
             raise ValueError(f"{folder}: the session log was not written by `gpatlas explore` "
                              "(resume it with Explorer.resume)")
         given = _absolute_paths(given or {})
+        if "settings" in given:  # a list in the log (JSON)
+            given["settings"] = list(given["settings"] or ())
         refuse_resume(folder, [f"{FLAGS[k]} {v!r} (log: {logged.get(k)!r})"
                                for k, v in given.items() if v != logged.get(k)], what="options")
         values = {k: logged.get(k) for k in FLAGS}
         values["normals"] = bool(values["normals"])  # absent from logs before issue #15
+        values["settings"] = tuple(values["settings"] or ())  # absent before --set
         return cls(**values)
 
     def to_dict(self) -> dict:
         """The options as JSON values (file paths absolute)."""
-        return asdict(self)
+        return {**asdict(self), "settings": list(self.settings)}
 
     @property
     def object_label(self) -> str:
         """The object's name in the run: the built-in name, or the mesh file's stem."""
         return self.object_name if self.mesh is None else Path(self.mesh).stem
 
-    def _stop(self):
-        """The preset's stop criteria with the options' overrides."""
-        return stop_with(get_preset(self.preset).stop, self.variance_target, self.max_touches,
-                         self.tolerance)
+    def _preset(self):
+        """The named preset with the ``--set`` changes and the stop criteria's overrides."""
+        p = apply_settings(get_preset(self.preset), self.settings)
+        return p.with_(stop=stop_with(p.stop, self.variance_target, self.max_touches,
+                                      self.tolerance))
 
     def run_spec(self) -> RunSpec:
         """The run: the preset with the options' overrides, the strategy, seed, probe, scene."""
-        p = get_preset(self.preset).with_(stop=self._stop())
+        p = self._preset()
         if self.history_resolution is not None:
             p = p.with_(history_resolution=self.history_resolution)
         if self.resolution is not None:
@@ -172,6 +183,36 @@ def parse_length(text, name: str = "--tolerance") -> float:
         raise ValueError(f"{name} must be a length such as 3mm, 0.3cm or 0.003 (metres), "
                          f"got {text!r}")
     return float(match.group(1)) * _LENGTH_UNITS[match.group(2)]
+
+
+def parse_settings(texts) -> dict:
+    """``--set KEY=VALUE`` texts as changes of a preset: dotted names reach into its groups
+    (``gp.noise_camera``); a value is read as JSON (a number, true/false, null, a list) or
+    else taken as text (``gp.kernel=matern52``)."""
+    changes = {}
+    for text in texts or ():
+        key, sep, raw = str(text).partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set must be KEY=VALUE (e.g. gp.noise_camera=1e-5), "
+                             f"got {text!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw.strip()
+        changes[key.strip()] = value
+    return changes
+
+
+def apply_settings(preset, texts):
+    """``preset`` with the ``--set`` changes (:func:`parse_settings`); the parameters' own
+    constraints check them, and the message names the option."""
+    changes = parse_settings(texts)
+    if not changes:
+        return preset
+    try:
+        return preset.with_(**changes)
+    except ValueError as err:
+        raise ValueError(f"--set: {err}") from None
 
 
 def stop_with(stop, variance_target: float | None = None, max_touches: int | None = None,
