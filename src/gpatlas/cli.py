@@ -67,7 +67,7 @@ VarianceTargetOption = Annotated[float | None, typer.Option(
 SetOption = Annotated[list[str] | None, typer.Option(
     "--set",
     help="Change one of the preset's parameters, KEY=VALUE with a dotted name (e.g. --set "
-         "gp.noise_camera=1e-5 --set atlas.max_charts=500); repeat for more.")]
+         "gp.noise_camera=1e-5 --set atlas.limits.max_charts=500); repeat for more.")]
 ToleranceOption = Annotated[str | None, typer.Option(
     "--tolerance",
     help="Make the goal a tolerance: the surface known to within this length everywhere, "

@@ -222,7 +222,8 @@ def test_a_simulated_run_with_the_mujoco_probe_matches_the_sphere_probe(tmp_path
         first[probe] = json.loads((out / "touches.json").read_text())[0]
     assert runs["mujoco"]["probe"] == "mujoco" and runs["mujoco"]["touches"] == 3
     assert runs["mujoco"]["contacts"] > 0
-    assert "object_moved_m" not in runs["mujoco"]
+    assert "object_moved_m" not in runs["mujoco"] and "probe_physics" not in runs["sphere"]
+    assert runs["mujoco"]["probe_physics"] == MujocoProbeParams().to_dict()  # the press limit too
     # The same model plans the same first slide, and the same tip geometry first touches the
     # surface where the exact sweep does; along the slide the dragged tip stays near the
     # sphere probe's contacts (friction and the servo's lag part them by millimetres). Without

@@ -444,6 +444,8 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     if scene is not None:
         data.update(scene=spec.scene, reachable_fraction=metrics["reachable_fraction"],
                     reachable_error_m=metrics["reachable_error_m"])
+    if isinstance(base_probe, MujocoProbe):  # its physics is not part of the preset
+        data["probe_physics"] = base_probe.physics.to_dict()
     if isinstance(base_probe, FreeObjectMujocoProbe):
         # how far touches moved the object (the metrics compare with its start pose)
         data.update(object_moved_m=base_probe.displacement(), object_poses=base_probe.poses_)
