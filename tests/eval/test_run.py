@@ -15,7 +15,7 @@ DESIGN_FIELDS = {"object", "strategy", "seed", "touches", "contacts", "converged
                  "stop_reason", "max_variance", "paper_rmse_m", "mean_nn_m", "within_tolerance",
                  "tolerance_m", "rmse_m", "chamfer_m",
                  "fscore_1mm", "fscore_5mm", "ci95_coverage", "time_plan_s", "time_update_s",
-                 "n_points", "params", "history"}
+                 "n_points", "params", "history", "band_max_m"}
 
 
 def _preset(name="default", touches=4, history=24, **stop):
@@ -56,6 +56,18 @@ def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):
     assert all(b <= a + 1e-9 for a, b in pairwise(after)), after
     assert result["paper_rmse_m"] < result["initial_paper_rmse_m"]
     assert result["contacts"] > 0
+
+
+@pytest.mark.parametrize(("tolerance_m", "converged"), [(0.5, True), (0.001, False)])
+def test_band_max_m_is_what_a_tolerance_goal_stops_on(tolerance_m, converged):
+    # The wide tolerance is met after a touch or so (its band within 0.5 m); the 1 mm one is
+    # not, and the band then reaches farther than it.
+    spec = RunSpec("mug", "max-variance", _preset(touches=3, history=0, tolerance_m=tolerance_m),
+                   seed=0)
+    result = run_simulated(spec, make_object("mug"))
+    assert result["converged"] is converged
+    assert (result["band_max_m"] <= tolerance_m) is converged
+    assert 0 < result["band_max_m"] < 0.5
 
 
 def test_same_seed_same_run():

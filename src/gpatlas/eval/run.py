@@ -33,6 +33,7 @@ from gpatlas.explore.session import SessionLog, differences, refuse_resume, remo
 from gpatlas.explore.strategies import make_strategy
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.run import SurfaceSnapshot
+from gpatlas.gp.band import band_check
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.gp.thin_plate import mean_function
 from gpatlas.presets import Preset
@@ -430,6 +431,9 @@ def _explore(spec: RunSpec, mesh, explorer, seeds: _RunSeeds, *, scene, resume: 
     tolerance = spec.preset.stop.tolerance_m or DEFAULT_TOLERANCE_M
     metrics = evaluate_model(explorer.model_, gt, metric_rng, mesh=mesh_out,
                              tolerance_m=tolerance)
+    # How far the 95 % band reaches from the predicted surface: a tolerance goal stops when
+    # this is at most τ (the model's own statement, no ground truth).
+    metrics["band_max_m"] = band_check(explorer.model_).max_distance_m
     files = {"surface": mesh_out, "frames": history.frames,
              "touches": [r.to_dict() for r in result.records]}
     if scene is not None:
@@ -463,6 +467,7 @@ def _result_fields(spec: RunSpec, result, metrics: dict, *, wall_time_s: float,
         "stop_reason": result.stop_reason, "max_variance": metrics["max_variance"],
         "paper_rmse_m": metrics["paper_rmse_m"], "mean_nn_m": metrics["mean_nn_m"],
         "within_tolerance": metrics["within_tolerance"], "tolerance_m": metrics["tolerance_m"],
+        "band_max_m": metrics["band_max_m"],
         "rmse_m": metrics["rmse_m"],
         "chamfer_m": metrics["chamfer_m"], "chamfer_l2_m2": metrics["chamfer_l2_m2"],
         "hausdorff_m": metrics["hausdorff_m"], "fscore_1mm": metrics["fscore_1mm"],
