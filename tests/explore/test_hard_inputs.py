@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from analytic_sphere import ray_entry, sphere_cap
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -26,7 +27,6 @@ from gpatlas.atlas.planner import STATUSES, AtlasParams, AtlasRRT
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria, TimeoutProbe
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance
-from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.perception import io
 from gpatlas.perception.clean import CleanParams, clean_cloud
@@ -38,8 +38,7 @@ CENTRE = np.array([0.1, 0.0, 0.2])
 
 
 def cap(n=300, radius=RADIUS, centre=CENTRE):
-    d = fibonacci_sphere(2 * n)
-    return centre + radius * d[d[:, 2] > 0.0]
+    return sphere_cap(2 * n, 0.0, centre, radius)
 
 
 class SphereWorld:
@@ -49,12 +48,10 @@ class SphereWorld:
 
     def execute(self, action):
         start = action.target - 0.05 * action.direction
-        oc = start - CENTRE
-        b = oc @ action.direction
-        disc = b * b - (oc @ oc - RADIUS**2)
-        if disc < 0:
+        t = ray_entry(start, action.direction, CENTRE, RADIUS)
+        if not np.isfinite(t):
             return Observation(status="no_contact")
-        return Observation(contacts=start + (-b - np.sqrt(disc)) * action.direction)
+        return Observation(contacts=start + t * action.direction)
 
 
 # ------------------------------------------------------------------ NaN / inf

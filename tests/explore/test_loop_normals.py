@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from analytic_sphere import ray_entry, sphere_cap
 
 from gpatlas.actions import Observation, Poke
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
@@ -23,18 +24,15 @@ class NormalSphere:
 
     def execute(self, action):
         start = action.target - 0.05 * action.direction
-        oc = start - CENTRE
-        b = oc @ action.direction
-        disc = b * b - (oc @ oc - RADIUS**2)
-        if disc < 0:
+        t = ray_entry(start, action.direction, CENTRE, RADIUS)
+        if not np.isfinite(t):
             return Observation(status="no_contact")
-        hit = start + (-b - np.sqrt(disc)) * action.direction
+        hit = start + t * action.direction
         return Observation(contacts=hit[None], contact_normals=((hit - CENTRE) / RADIUS)[None])
 
 
 def cap_cloud():
-    d = fibonacci_sphere(500)
-    return CENTRE + RADIUS * d[d[:, 2] > 0.2]
+    return sphere_cap(500, 0.2, CENTRE, RADIUS)
 
 
 def explorer(use_normals: bool, camera_normals: int = 0, log=None, viewpoint=None):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from analytic_sphere import ray_entry, sphere_cap
 
 from gpatlas.actions import Observation, Poke, Slide
 from gpatlas.atlas.planner import AtlasParams
@@ -27,7 +28,6 @@ from gpatlas.explore.session import (
     json_dumps,
 )
 from gpatlas.explore.strategies import AtlasPoke, AtlasSlide, Proposal, RandomPoke
-from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import GPParams
 
 RADIUS = 0.05
@@ -45,10 +45,7 @@ class FreeSpaceSphere:
 
     def _line(self, target, d):
         start = target - self.approach * d
-        oc = start - CENTRE
-        b = oc @ d
-        disc = b * b - (oc @ oc - RADIUS**2)
-        t = -b - np.sqrt(disc) if disc >= 0 else np.inf
+        t = ray_entry(start, d, CENTRE, RADIUS)
         stop = t if 0 <= t <= self.travel else self.travel
         s = np.arange(0.0, stop - self.spacing, self.spacing)
         hit = start + t * d if np.isfinite(t) and t <= self.travel else None
@@ -68,8 +65,7 @@ class FreeSpaceSphere:
 
 
 def cap_cloud():
-    d = fibonacci_sphere(240)
-    return CENTRE + RADIUS * d[d[:, 2] > 0.2]
+    return sphere_cap(240, 0.2, CENTRE, RADIUS)
 
 
 class SteppedRandomPoke(RandomPoke):

@@ -680,8 +680,8 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
     lines += ["", "## Details", "",
               "Mean ± sd over seeds; time per touch = planning + model update.", ""]
     header = ["object", "strategy", "runs", "converged", "touches", "paper_rmse mm",
-              "mean_nn mm", "within tolerance", "F-score 5 mm", "CI95 coverage", "z rms",
-              "time/touch s"]
+              "mean_nn mm", "within tolerance", "band max mm", "F-score 5 mm", "CI95 coverage",
+              "z rms", "time/touch s"]
     body = []
     for o in [*objects, "**all**"]:
         for s in strategies:
@@ -696,6 +696,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
                          _mean_sd(_values(sel, "paper_rmse_m", 1e3), 2),
                          _mean_sd(_values(sel, "mean_nn_m", 1e3), 2),
                          _mean_sd(_values(sel, "within_tolerance"), 3),
+                         _mean_sd(_values(sel, "band_max_m", 1e3), 1),
                          _mean_sd(_values(sel, "fscore_5mm"), 3),
                          _mean_sd(_values(sel, "ci95_coverage"), 3),
                          _mean_sd(_values(sel, "z_rms"), 3),
