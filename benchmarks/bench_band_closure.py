@@ -30,11 +30,11 @@ import trimesh
 from _objects import evaluation_objects
 from bench_camera_normals import view
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
-from gpatlas.eval.options import parse_settings
 from gpatlas.geometry import spread_indices
 from gpatlas.gp.band import BandParams, band_check
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
+from gpatlas.presets import parse_settings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 #: Where before each contact the free-space points lie (metres along the approach).

@@ -8,7 +8,7 @@ Run, e.g. (the recorded campaign, docs/BENCHMARKS.md)::
         --variant "base10=stop.tolerance_m=0.010" \\
         --variant "n6_10=gp.noise_camera=1e-6,gp.noise_touch=5e-7,stop.tolerance_m=0.010"
 
-Every run is the default preset with the variant's changes (:func:`gpatlas.eval.options.
+Every run is the default preset with the variant's changes (:func:`gpatlas.presets.
 apply_settings`), the ray probe, no per-touch history; its result row (result.json's numbers)
 is appended to ``--rows`` (JSON lines: a rerun skips the runs already there, so a campaign can
 be interrupted). ``--report-only`` writes the table from the rows. The report:
@@ -32,9 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from _objects import evaluation_objects
-from gpatlas.eval.options import apply_settings
 from gpatlas.eval.run import RunSpec, run_simulated
-from gpatlas.presets import get_preset
+from gpatlas.presets import apply_settings, get_preset
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KEPT = ("converged", "touches", "stop_reason", "mean_nn_m", "paper_rmse_m",

@@ -154,13 +154,34 @@ def test_the_variance_target_option_keeps_its_old_name_as_an_alias(tmp_path, com
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
 
 
-@pytest.mark.parametrize("command", ["explore", "benchmark"])
+@pytest.mark.parametrize("command", ["explore", "benchmark", "plan", "fit"])
 def test_a_bad_set_option_is_refused_before_anything_is_written(tmp_path, command):
+    cloud = _sphere_cloud(tmp_path / "s.xyz")
     args = {"explore": ["--object", "mug", "--out", str(tmp_path / "r")],
-            "benchmark": ["--objects", "mug", "--out", str(tmp_path / "c")]}[command]
+            "benchmark": ["--objects", "mug", "--out", str(tmp_path / "c")],
+            "plan": ["--cloud", str(cloud), "--out", str(tmp_path / "p.json")],
+            "fit": ["--cloud", str(cloud), "--out", str(tmp_path / "f.ply")]}[command]
     line = _bad([command, *args, "--set", "gp.noise_camera=0"])
     assert "--set: GPParams.noise_camera must be > 0, got 0" in line
-    assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
+    assert not any((tmp_path / n).exists() for n in ("r", "c", "p.json", "f.ply"))
+
+
+def test_plan_and_fit_use_the_set_option(tmp_path):
+    cloud = _sphere_cloud(tmp_path / "s.xyz")
+    plans = {}
+    for noise in ("0.001", "0.0001"):
+        result = runner.invoke(app, ["plan", "--cloud", str(cloud), "--json", "--set",
+                                     f"gp.noise_camera={noise}"])
+        assert result.exit_code == 0, result.output
+        plans[noise] = json.loads(result.output.strip().splitlines()[-1])
+    assert plans["0.001"]["amplitude"] != plans["0.0001"]["amplitude"]  # another model
+    vertices = {}
+    for extra in ([], ["--set", "surface.resolution=20"]):
+        result = runner.invoke(app, ["fit", "--cloud", str(cloud), "--out",
+                                     str(tmp_path / "f.ply"), *extra])
+        assert result.exit_code == 0, result.output
+        vertices[len(extra)] = json.loads(result.output.strip().splitlines()[-1])["vertices"]
+    assert 0 < vertices[2] < vertices[0] / 4  # a 20³ grid instead of the preset's 64³
 
 
 def test_plan_solves_for_the_variance_target_under_either_name(tmp_path):

@@ -160,6 +160,7 @@ def fit(
     topic: TopicOption = None,
     index: IndexOption = None,
     time: TimeOption = None,
+    settings: SetOption = None,
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface (metres, in the
     cloud's frame; a PLY file also gets the GP variance per vertex: exact at 500 of them, the
@@ -167,9 +168,9 @@ def fit(
     from gpatlas.gp.shape import ShapeModel
     from gpatlas.gp.surface import extract_surface
     from gpatlas.perception.io import write_surface_mesh
-    from gpatlas.presets import get_preset
+    from gpatlas.presets import apply_settings, get_preset
 
-    p = get_preset(preset)
+    p = apply_settings(get_preset(preset), settings)
     surface_params = p.surface if resolution is None else p.surface.with_(resolution=resolution)
     sensor = _sensor_cloud(cloud, units, topic, index, time)
     model = ShapeModel(p.gp).fit(sensor.points)
@@ -325,6 +326,7 @@ def plan(
     out: Annotated[Path | None, typer.Option(
         help="Also write the whole plan (with its charts) as JSON to this file "
              "(plan.json).")] = None,
+    settings: SetOption = None,
 ) -> None:
     """Plan the next-best touch for a cloud (what a robot integrator calls).
 
@@ -338,9 +340,9 @@ def plan(
     from gpatlas.atlas.planner import AtlasRRT
     from gpatlas.eval.options import stop_with
     from gpatlas.gp.shape import ShapeModel
-    from gpatlas.presets import get_preset
+    from gpatlas.presets import apply_settings, get_preset
 
-    p = get_preset(preset)
+    p = apply_settings(get_preset(preset), settings)
     stop = stop_with(p.stop, variance_target, tolerance=tolerance)
     sensor = _sensor_cloud(cloud, units, topic, index, time)
     model = ShapeModel(p.gp).fit(sensor.points)
@@ -476,8 +478,7 @@ def benchmark(
         raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
     campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
-    from gpatlas.eval.options import apply_settings
-    from gpatlas.presets import get_preset, with_normals
+    from gpatlas.presets import apply_settings, get_preset, with_normals
 
     preset_arg = apply_settings(get_preset(preset), settings)
     if history_resolution is not None:

@@ -4,6 +4,7 @@ how it compares) and ``paper`` (the original's values, for reproduction)."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 from gpatlas._params import Integer, Nested, Params, Text, param
@@ -14,7 +15,8 @@ from gpatlas.gp.surface import SurfaceParams
 from gpatlas.sim.camera import CameraParams
 from gpatlas.sim.probe import ProbeParams
 
-__all__ = ["NORMALS", "PRESETS", "Preset", "get_preset", "with_normals"]
+__all__ = ["NORMALS", "PRESETS", "Preset", "apply_settings", "get_preset", "parse_settings",
+           "with_normals"]
 
 
 @dataclass(frozen=True)
@@ -109,3 +111,33 @@ NORMALS = {"probe.report_normals": True, "explorer.use_normals": True}
 def with_normals(preset: Preset) -> Preset:
     """``preset`` with the probe's contact normals used as observations (:data:`NORMALS`)."""
     return preset.with_(**NORMALS)
+
+
+def parse_settings(texts) -> dict:
+    """``--set KEY=VALUE`` texts as changes of a preset: dotted names reach into its groups
+    (``gp.noise_camera``); a value is read as JSON (a number, true/false, null, a list) or
+    else taken as text (``gp.kernel=matern52``)."""
+    changes = {}
+    for text in texts or ():
+        key, sep, raw = str(text).partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set must be KEY=VALUE (e.g. gp.noise_camera=1e-5), "
+                             f"got {text!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw.strip()
+        changes[key.strip()] = value
+    return changes
+
+
+def apply_settings(preset, texts):
+    """``preset`` with the ``--set`` changes (:func:`parse_settings`); the parameters' own
+    constraints check them, and the message names the option."""
+    changes = parse_settings(texts)
+    if not changes:
+        return preset
+    try:
+        return preset.with_(**changes)
+    except ValueError as err:
+        raise ValueError(f"--set: {err}") from None

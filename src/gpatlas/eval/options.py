@@ -8,7 +8,6 @@ every decision is made here. Messages name the flags (``--max-variance``, see :d
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -22,11 +21,11 @@ from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams
 from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE
 from gpatlas.perception.sensor import read_sensor_cloud
-from gpatlas.presets import get_preset, with_normals
+from gpatlas.presets import apply_settings, get_preset, with_normals
 from gpatlas.sim.objects import load_object
 
-__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "apply_settings", "explore_folder",
-           "load_target", "parse_settings", "prepare_run"]
+__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
+           "prepare_run"]
 
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
 FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
@@ -74,7 +73,7 @@ class ExploreOptions:
         Use the probe's contact normals as observations (:func:`gpatlas.presets.with_normals`).
     settings : tuple of str
         ``KEY=VALUE`` changes of the preset's parameters (``--set gp.noise_camera=1e-5``,
-        :func:`apply_settings`), applied before the options above.
+        :func:`gpatlas.presets.apply_settings`), applied before the options above.
     """
 
     object_name: str | None = None
@@ -183,36 +182,6 @@ def parse_length(text, name: str = "--tolerance") -> float:
         raise ValueError(f"{name} must be a length such as 3mm, 0.3cm or 0.003 (metres), "
                          f"got {text!r}")
     return float(match.group(1)) * _LENGTH_UNITS[match.group(2)]
-
-
-def parse_settings(texts) -> dict:
-    """``--set KEY=VALUE`` texts as changes of a preset: dotted names reach into its groups
-    (``gp.noise_camera``); a value is read as JSON (a number, true/false, null, a list) or
-    else taken as text (``gp.kernel=matern52``)."""
-    changes = {}
-    for text in texts or ():
-        key, sep, raw = str(text).partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set must be KEY=VALUE (e.g. gp.noise_camera=1e-5), "
-                             f"got {text!r}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw.strip()
-        changes[key.strip()] = value
-    return changes
-
-
-def apply_settings(preset, texts):
-    """``preset`` with the ``--set`` changes (:func:`parse_settings`); the parameters' own
-    constraints check them, and the message names the option."""
-    changes = parse_settings(texts)
-    if not changes:
-        return preset
-    try:
-        return preset.with_(**changes)
-    except ValueError as err:
-        raise ValueError(f"--set: {err}") from None
 
 
 def stop_with(stop, variance_target: float | None = None, max_touches: int | None = None,
