@@ -97,12 +97,12 @@ class ExploreOptions:
         for key, value in _absolute_paths(asdict(self)).items():
             object.__setattr__(self, key, value)
         object.__setattr__(self, "settings", tuple(self.settings or ()))
-        apply_settings(get_preset(self.preset), self.settings)  # the name and the settings
+        get_preset(self.preset)  # validates the name
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
         if self.max_touches is not None and self.max_touches < 0:
             raise ValueError(f"--max-touches must be >= 0, got {self.max_touches!r}")
-        self._preset()  # validates the overrides of the stop criteria
+        self._preset()  # validates the settings and the overrides of the stop criteria
         if self.history_resolution is not None:
             if self.history_resolution < 0:
                 raise ValueError(f"--history-resolution must be >= 0, "
