@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from analytic_sphere import ray_entry, sphere_cap
+from analytic_sphere import SpherePoke, sphere_cap
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -41,17 +41,13 @@ def cap(n=300, radius=RADIUS, centre=CENTRE):
     return sphere_cap(2 * n, 0.0, centre, radius)
 
 
-class SphereWorld:
+class SphereWorld(SpherePoke):
     """Analytic ray-sphere probe."""
 
     name = "sphere-world"
 
-    def execute(self, action):
-        start = action.target - 0.05 * action.direction
-        t = ray_entry(start, action.direction, CENTRE, RADIUS)
-        if not np.isfinite(t):
-            return Observation(status="no_contact")
-        return Observation(contacts=start + t * action.direction)
+    def __init__(self):
+        super().__init__(CENTRE, RADIUS)
 
 
 # ------------------------------------------------------------------ NaN / inf

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from analytic_sphere import ray_entry, sphere_cap
+from analytic_sphere import SpherePoke, sphere_cap
 
 from gpatlas.actions import Observation, Poke
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
@@ -15,20 +15,6 @@ RADIUS = 0.05
 CENTRE = np.array([0.02, 0.01, 0.3])
 EYE = CENTRE + np.array([0.0, 0.0, 0.5])
 NORMAL = SOURCES.index("normal")
-
-
-class NormalSphere:
-    """Analytic sphere probe that reports the exact outward normal at each contact."""
-
-    name = "analytic"
-
-    def execute(self, action):
-        start = action.target - 0.05 * action.direction
-        t = ray_entry(start, action.direction, CENTRE, RADIUS)
-        if not np.isfinite(t):
-            return Observation(status="no_contact")
-        hit = start + t * action.direction
-        return Observation(contacts=hit[None], contact_normals=((hit - CENTRE) / RADIUS)[None])
 
 
 def cap_cloud():
@@ -44,12 +30,12 @@ def explorer(use_normals: bool, camera_normals: int = 0, log=None, viewpoint=Non
 
 def test_contact_normals_become_observations_only_when_asked():
     with_normals = explorer(True)
-    with_normals.run(NormalSphere())
+    with_normals.run(SpherePoke(CENTRE, RADIUS, normals=True))
     contacts = sum(r.observation.n_contacts for r in with_normals.records_)
     assert contacts >= 2
     assert with_normals.model_.counts_()["normal"] == 3 * contacts
     without = explorer(False)
-    without.run(NormalSphere())
+    without.run(SpherePoke(CENTRE, RADIUS, normals=True))
     assert without.model_.counts_()["normal"] == 0
     q = CENTRE + RADIUS * fibonacci_sphere(30)
     assert not np.allclose(with_normals.model_.value(q), without.model_.value(q))
@@ -61,7 +47,7 @@ def test_camera_normals_from_the_viewpoint_are_logged_and_replayed(tmp_path):
     rows = ex.model_.sources_ == NORMAL
     # the camera's normals face it: on the upper cap they point up, like ∇f's targets here
     assert np.all(ex.model_.gp_.y_[rows].reshape(-1, 3)[:, 2] > 0)
-    ex.run(NormalSphere())
+    ex.run(SpherePoke(CENTRE, RADIUS, normals=True))
     q = CENTRE + RADIUS * fibonacci_sphere(30) * 1.1
     expected = ex.model_.value_and_variance(q)
     ex.close()
