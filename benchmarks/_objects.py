@@ -1,5 +1,6 @@
 """The objects the benchmarks measure: every built-in object, then every scanned one in
-``../shared/data/scanned`` beside the checkout (millimetres) where that folder exists.
+``../shared/data/scanned`` beside the checkout (millimetres) where that folder exists; and the
+per-view table of the initial-view benchmarks.
 
 Imported by the benchmark scripts (run as ``python benchmarks/NAME.py``, which puts this
 folder on the import path)."""
@@ -19,3 +20,16 @@ def evaluation_objects(scanned: Path = SCANNED):
         yield "built-in", name, make_object(name)
     for path in sorted(scanned.glob("*.stl")) if scanned.exists() else []:
         yield "scanned", path.stem, load_object(str(path), units="mm")
+
+
+def per_view_table(rows, columns) -> list[str]:
+    """Markdown lines: one row per (object, seed) of ``rows`` (dicts with ``object``, ``seed``,
+    ``nn_mm``, ``z``), its cells "mean_nn mm / z_rms" in the order of ``rows``, under
+    ``columns`` (one header per cell)."""
+    lines = ["| object | seed | " + " | ".join(columns) + " |",
+             "|---|---|" + "---|" * len(columns)]
+    for name, seed in dict.fromkeys((r["object"], r["seed"]) for r in rows):
+        cells = [f"{r['nn_mm']:.2f} / {r['z']:.2f}" for r in rows
+                 if (r["object"], r["seed"]) == (name, seed)]
+        lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
+    return lines

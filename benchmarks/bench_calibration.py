@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _objects import evaluation_objects
+from _objects import evaluation_objects, per_view_table
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
@@ -84,13 +84,8 @@ def main() -> None:
              if q["variant"] == now and (q["object"], q["seed"]) == (r["object"], r["seed"])]
     better = sum(q["nn_mm"] < r["nn_mm"] for r, q in pairs)
     lines += ["", f"mean_nn with the default bound (0.001) below that with 0.01 on {better} of "
-              f"{len(pairs)} views.", "", "Per view (mean_nn mm / z_rms):", "",
-              "| object | seed | " + " | ".join(v[0] for v in VARIANTS) + " |",
-              "|---|---|" + "---|" * len(VARIANTS)]
-    for name, seed in dict.fromkeys((r["object"], r["seed"]) for r in rows):
-        cells = [f"{r['nn_mm']:.2f} / {r['z']:.2f}" for r in rows
-                 if (r["object"], r["seed"]) == (name, seed)]
-        lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
+              f"{len(pairs)} views.", "", "Per view (mean_nn mm / z_rms):", ""]
+    lines += per_view_table(rows, [v[0] for v in VARIANTS])
     text = "\n".join(lines) + "\n"
     print(text)
     (Path(__file__).resolve().parent / "results" / "bench_calibration.md").write_text(text)

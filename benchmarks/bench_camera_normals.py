@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _objects import evaluation_objects
+from _objects import evaluation_objects, per_view_table
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
@@ -100,13 +100,8 @@ def main() -> None:
                          f"{c.mean():.3f} [{c.min():.2f}, {c.max():.2f}] | "
                          f"{np.median([r['noise_mm'] for r in sel]):.2f} | "
                          f"{np.median([r['angle'] for r in sel]):.1f} |")
-    lines += ["", "Per view (mean_nn mm / z_rms):", "",
-              "| object | seed | " + " | ".join(f"k = {k}" for k in counts) + " |",
-              "|---|---|" + "---|" * len(counts)]
-    for name, seed in dict.fromkeys((r["object"], r["seed"]) for r in rows):
-        cells = [f"{r['nn_mm']:.2f} / {r['z']:.2f}" for r in rows
-                 if (r["object"], r["seed"]) == (name, seed)]
-        lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
+    lines += ["", "Per view (mean_nn mm / z_rms):", ""]
+    lines += per_view_table(rows, [f"k = {k}" for k in counts])
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.write_text(text)
