@@ -1,5 +1,6 @@
 """Tests for gpatlas.geometry and the shared validators."""
 
+import itertools
 import json
 
 import numpy as np
@@ -8,7 +9,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from gpatlas._validate import integer_at_least
-from gpatlas.geometry import OrientedBox, ellipsoid_view, fibonacci_sphere
+from gpatlas.geometry import OrientedBox, distance_to_polyline, ellipsoid_view, fibonacci_sphere
 from gpatlas.sim.camera import CameraParams
 
 
@@ -105,3 +106,28 @@ def test_voxel_downsample_to_small_inputs_and_bad_limits():
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="limit"):
             voxel_downsample_to(pts, bad)
+
+
+def _distance_to_polyline_reference(points, vertices, samples=20001):
+    """Brute force: the nearest of many points on each segment."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    dense = np.vstack([a + t * (b - a) for a, b in itertools.pairwise(vertices)]
+                      or [vertices])
+    return np.array([np.min(np.linalg.norm(dense - p, axis=1)) for p in points])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_distance_to_polyline_matches_dense_sampling(seed):
+    rng = np.random.default_rng(seed)
+    vertices = rng.uniform(-0.1, 0.1, (int(rng.integers(1, 6)), 3))
+    if len(vertices) > 2:
+        vertices[2] = vertices[1]  # a zero-length segment
+    points = rng.uniform(-0.2, 0.2, (30, 3))
+    np.testing.assert_allclose(distance_to_polyline(points, vertices),
+                               _distance_to_polyline_reference(points, vertices), atol=2e-5)
+
+
+def test_distance_to_polyline_at_the_ends_and_beside_a_segment():
+    line = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    points = np.array([[0.5, 0.3, 0.0], [-0.4, 0.0, 0.3], [1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(distance_to_polyline(points, line), [0.3, 0.5, 0.0])

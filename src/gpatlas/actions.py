@@ -17,8 +17,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from gpatlas._validate import as_points
+from gpatlas.geometry import distance_to_polyline
 
-__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict"]
+__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict", "prediction_error_m"]
 
 
 #: Directions whose norm is this close to 1 are kept as given, so that normalising is
@@ -56,6 +57,11 @@ class Poke:
     @property
     def kind(self) -> str:
         return "poke"
+
+    @property
+    def path(self) -> np.ndarray:
+        """(1, 3): where the plan puts the surface (the target)."""
+        return self.target[None, :]
 
     def to_dict(self) -> dict:
         return {"kind": "poke", "target": self.target.tolist(),
@@ -95,6 +101,11 @@ class Slide:
     @property
     def kind(self) -> str:
         return "slide"
+
+    @property
+    def path(self) -> np.ndarray:
+        """(k, 3): where the plan puts the surface (the waypoints, a polyline)."""
+        return self.waypoints
 
     def to_dict(self) -> dict:
         return {"kind": "slide", "waypoints": self.waypoints.tolist(),
@@ -228,6 +239,25 @@ class Observation:
             raise ValueError(f"Observation.failed status must be 'no_contact', 'infeasible' or "
                              f"'error', got {status!r}")
         return cls(status=status, message=message)
+
+
+def prediction_error_m(action: Poke | Slide, observation: Observation) -> float | None:
+    """How far the surface was from where the plan put it: the largest distance from a
+    contact to the action's planned path (:attr:`Poke.path`, :attr:`Slide.path`), which the
+    planner placed on the predicted surface. Each contact lies on its approach line through
+    the path, so for a poke this is the error of the predicted surface along the approach.
+
+    None when nothing was touched: the probe passed where the model had surface (or the
+    action was not executed), so the prediction is not confirmed. A slide's lines that found
+    no contact are not counted (the observation does not say which lines they were).
+
+    Returns
+    -------
+    float (metres) or None
+    """
+    if observation.n_contacts == 0:
+        return None
+    return float(np.max(distance_to_polyline(observation.contacts, action.path)))
 
 
 @runtime_checkable

@@ -9,8 +9,9 @@ from scipy.spatial.transform import Rotation
 
 from gpatlas._validate import as_points, positive
 
-__all__ = ["OrientedBox", "as_array", "ellipsoid_view", "fibonacci_sphere", "spread_indices",
-           "unit_rows", "voxel_downsample", "voxel_downsample_to"]
+__all__ = ["OrientedBox", "as_array", "distance_to_polyline", "ellipsoid_view",
+           "fibonacci_sphere", "spread_indices", "unit_rows", "voxel_downsample",
+           "voxel_downsample_to"]
 
 #: Largest accepted max |RᵀR − I| for a box rotation (JSON rotations are printed with few digits).
 ORTHONORMAL_TOL = 1e-5
@@ -99,6 +100,32 @@ def unit_rows(v: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarra
     norms = np.linalg.norm(v, axis=-1)
     safe = np.where(norms < eps, 1.0, norms)
     return v / safe[..., None], norms
+
+
+def distance_to_polyline(points, vertices) -> np.ndarray:
+    """Distance from each point to a polyline (one vertex: to that point).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    vertices : (k, 3) float, k >= 1
+        The polyline's vertices in order.
+
+    Returns
+    -------
+    (n,) float
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    v = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    if len(v) == 1:
+        return np.linalg.norm(p - v[0], axis=1)
+    a, d = v[:-1], np.diff(v, axis=0)  # segments a + t d, t in [0, 1]
+    length2 = np.einsum("ij,ij->i", d, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("nij,ij->ni", p[:, None, :] - a[None], d) / length2
+    t = np.clip(np.nan_to_num(t), 0.0, 1.0)  # a zero-length segment: its start
+    nearest = a[None] + t[..., None] * d[None]
+    return np.min(np.linalg.norm(p[:, None, :] - nearest, axis=2), axis=1)
 
 
 def spread_indices(n: int, k: int) -> np.ndarray:

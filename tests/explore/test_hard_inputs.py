@@ -241,7 +241,8 @@ def test_a_contact_deep_inside_the_predicted_object_is_accepted_and_flagged():
     assert 0 <= near.extra["depth_inside_m"] < 0.005
     explorer.propose()
     miss = explorer.observe(Observation(status="no_contact"))
-    assert miss.extra == {"depth_inside_m": None, "contradicts_model": False}
+    assert miss.extra == {"depth_inside_m": None, "contradicts_model": False,
+                          "prediction_error_m": None}
 
 
 # ------------------------------------------------------------------ failing probes

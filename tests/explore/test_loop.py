@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpatlas.actions import Observation, Poke, Slide
+from gpatlas.actions import Observation, Poke, Slide, prediction_error_m
 from gpatlas.atlas.planner import AtlasParams
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
@@ -127,6 +127,61 @@ def test_stop_criteria_validation():
         ExplorerParams(planner_retries=-1)
     with pytest.raises(ValueError, match="contradiction_depth"):
         ExplorerParams(contradiction_depth=0)
+
+
+class OffsetProbe:
+    """Touches each action's first path point at a scripted depth along its approach
+    (None: no contact), so that the prediction error is known exactly."""
+
+    name = "offset"
+
+    def __init__(self, offsets):
+        self.offsets = list(offsets)
+
+    def execute(self, action):
+        offset = self.offsets.pop(0)
+        if offset is None:
+            return Observation(status="no_contact")
+        first = action.path[0]
+        direction = action.direction if isinstance(action, Poke) else action.directions[0]
+        return Observation(contacts=(first + offset * direction)[None])
+
+
+def test_prediction_error_is_the_contacts_distance_from_the_planned_path():
+    poke = Poke(CENTRE, [0.0, 0.0, -1.0])
+    hit = Observation(contacts=CENTRE + np.array([[0.0, 0.0, -0.004]]))
+    assert prediction_error_m(poke, hit) == pytest.approx(0.004)
+    assert prediction_error_m(poke, Observation(status="no_contact")) is None
+    slide = Slide(CENTRE + np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]]), [[0.0, 0.0, -1.0]] * 2)
+    contacts = CENTRE + np.array([[0.01, 0.0, 0.001], [0.03, 0.0, 0.0]])  # beside; past the end
+    assert prediction_error_m(slide, Observation(contacts=contacts)) == pytest.approx(0.01)
+
+
+@pytest.mark.filterwarnings("ignore:merged")  # the same target each time
+@pytest.mark.parametrize("offsets, confirmations, touches, reason", [
+    ([0.001] * 6, 2, 2, "confirmed"),
+    ([0.001, None, 0.001, 0.001, 0.001, 0.001], 2, 4, "confirmed"),  # a miss breaks the run
+    ([0.001, 0.004, 0.001, 0.001, 0.001, 0.001], 3, 5, "confirmed"),  # so does an error > τ
+    ([0.001] * 6, 0, 6, "max_touches"),  # no confirmations asked: only the budget stops
+])
+def test_confirmations_stop_after_k_predicted_touches(offsets, confirmations, touches, reason):
+    stop = StopCriteria(max_touches=6, tolerance_m=0.002, confirmations=confirmations,
+                        max_consecutive_failures=0)
+    explorer = Explorer(ScriptedStrategy([poke_at_top] * 6), stop=stop, rng=0).start(
+        cap_cloud())
+    result = explorer.run(OffsetProbe(offsets))
+    assert (result.touches, result.stop_reason) == (touches, reason)
+    assert result.converged == (reason == "confirmed")
+    errors = [r.extra["prediction_error_m"] for r in result.records]
+    assert errors == [None if o is None else pytest.approx(o) for o in offsets[:touches]]
+
+
+@pytest.mark.filterwarnings("ignore:merged")
+def test_confirmations_need_a_tolerance():
+    stop = StopCriteria(max_touches=3, confirmations=1)  # a variance target: no τ to confirm
+    explorer = Explorer(ScriptedStrategy([poke_at_top] * 3), stop=stop, rng=0).start(
+        cap_cloud())
+    assert explorer.run(OffsetProbe([0.0] * 3)).stop_reason == "max_touches"
 
 
 def test_variance_target_schedule():

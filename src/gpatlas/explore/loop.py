@@ -31,7 +31,7 @@ import numpy as np
 import gpatlas
 from gpatlas._params import POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.actions import Observation, Poke, Slide, action_from_dict
+from gpatlas.actions import Observation, Poke, Slide, action_from_dict, prediction_error_m
 from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
@@ -43,6 +43,10 @@ from gpatlas.perception.normals import estimate_normals
 __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "RefusedObservation",
            "StopCriteria", "TimeoutProbe", "TouchRecord"]
 
+#: The stop reasons that mean the goal was met: the strategy found nothing left to touch (or
+#: the band check passed), or the last touches confirmed the prediction
+#: (``StopCriteria.confirmations``).
+CONVERGED = ("converged", "confirmed")
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
 #: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
@@ -60,6 +64,13 @@ class StopCriteria(Params):
         point of the predicted surface within it (1.96 σ_s ≤ τ) and the whole 95 % band within
         it of the predicted surface (:mod:`gpatlas.atlas.goal`). None (both presets): the goal
         is ``variance_target``.
+    confirmations : int
+        With a tolerance, also stop (``stop_reason = "confirmed"``) when each of the last
+        this many touches was planned and landed within the tolerance of where the plan put
+        the surface (``prediction_error_m``, :func:`gpatlas.actions.prediction_error_m`; a
+        touch without contact does not). The planner aims where the model is least sure, so
+        these are the places most likely to be wrong: the check is made by the robot's
+        touches, not by the model's own variance. 0: only the band check stops.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -78,6 +89,7 @@ class StopCriteria(Params):
     """
 
     tolerance_m: float | None = param(None, maybe(POSITIVE))
+    confirmations: int = param(0, Integer(low=0))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -183,8 +195,10 @@ class TouchRecord:
 
     ``extra`` holds ``depth_inside_m`` (how deep the deepest contact lay inside the predicted
     object before the update, metres; 0 when every contact was outside, None without contacts
-    or model) and ``contradicts_model`` (``depth_inside_m`` above
-    ``ExplorerParams.contradiction_depth``).
+    or model), ``contradicts_model`` (``depth_inside_m`` above
+    ``ExplorerParams.contradiction_depth``) and ``prediction_error_m``
+    (:func:`gpatlas.actions.prediction_error_m`; None without contacts or for the first,
+    unplanned touches).
     """
 
     index: int
@@ -571,6 +585,8 @@ class Explorer:
             return self._pending[0]
         if self.stop_reason_ is not None:
             return None
+        if self._confirmed():
+            return self._finish("confirmed")
         if len(self.records_) >= self.stop_.max_touches:
             return self._finish("max_touches")
         if self._failures >= self.stop_.max_consecutive_failures > 0:
@@ -598,6 +614,16 @@ class Explorer:
                          self.rng_.bit_generator.state, self._target_index, time.time(),
                          retries)
         return proposal.action
+
+    def _confirmed(self) -> bool:
+        """The last ``StopCriteria.confirmations`` touches were planned and each landed
+        within the tolerance of its planned path."""
+        k, tol = self.stop_.confirmations, self.stop_.tolerance_m
+        if k == 0 or tol is None or len(self.records_) < k:
+            return False
+        errors = [r.extra.get("prediction_error_m") for r in self.records_[-k:]
+                  if r.plan_status != "naive"]
+        return len(errors) == k and all(e is not None and e <= tol for e in errors)
 
     def _propose_naive(self):
         if not self._naive:
@@ -744,6 +770,8 @@ class Explorer:
                t_plan: float, time_update_s: float | None = None) -> TouchRecord:
         """The one update code path (used by ``observe`` and ``replay``)."""
         extra = self._check_against_model(obs)
+        extra["prediction_error_m"] = None if plan_status == "naive" \
+            else prediction_error_m(action, obs)
         t0 = time.perf_counter()
         renormalised = self._update(obs)
         t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
@@ -845,7 +873,7 @@ class Explorer:
             strategy=getattr(self.strategy, "name", type(self.strategy).__name__),
             touches=len(self.records_),
             contacts=int(sum(r.observation.n_contacts for r in self.records_)),
-            converged=self.stop_reason_ == "converged",
+            converged=self.stop_reason_ in CONVERGED,
             stop_reason=self.stop_reason_ or "running",
             max_variance=max_variance,
             time_plan_s=float(np.mean([r.time_plan_s for r in planned])) if planned else 0.0,
