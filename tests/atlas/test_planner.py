@@ -249,6 +249,28 @@ def test_root_above_target_is_an_immediate_solution(half_sphere):
     assert sanity_check(half_sphere, plan) == []
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_focus_sends_the_touch_where_the_model_is_least_sure(half_sphere, seed):
+    tiny = np.finfo(float).tiny  # every chart is above it: the root would do
+    focused = PROJECTED.with_(**{"roots.focus": 0.5})
+    plan = plan_next_touch(half_sphere, np.random.default_rng(seed), tiny, focused)
+    assert plan.status == "solution", plan.message
+    vertices = extract_surface(half_sphere, SurfaceParams(
+        resolution=focused.roots.coverage_resolution)).vertex_attributes["variance"]
+    assert plan.leaf.variance >= 0.5 * 0.9 * vertices.max()  # 0.9: the estimate's subset
+    assert plan.path_points[-1, 2] < CENTRE_M[2]  # the unobserved half
+    assert sanity_check(half_sphere, plan) == []
+    unfocused = plan_next_touch(half_sphere, np.random.default_rng(seed), tiny, PROJECTED)
+    assert unfocused.n_charts == 1 and unfocused.leaf.variance < 0.1 * vertices.max()
+
+
+def test_focus_does_not_keep_a_known_surface_from_converging(two_blobs):
+    focused = PROJECTED.with_(**{"roots.focus": 0.5})
+    plan = AtlasRRT(focused).solve(two_blobs, np.random.default_rng(0), 0.2,
+                                   start=[-0.15, 0, 0])  # 0.2: above every variance
+    assert plan.status == "converged" and plan.stats["focus_released"]
+
+
 def test_start_point_is_projected_onto_the_surface(half_sphere):
     direction = np.array([0.0, 0.6, 0.8])
     start = CENTRE_M + 1.3 * RADIUS_M * direction  # outside the sphere, metres
@@ -303,9 +325,9 @@ def test_converged_means_no_uncovered_surface_point_above_the_target(two_blobs):
 
 def test_the_number_of_trees_is_bounded(two_blobs, monkeypatch):
     # every new root lands on the well-seen sphere, so every tree is exhausted at once
+    seen = two_blobs.frame_.to_normalised(np.array([[-0.1, 0.0, 0.05]]))
     monkeypatch.setattr(AtlasRRT, "_uncovered_above_target",
-                        lambda self, model, atlas, target: two_blobs.frame_.to_normalised(
-                            np.array([[-0.1, 0.0, 0.05]])))
+                        lambda self, model, atlas, target, floor=0.0: seen)
     params = PROJECTED.with_(**{"limits.max_trees": 3})
     plan = AtlasRRT(params).solve(two_blobs, np.random.default_rng(0), 0.05,
                                   start=[-0.15, 0, 0])

@@ -172,11 +172,22 @@ class Roots(Params):
     coverage_resolution : int
         Marching-cubes grid (points per axis) of the GP mean surface on which later roots are
         sought: a random vertex that no chart covers and whose variance exceeds the target.
+    focus : float in [0, 1)
+        Touch where the model is least sure: a chart (or an uncovered vertex, for a new
+        root) is a solution only if, besides not being known by the goal, its GP variance is
+        at least ``focus`` × the largest variance on the predicted surface (at
+        ``focus_vertices`` evenly spread vertices of the coverage surface). When nothing
+        there is left, the original rule applies within the same solve: the first chart not
+        known by the goal. 0: always the original rule, however sure the model is there.
+    focus_vertices : int
+        Vertices at which that largest variance is estimated.
     """
 
     rule: str = param("random_surface_point", Options("random_surface_point"))
     attempts: int = param(10, Integer(low=1))
     coverage_resolution: int = param(32, Integer(low=8))
+    focus: float = param(0.0, Real(0, 1, closed="left"))
+    focus_vertices: int = param(500, Integer(low=1))
 
 
 @dataclass(frozen=True)
@@ -225,5 +236,6 @@ class AtlasParams(Params):
                                   max_step=0.1, max_distance=0.3, domain_radius=1.9,
                                   min_gradient_norm=1e-3),
             limits=Limits(max_charts=300, max_iterations=3000, max_trees=1),
-            roots=Roots(rule="random_surface_point", attempts=10, coverage_resolution=32),
+            roots=Roots(rule="random_surface_point", attempts=10, coverage_resolution=32,
+                        focus=0.0, focus_vertices=500),
         )

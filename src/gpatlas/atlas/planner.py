@@ -34,7 +34,7 @@ from gpatlas.atlas.chart import (
 )
 from gpatlas.atlas.goal import Goal, as_goal
 from gpatlas.atlas.params import AtlasParams
-from gpatlas.geometry import unit_rows
+from gpatlas.geometry import spread_indices, unit_rows
 from gpatlas.gp.surface import SurfaceParams, mean_level_set
 
 __all__ = ["STATUSES", "AtlasParams", "AtlasRRT", "Plan", "plan_next_touch"]
@@ -281,9 +281,11 @@ class AtlasRRT:
         def done(status: str, message: str, leaf: int | None) -> Plan:
             return self._plan(status, message, atlas, leaf, frame, goal, t0, stats)
 
+        floor = self._focus_floor(model)  # Roots.focus: 0 once the least-sure region is known
+
         def unknown(chart: Chart) -> bool:
-            return bool(goal.exceeds(chart.variance, chart.gradient_norm / frame.scale,
-                                     gp.amplitude_))
+            return chart.variance >= floor and bool(goal.exceeds(
+                chart.variance, chart.gradient_norm / frame.scale, gp.amplitude_))
 
         if start is not None:
             pool = frame.to_normalised(as_points(start, "start", allow_empty=False))
@@ -296,6 +298,8 @@ class AtlasRRT:
             return done("failed", f"no root chart: {why}", None)
         atlas.add(root)
         if unknown(root):
+            if floor > 0:
+                stats["focus_floor"] = floor
             return done("solution", f"the root chart already exceeds the {goal.describe()}", 0)
 
         status, solution, trees = None, None, 1
@@ -309,8 +313,15 @@ class AtlasRRT:
                 break
             expandable = np.flatnonzero(atlas.expandable[: atlas.n])
             if expandable.size == 0:
-                uncovered = self._uncovered_above_target(model, atlas, goal) \
+                uncovered = self._uncovered_above_target(model, atlas, goal, floor) \
                     if limits.max_trees > 1 else np.zeros((0, 3))
+                if uncovered.shape[0] == 0 and floor > 0:
+                    floor = 0.0  # the least-sure region is known: any chart not known will do
+                    stats["focus_released"] = True
+                    found = [c.index for c in atlas.charts if unknown(c)]
+                    if found:  # the original's rule: the first one
+                        status, solution = "solution", found[0]
+                    continue
                 if uncovered.shape[0] == 0:
                     status = "converged"
                 elif trees >= limits.max_trees:
@@ -334,6 +345,8 @@ class AtlasRRT:
             if unknown(child):
                 status, solution = "solution", child.index
 
+        if floor > 0:
+            stats["focus_floor"] = floor
         if status == "solution":
             return done(status, f"chart {solution} exceeds the {goal.describe()}", solution)
         if status == "converged":
@@ -389,11 +402,29 @@ class AtlasRRT:
         stats["projection_failures"] += int(np.sum(~proj.converged))
         return None, "the projection of every root candidate onto f = 0 failed"
 
-    def _uncovered_above_target(self, model, atlas: _Atlas, goal: Goal) -> np.ndarray:
-        """(k, 3) normalised vertices of the predicted surface outside every chart's ball
-        not yet known by ``goal``: where a new tree must grow (``limits.max_trees``)."""
+    def _coverage_vertices(self, model) -> np.ndarray:
+        """(k, 3) normalised vertices of the predicted surface on the coverage grid."""
         resolution = self.params_.roots.coverage_resolution
-        vertices, _ = mean_level_set(model, SurfaceParams(resolution=resolution))
+        return mean_level_set(model, SurfaceParams(resolution=resolution))[0]
+
+    def _focus_floor(self, model) -> float:
+        """``Roots.focus`` × the largest GP variance at evenly spread vertices of the
+        predicted surface (0 when the focus is off or the surface is empty)."""
+        roots = self.params_.roots
+        if roots.focus == 0:
+            return 0.0
+        vertices = self._coverage_vertices(model)
+        if len(vertices) == 0:
+            return 0.0
+        vertices = vertices[spread_indices(len(vertices), roots.focus_vertices)]
+        return roots.focus * float(np.max(model.gp_.predict(vertices)[1]))
+
+    def _uncovered_above_target(self, model, atlas: _Atlas, goal: Goal,
+                                floor: float = 0.0) -> np.ndarray:
+        """(k, 3) normalised vertices of the predicted surface outside every chart's ball
+        not yet known by ``goal``, with a variance of at least ``floor``: where a new tree
+        must grow (``limits.max_trees``)."""
+        vertices = self._coverage_vertices(model)
         vertices = vertices[~atlas.inside_others(vertices, exclude=None)]
         # the variance only where no chart covers (the costly part: O(N²) per vertex)
         _, v = self._variance(model.gp_, atlas, vertices)
@@ -401,7 +432,7 @@ class AtlasRRT:
             g = np.linalg.norm(model.gp_.gradient(vertices), axis=1) / model.frame_.scale
         else:
             g = np.zeros(len(vertices))
-        return vertices[goal.exceeds(v, g, model.gp_.amplitude_)]
+        return vertices[(v >= floor) & goal.exceeds(v, g, model.gp_.amplitude_)]
 
     def _samples(self, atlas: _Atlas, j: int, rng) -> np.ndarray:
         p = self.params_.sampling

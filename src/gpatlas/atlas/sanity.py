@@ -139,6 +139,8 @@ def sanity_check(model, plan: Plan, tol: float = 1e-3, normal_tol: float = 1e-6,
     # the goal's test, with the gradient recomputed from the GP (not the charts' own)
     unknown = plan.goal.exceeds(var, np.linalg.norm(model.gp_.gradient(C), axis=1)
                                 / frame.scale, model.gp_.amplitude_)
+    # Roots.focus: a solution is also at least this variance (0 when released)
+    unknown &= var >= plan.stats.get("focus_floor", 0.0)
     goal = plan.goal.describe()
     if plan.status == "solution":
         if not path.size or not unknown[path[-1]]:
