@@ -359,6 +359,28 @@ def test_ml_re_estimates_every_few_updates_and_the_amplitude_after_each():
     assert m.hyperparameters_["estimates"] == 2
 
 
+def test_touches_that_contradict_the_camera_are_not_explained_away_as_noise():
+    # The upper half seen; touches on the lower half of a sphere 30 % larger: the camera's
+    # surface is wrong there, and the touches say so.
+    d = fibonacci_sphere(400)
+    cap = CENTRE + RADIUS * d[d[:, 2] > 0.2]
+    below = fibonacci_sphere(60)
+    touches = CENTRE + 1.3 * RADIUS * below[below[:, 2] < -0.3][:12]
+    estimates = {}
+    for bound in (GPParams().noise_touch_max, 1.0):
+        m = ShapeModel(GPParams(hyper_every=len(touches), noise_touch_max=bound)).fit(cap)
+        for t in touches:
+            m.add_surface(t[None])
+        assert m.hyperparameters_["estimates"] == 2
+        estimates[bound] = m.hyperparameters_["noise_touch"]
+        assert GPParams().noise_touch <= estimates[bound] <= bound * (1 + 1e-9)
+        if bound < 1.0:  # the touches still count: the surface passes near them
+            f = m.value(touches)
+            g = np.linalg.norm(m.gradient(touches), axis=1)
+            assert np.max(np.abs(f) / g) < 0.005
+    assert estimates[1.0] > 10 * estimates[GPParams().noise_touch_max]  # the failure it stops
+
+
 def test_fixed_hyperparameters_are_the_original():
     m = ShapeModel(GPParams.paper()).fit(sphere(100))
     assert m.gp_.amplitude_ == 1.0 and m.hyperparameters_ == {"mode": "fixed", "estimates": 0,

@@ -135,7 +135,14 @@ class GPParams(Params):
     length_scale_bounds : (2,) float
         Bounds of the estimated length-scale (SE, Matérn), normalised units.
     noise_ratio_max : float
-        Upper bound of the estimated noise ratios.
+        Upper bound of the estimated noise ratios (the camera's).
+    noise_touch_max : float
+        Upper bound of the estimated touch noise ratio: a touch is never taken as noisier
+        than the camera at its best (``noise_camera``'s default). Without it the likelihood
+        explains the touches that contradict the model — the ones a planner aims at, where
+        the model is wrong — as noise: on the built-in container, after 8 pokes it estimated
+        1.0 (the bound), the touches stopped counting and the error rose from 2.4 to
+        12.5 mm (docs/BENCHMARKS.md, issue #12).
     hyper_every : int
         Re-estimate the kernel scale and noise ratios after this many updates.
     hyper_max_points : int
@@ -217,6 +224,7 @@ class GPParams(Params):
     R_max_span_factor: float = param(3.0, POSITIVE)
     length_scale_bounds: tuple[float, float] = param((0.05, 5.0), Sequence(POSITIVE, length=2))
     noise_ratio_max: float = param(1.0, POSITIVE)
+    noise_touch_max: float = param(0.001, POSITIVE)
     hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
@@ -230,7 +238,8 @@ class GPParams(Params):
                        "length_scale_bounds must be (low, high), got {length_scale_bounds}"),
                   Rule(lambda p: max(p.noise_camera, p.noise_touch) <= p.noise_ratio_max,
                        "noise_camera and noise_touch must be <= noise_ratio_max "
-                       "({noise_ratio_max})"))
+                       "({noise_ratio_max})"),
+                  Ordered("noise_touch", "noise_touch_max"))
 
     @classmethod
     def paper(cls) -> GPParams:
@@ -245,7 +254,7 @@ class GPParams(Params):
                    free_space_max_radius=1.5, merge_distance=1e-4, max_points=12000,
                    frame_scale_factor=1.0, far_warning_radius=1.9, hyperparameters="fixed",
                    R_max_span_factor=3.0, length_scale_bounds=(0.05, 5.0),
-                   noise_ratio_max=1.0, hyper_every=5, hyper_max_points=1500,
+                   noise_ratio_max=1.0, noise_touch_max=0.05, hyper_every=5, hyper_max_points=1500,
                    hyper_max_iterations=30, normal_noise=0.1, camera_normal_noise=0.5,
                    normal_min_gradient=0.01, camera_normals=0)
 
@@ -611,7 +620,9 @@ class ShapeModel:
             bounds, start = tuple(p.length_scale_bounds), kernel.length_scale
         fit = fit_hyperparameters(
             likelihood, float(np.clip(start, *bounds)), bounds,
-            {c: (p.noise_for(SOURCES[c]), p.noise_ratio_max) for c in learn},
+            {c: (p.noise_for(SOURCES[c]),
+                 p.noise_touch_max if SOURCES[c] == "touch" else p.noise_ratio_max)
+             for c in learn},
             max_iterations=p.hyper_max_iterations)
         self.hyperparameters_.update(status=fit.status, log_likelihood=fit.log_likelihood,
                                      estimates=self.hyperparameters_["estimates"] + 1)
