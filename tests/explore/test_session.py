@@ -352,7 +352,7 @@ def test_naive_start_is_resumed(tmp_path):
 
     def make():
         return Explorer(make_strategy(), stop=StopCriteria(max_touches=5), params=params,
-                        rng=4)
+                        rng=9)  # a seed whose run renormalises (touches 4 and 5)
 
     full = make().start(None, workspace_center=CENTRE, workspace_radius=0.12).run(
         FreeSpaceSphere())
