@@ -1,23 +1,28 @@
-"""Can the robot's own touches say when the shape is known? (issue #12)
+"""Where does the planner touch, and can the robot's own touches say when the shape is
+known? (issue #12)
 
 Before each touch the planner puts the surface somewhere (a poke's target, a slide's path);
 the contact shows where it is. ``prediction_error_m`` (:func:`gpatlas.actions.
-prediction_error_m`) is that distance, which a robot measures without any ground truth. The
-stop rule ``StopCriteria.confirmations = K`` stops when each of the last K planned touches
-landed within the tolerance τ of its prediction. This benchmark asks whether such a stop is
-honest: is the shape then known, with ``within_tolerance`` ≥ 0.90 at τ?
+prediction_error_m`, in every touch record) is that distance, which a robot measures without
+any ground truth. Two stop rules built on it are evaluated here, afterwards, on each run's
+sequence (the planner does not depend on them): *K confirmations* (each of the last K planned
+touches within the tolerance τ of its prediction) and a *calibrated σ_f* (the GP's σ_f scaled
+by the rms of prediction error / σ_f at the touches so far; stop when 1.96 × that × the
+largest σ_f on the surface ≤ τ). Is the shape then known, with ``within_tolerance`` ≥ 0.90
+at τ?
 
-Run, e.g. (the recorded campaign, docs/BENCHMARKS.md)::
+Run, e.g. (the recorded campaigns, docs/BENCHMARKS.md)::
 
-    python benchmarks/bench_confirm.py --seeds 0,1 --max-touches 30 --tolerance-mm 5
+    python benchmarks/bench_confirm.py --variant "focus=atlas.roots.focus=0.5" \
+        --variant "base=" --seeds 0 --max-touches 20 --tolerance-mm 5
 
-Every run is the default preset with the goal ``--tolerance τ`` and no confirmation stop, so
-that it makes the whole budget (the ray probe). After every touch: the prediction error and
-``within_tolerance`` of the run's per-touch surface (``frames.npz``, 40³, against 5,000
-samples of the true surface) at 3, 5 and 10 mm. The stop rule is then applied afterwards to
-each run's sequence, for several K, as the explorer applies it (the planner does not depend
-on K: it only stops the run). Rows: ``--rows`` (JSON lines; a rerun skips the runs already
-there); the report: ``benchmarks/results/`` + ``--report``.
+Every run is the default preset with the variant's ``--set`` changes (as bench_goal.py) and
+the goal ``--tolerance τ``, the ray probe, the whole budget (the band check does not stop
+these runs). After every touch: the prediction error, σ_f at the planned path and the largest
+σ_f on the surface (the per-touch surface ``frames.npz``, 40³, the nearest vertex), and that
+surface's ``within_tolerance`` at 3, 5 and 10 mm against 5,000 samples of the true surface.
+Rows: ``--rows`` (JSON lines; a rerun skips the runs already there); the report:
+``benchmarks/results/`` + ``--report``.
 """
 
 from __future__ import annotations
@@ -91,8 +96,8 @@ def _run(job) -> dict:
 
 
 def stop_touch(errors, planned, k: int, tolerance_m: float) -> int | None:
-    """The touch count at which ``StopCriteria.confirmations = k`` stops (the explorer's
-    rule: the last k touches planned, each with a prediction error ≤ τ), or None."""
+    """The touch count at which K = k confirmations stop (the last k touches planned, each
+    with a prediction error ≤ τ), or None."""
     for n in range(k, len(errors) + 1):
         last = range(n - k, n)
         if all(planned[i] and errors[i] is not None and errors[i] <= tolerance_m
@@ -141,7 +146,7 @@ def report(rows: list[dict], groups: dict, command: str) -> str:
              "/ touches / within*: runs stopped within the budget, of those the ones with "
              "within_tolerance ≥ 0.90 at τ then, the mean touches and within_tolerance at the "
              "stop. *K = k*: the last k planned touches each within τ "
-             "(``StopCriteria.confirmations``); *calibrated σ_f*: 1.96 c σ_f,max ≤ τ, with c "
+             "; *calibrated σ_f*: 1.96 c σ_f,max ≤ τ, with c "
              "the rms of prediction error / σ_f over the touches so far (at least 3).", "",
              "| objects | variant | strategy | runs | within 0 / 10 / 20 / end | error mm "
              "(missed) | σ_f ratio | K = 3 | K = 5 | K = 8 | calibrated σ_f |",
@@ -192,6 +197,7 @@ def main() -> None:
         if group in args.group:
             _MESHES[name], groups[name] = mesh, group
     variants = dict(parse_variant(v) for v in args.variant)
+    seeds = [int(x) for x in args.seeds.split(",")]
     tol = args.tolerance_mm * 1e-3
     t0 = time.perf_counter()
     if not args.report_only:
@@ -201,7 +207,7 @@ def main() -> None:
                     for r in map(json.loads, args.rows.read_text().splitlines())}
         jobs = [(v, settings, name, s, seed, args.max_touches, tol)
                 for v, settings in variants.items() for name in _MESHES
-                for s in args.strategies.split(",") for seed in map(int, args.seeds.split(","))
+                for s in args.strategies.split(",") for seed in seeds
                 if (v, name, s, seed, tol) not in done]
         print(f"{len(jobs)} runs to make", flush=True)
         with Pool(args.workers) as pool, args.rows.open("a") as out:
@@ -212,7 +218,8 @@ def main() -> None:
                       row["touches"],
                       f"{row['final_within']:.3f}", flush=True)
     rows = [r for r in map(json.loads, args.rows.read_text().splitlines())
-            if r["tolerance_m"] == tol and r["object"] in groups and r["variant"] in variants]
+            if r["tolerance_m"] == tol and r["object"] in groups and r["variant"] in variants
+            and r["seed"] in seeds and r["strategy"] in args.strategies.split(",")]
     command = ("python benchmarks/bench_confirm.py"
                + "".join(f" --variant \"{v}\"" for v in args.variant)
                + f" --group {args.group} --strategies "

@@ -158,30 +158,13 @@ def test_prediction_error_is_the_contacts_distance_from_the_planned_path():
 
 
 @pytest.mark.filterwarnings("ignore:merged")  # the same target each time
-@pytest.mark.parametrize("offsets, confirmations, touches, reason", [
-    ([0.001] * 6, 2, 2, "confirmed"),
-    ([0.001, None, 0.001, 0.001, 0.001, 0.001], 2, 4, "confirmed"),  # a miss breaks the run
-    ([0.001, 0.004, 0.001, 0.001, 0.001, 0.001], 3, 5, "confirmed"),  # so does an error > τ
-    ([0.001] * 6, 0, 6, "max_touches"),  # no confirmations asked: only the budget stops
-])
-def test_confirmations_stop_after_k_predicted_touches(offsets, confirmations, touches, reason):
-    stop = StopCriteria(max_touches=6, tolerance_m=0.002, confirmations=confirmations,
-                        max_consecutive_failures=0)
-    explorer = Explorer(ScriptedStrategy([poke_at_top] * 6), stop=stop, rng=0).start(
-        cap_cloud())
+def test_every_planned_touch_records_its_prediction_error():
+    offsets = [0.001, None, 0.004]
+    explorer = Explorer(ScriptedStrategy([poke_at_top] * 3), stop=StopCriteria(max_touches=3),
+                        rng=0).start(cap_cloud())
     result = explorer.run(OffsetProbe(offsets))
-    assert (result.touches, result.stop_reason) == (touches, reason)
-    assert result.converged == (reason == "confirmed")
     errors = [r.extra["prediction_error_m"] for r in result.records]
-    assert errors == [None if o is None else pytest.approx(o) for o in offsets[:touches]]
-
-
-@pytest.mark.filterwarnings("ignore:merged")
-def test_confirmations_need_a_tolerance():
-    stop = StopCriteria(max_touches=3, confirmations=1)  # a variance target: no τ to confirm
-    explorer = Explorer(ScriptedStrategy([poke_at_top] * 3), stop=stop, rng=0).start(
-        cap_cloud())
-    assert explorer.run(OffsetProbe([0.0] * 3)).stop_reason == "max_touches"
+    assert errors == [None if o is None else pytest.approx(o) for o in offsets]
 
 
 def test_variance_target_schedule():

@@ -43,10 +43,6 @@ from gpatlas.perception.normals import estimate_normals
 __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "RefusedObservation",
            "StopCriteria", "TimeoutProbe", "TouchRecord"]
 
-#: The stop reasons that mean the goal was met: the strategy found nothing left to touch (or
-#: the band check passed), or the last touches confirmed the prediction
-#: (``StopCriteria.confirmations``).
-CONVERGED = ("converged", "confirmed")
 #: Gradient norm (per metre) below which the first-order depth estimate f / |∇f| is floored.
 _MIN_GRADIENT_PER_M = 1e-9
 #: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
@@ -64,13 +60,6 @@ class StopCriteria(Params):
         point of the predicted surface within it (1.96 σ_s ≤ τ) and the whole 95 % band within
         it of the predicted surface (:mod:`gpatlas.atlas.goal`). None (both presets): the goal
         is ``variance_target``.
-    confirmations : int
-        With a tolerance, also stop (``stop_reason = "confirmed"``) when each of the last
-        this many touches was planned and landed within the tolerance of where the plan put
-        the surface (``prediction_error_m``, :func:`gpatlas.actions.prediction_error_m`; a
-        touch without contact does not). The planner aims where the model is least sure, so
-        these are the places most likely to be wrong: the check is made by the robot's
-        touches, not by the model's own variance. 0: only the band check stops.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -89,7 +78,6 @@ class StopCriteria(Params):
     """
 
     tolerance_m: float | None = param(None, maybe(POSITIVE))
-    confirmations: int = param(0, Integer(low=0))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -585,8 +573,6 @@ class Explorer:
             return self._pending[0]
         if self.stop_reason_ is not None:
             return None
-        if self._confirmed():
-            return self._finish("confirmed")
         if len(self.records_) >= self.stop_.max_touches:
             return self._finish("max_touches")
         if self._failures >= self.stop_.max_consecutive_failures > 0:
@@ -614,16 +600,6 @@ class Explorer:
                          self.rng_.bit_generator.state, self._target_index, time.time(),
                          retries)
         return proposal.action
-
-    def _confirmed(self) -> bool:
-        """The last ``StopCriteria.confirmations`` touches were planned and each landed
-        within the tolerance of its planned path."""
-        k, tol = self.stop_.confirmations, self.stop_.tolerance_m
-        if k == 0 or tol is None or len(self.records_) < k:
-            return False
-        errors = [r.extra.get("prediction_error_m") for r in self.records_[-k:]
-                  if r.plan_status != "naive"]
-        return len(errors) == k and all(e is not None and e <= tol for e in errors)
 
     def _propose_naive(self):
         if not self._naive:
@@ -873,7 +849,7 @@ class Explorer:
             strategy=getattr(self.strategy, "name", type(self.strategy).__name__),
             touches=len(self.records_),
             contacts=int(sum(r.observation.n_contacts for r in self.records_)),
-            converged=self.stop_reason_ in CONVERGED,
+            converged=self.stop_reason_ == "converged",
             stop_reason=self.stop_reason_ or "running",
             max_variance=max_variance,
             time_plan_s=float(np.mean([r.time_plan_s for r in planned])) if planned else 0.0,
