@@ -145,9 +145,9 @@ def report(rows: list[dict], groups: dict, command: str) -> str:
              "each run's sequence (the planner does not depend on them), as *stopped / honest "
              "/ touches / within*: runs stopped within the budget, of those the ones with "
              "within_tolerance ≥ 0.90 at τ then, the mean touches and within_tolerance at the "
-             "stop. *K = k*: the last k planned touches each within τ "
-             "; *calibrated σ_f*: 1.96 c σ_f,max ≤ τ, with c "
-             "the rms of prediction error / σ_f over the touches so far (at least 3).", "",
+             "stop. *K = k*: the last k planned touches each within τ; *calibrated σ_f*: "
+             "1.96 c σ_f,max ≤ τ, with c the rms of prediction error / σ_f over the touches "
+             "so far (at least 3).", "",
              "| objects | variant | strategy | runs | within 0 / 10 / 20 / end | error mm "
              "(missed) | σ_f ratio | K = 3 | K = 5 | K = 8 | calibrated σ_f |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
