@@ -130,21 +130,19 @@ def test_stop_criteria_validation():
 
 
 class OffsetProbe:
-    """Touches each action's first path point at a scripted depth along its approach
-    (None: no contact), so that the prediction error is known exactly."""
+    """Touches each poke at a scripted depth beyond its target along its approach (None: no
+    contact), so that the prediction error is known exactly."""
 
     name = "offset"
 
     def __init__(self, offsets):
         self.offsets = list(offsets)
 
-    def execute(self, action):
+    def execute(self, poke):
         offset = self.offsets.pop(0)
         if offset is None:
             return Observation(status="no_contact")
-        first = action.path[0]
-        direction = action.direction if isinstance(action, Poke) else action.directions[0]
-        return Observation(contacts=(first + offset * direction)[None])
+        return Observation(contacts=(poke.target + offset * poke.direction)[None])
 
 
 def test_prediction_error_is_the_contacts_distance_from_the_planned_path():
