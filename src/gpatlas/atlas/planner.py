@@ -265,6 +265,7 @@ class AtlasRRT:
         """
         goal = as_goal(goal)
         self._amplitude = float(model.gp_.amplitude_)
+        self._coverage = None  # the coverage surface: extracted at most once per solve
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         t0 = time.perf_counter()
@@ -403,9 +404,12 @@ class AtlasRRT:
         return None, "the projection of every root candidate onto f = 0 failed"
 
     def _coverage_vertices(self, model) -> np.ndarray:
-        """(k, 3) normalised vertices of the predicted surface on the coverage grid."""
-        resolution = self.params_.roots.coverage_resolution
-        return mean_level_set(model, SurfaceParams(resolution=resolution))[0]
+        """(k, 3) normalised vertices of the predicted surface on the coverage grid (the
+        model does not change during a solve: the focus floor and new roots share them)."""
+        if self._coverage is None:
+            resolution = self.params_.roots.coverage_resolution
+            self._coverage = mean_level_set(model, SurfaceParams(resolution=resolution))[0]
+        return self._coverage
 
     def _focus_floor(self, model) -> float:
         """``Roots.focus`` × the largest GP variance at evenly spread vertices of the
