@@ -51,8 +51,8 @@ from gpatlas.presets import apply_settings, get_preset
 RESULTS = Path(__file__).resolve().parent / "results"
 #: Tolerances (metres) at which each frame's within_tolerance is measured.
 MEASURED_AT_M = (0.003, 0.005, 0.010)
-#: The K of the stop rule evaluated afterwards.
-CONFIRMATIONS = (2, 3, 5, 8, 12)
+#: The K of the stop rule evaluated afterwards (the report's columns; ``--confirmations``).
+CONFIRMATIONS = (3, 5, 8)
 _MESHES: dict = {}
 
 
@@ -131,7 +131,8 @@ def _cell(sel, t, stops) -> str:
     return f"{len(stops)} / {honest} / {touches:.1f} / {within:.2f}"
 
 
-def report(rows: list[dict], groups: dict, command: str) -> str:
+def report(rows: list[dict], groups: dict, command: str,
+           confirmations=CONFIRMATIONS) -> str:
     tol = rows[0]["tolerance_m"]
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     lines = ["# Where the planner touches, and stopping on confirmed predictions (issue #12)",
@@ -147,10 +148,16 @@ def report(rows: list[dict], groups: dict, command: str) -> str:
              "within_tolerance ≥ 0.90 at τ then, the mean touches and within_tolerance at the "
              "stop. *K = k*: the last k planned touches each within τ; *calibrated σ_f*: "
              "1.96 c σ_f,max ≤ τ, with c the rms of prediction error / σ_f over the touches "
-             "so far (at least 3).", "",
-             "| objects | variant | strategy | runs | within 0 / 10 / 20 / end | error mm "
-             "(missed) | σ_f ratio | K = 3 | K = 5 | K = 8 | calibrated σ_f |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "so far (at least 3). *mean_nn*: the final surface's (64³, result.json); *vs "
+             f"{variants[0]}*: runs whose final within is higher / lower by more than 0.02 "
+             "than the same run's (object, strategy, seed) with that variant.", "",
+             "| objects | variant | strategy | runs | within 0 / 10 / 20 / end | mean_nn mm "
+             f"| vs {variants[0]} | error mm "
+             "(missed) | σ_f ratio | " + " | ".join(f"K = {k}" for k in confirmations)
+             + " | calibrated σ_f |",
+             "|---|---|---|---|---|---|---|---|---|" + "---|" * (len(confirmations) + 1)]
+    first = {(r["object"], r["strategy"], r["seed"]): r["within"][str(tol)][-1]
+             for r in rows if r["variant"] == variants[0]}
     for group in ("built-in", "scanned"):
         for v in variants:
             for strategy in sorted({r["strategy"] for r in rows}):
@@ -166,12 +173,19 @@ def report(rows: list[dict], groups: dict, command: str) -> str:
                 ratio = [s / r["sigma_max"][i] for r in sel
                          for i, s in enumerate(r["sigma_at_touch"]) if s and r["sigma_max"][i]]
                 cells = [_cell(sel, tol, [stop_touch(r["errors"], r["planned"], k, tol)
-                                          for r in sel]) for k in (3, 5, 8)]
+                                          for r in sel]) for k in confirmations]
                 cells.append(_cell(sel, tol, [calibrated_stop(r, tol) for r in sel]))
+                paired = [(r["within"][str(tol)][-1], first[key]) for r in sel
+                          if (key := (r["object"], r["strategy"], r["seed"])) in first]
+                versus = "—" if v == variants[0] else (
+                    f"{sum(a > b + 0.02 for a, b in paired)} / "
+                    f"{sum(a < b - 0.02 for a, b in paired)} of {len(paired)}")
                 lines.append(
                     f"| {group} | {v} | {strategy} | {len(sel)} | {w[:, 0].mean():.2f} / "
                     f"{w[:, marks[0]].mean():.2f} / {w[:, marks[1]].mean():.2f} / "
-                    f"{w[:, -1].mean():.2f} | {np.median(hits) * 1e3:.1f} "
+                    f"{w[:, -1].mean():.2f} | "
+                    f"{np.mean([r['final_mean_nn_m'] for r in sel]) * 1e3:.2f} | {versus} | "
+                    f"{np.median(hits) * 1e3:.1f} "
                     f"({len(planned) - len(hits)}) | {np.median(ratio):.2f} | "
                     + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -190,6 +204,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rows", type=Path, default=RESULTS / "bench_confirm.jsonl")
     parser.add_argument("--report", default="bench_confirm.md")
+    parser.add_argument("--confirmations", default=",".join(map(str, CONFIRMATIONS)),
+                        help="the K of the report's K-confirmation columns")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     groups = {}
@@ -225,7 +241,10 @@ def main() -> None:
                + f" --group {args.group} --strategies "
                f"{args.strategies} --seeds {args.seeds} --max-touches {args.max_touches} "
                f"--tolerance-mm {args.tolerance_mm:g}")
-    text = report(rows, groups, command)
+    confirmations = [int(k) for k in args.confirmations.split(",")]
+    if confirmations != list(CONFIRMATIONS):
+        command += f" --confirmations {args.confirmations}"
+    text = report(rows, groups, command, confirmations)
     print(text, f"\n{time.perf_counter() - t0:.0f} s", flush=True)
     (RESULTS / args.report).write_text(text)
 

@@ -50,6 +50,7 @@ from gpatlas.geometry import (
 )
 from gpatlas.gp.hyper import MarginalLikelihood, fit_hyperparameters
 from gpatlas.gp.kernels import KERNELS, Kernel, make_kernel, pairwise_distances
+from gpatlas.gp.outside import outside_site
 from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
 __all__ = ["SOURCES", "Frame", "GPParams", "ShapeModel"]
@@ -157,8 +158,10 @@ class GPParams(Params):
         the clearance times the model's own gradient magnitude at the point (at least
         ``normal_min_gradient``), a label in the units of f, which is flat near its surface
         (as a normal's magnitude is matched in :meth:`ShapeModel.add_normals`;
-        ``benchmarks/bench_free_space.py`` compares them). Never the true distance to the
-        surface, which a robot does not know.
+        ``benchmarks/bench_free_space.py`` compares them), or ``inequality``: no label at
+        all, the observation f(x) > 0 added one point at a time as its Gaussian site
+        (assumed-density filtering, :mod:`gpatlas.gp.outside`; the clearance is not used).
+        Never the true distance to the surface, which a robot does not know.
     free_space_fixed_m : float
     free_space_cap : float
         Largest free-space target (normalised).
@@ -212,7 +215,8 @@ class GPParams(Params):
     noise_touch: float = param(0.0005, POSITIVE)
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
-    free_space_label: str = param("clearance", Options("clearance", "fixed", "matched"))
+    free_space_label: str = param("clearance", Options("clearance", "fixed", "matched",
+                                                       "inequality"))
     free_space_fixed_m: float = param(0.03, POSITIVE)
     free_space_cap: float = param(0.2, POSITIVE)
     free_space_max_radius: float = param(1.5, POSITIVE)
@@ -471,6 +475,8 @@ class ShapeModel:
                 or np.any(clearance < 0):
             raise ValueError(f"clearance must be {pts.shape[0]} finite values >= 0")
         p = self.params_
+        if p.free_space_label == "inequality":
+            return self._add_outside(pts)
         if p.free_space_label == "fixed":
             labels = np.full(len(pts), p.free_space_fixed_m / self.frame_.scale)
         else:
@@ -483,6 +489,32 @@ class ShapeModel:
         keep = self._not_duplicate_mask(u, self.gp_.X_)
         keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
+
+    def _add_outside(self, points) -> int:
+        """Free space as the inequality f(x) > 0: each point's Gaussian site against the
+        model as the points before it left it (sequential, so that two points of one path
+        do not count the same evidence twice), as a row with its own noise. One update."""
+        p = self.params_
+        u = self.frame_.to_normalised(points)
+        u = u[np.linalg.norm(u, axis=1) <= p.free_space_max_radius]
+        added = 0
+        for x in u:
+            if not self._not_duplicate_mask(x[None], self.gp_.X_)[0]:
+                continue
+            mean, var = self.gp_.predict(x[None])
+            if not var[0] > 0:
+                continue
+            site_mean, site_var = outside_site(mean, var)
+            if np.isfinite(site_var[0]):
+                self._append(x[None], site_mean, "free", row_noise=site_var / self.gp_.amplitude_,
+                             as_update=False)
+                added += 1
+        if added:  # one model update, as the other labellings (re-estimation schedule)
+            self._updates += 1
+            if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
+                self._estimate_hyperparameters()
+                self._update_amplitude()
+        return added
 
     def add_normals(self, points, normals, noise: float | None = None) -> int:
         """Append measured outward surface normals (a force sensor's contact normal, a
