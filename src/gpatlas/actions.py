@@ -19,7 +19,8 @@ import numpy as np
 from gpatlas._validate import as_points
 from gpatlas.geometry import distance_to_polyline
 
-__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict", "prediction_error_m"]
+__all__ = ["Observation", "Poke", "Probe", "Slide", "action_from_dict", "approach_directions",
+           "prediction_error_m"]
 
 
 #: Directions whose norm is this close to 1 are kept as given, so that normalising is
@@ -258,6 +259,27 @@ def prediction_error_m(action: Poke | Slide, observation: Observation) -> float 
     if observation.n_contacts == 0:
         return None
     return float(np.max(distance_to_polyline(observation.contacts, action.path)))
+
+
+def approach_directions(action: Poke | Slide, contacts) -> np.ndarray:
+    """The direction the probe moved in when it made each contact: a poke's direction, or
+    the direction of the slide's waypoint nearest to the contact.
+
+    Parameters
+    ----------
+    action : Poke or Slide
+    contacts : (k, 3) float, metres
+
+    Returns
+    -------
+    (k, 3) float : unit vectors, pointing into the object.
+    """
+    contacts = as_points(contacts, "contacts")
+    if isinstance(action, Poke):
+        return np.repeat(action.direction[None, :], len(contacts), axis=0)
+    distance = np.linalg.norm(contacts[:, None, :] - action.waypoints[None, :, :], axis=2)
+    return action.directions[np.argmin(distance, axis=1)] if len(contacts) \
+        else np.zeros((0, 3))
 
 
 @runtime_checkable

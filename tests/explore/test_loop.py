@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpatlas.actions import Observation, Poke, Slide, prediction_error_m
+from gpatlas.actions import Observation, Poke, Slide, approach_directions, prediction_error_m
 from gpatlas.atlas.planner import AtlasParams
 from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
 from gpatlas.geometry import fibonacci_sphere
-from gpatlas.gp.shape import GPParams
+from gpatlas.gp.shape import SOURCES, GPParams
 
 RADIUS = 0.05
 CENTRE = np.array([0.3, -0.1, 0.2])
@@ -153,6 +153,42 @@ def test_prediction_error_is_the_contacts_distance_from_the_planned_path():
     slide = Slide(CENTRE + np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]]), [[0.0, 0.0, -1.0]] * 2)
     contacts = CENTRE + np.array([[0.01, 0.0, 0.001], [0.03, 0.0, 0.0]])  # beside; past the end
     assert prediction_error_m(slide, Observation(contacts=contacts)) == pytest.approx(0.01)
+
+
+def test_approach_directions_are_the_poke_s_or_the_nearest_waypoint_s():
+    contacts = CENTRE + np.array([[0.001, 0.0, -0.002], [0.019, 0.0, -0.001]])
+    poke = Poke(CENTRE, [0.0, 0.0, -2.0])
+    np.testing.assert_allclose(approach_directions(poke, contacts), [[0, 0, -1.0]] * 2)
+    slide = Slide(CENTRE + np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]]),
+                  [[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(approach_directions(slide, contacts),
+                               [[0, 0, -1.0], [-1.0, 0, 0]])
+
+
+def test_each_contact_adds_an_inside_point_behind_it():
+    """ExplorerParams.inside_depth_m: the point that far behind a contact along the approach
+    becomes the inequality f < 0. The contact is 2 cm above the cap's top, so the model has
+    the outside there and, after the touch, the inside; rebuilding the model from the
+    records makes the same rows. (hyper_every=1: the touch's update re-estimates the
+    hyperparameters with the inside row in the likelihood.)"""
+    explorer = Explorer(ScriptedStrategy([poke_at_top]), GPParams(hyper_every=1),
+                        stop=StopCriteria(max_touches=1),
+                        params=ExplorerParams(inside_depth_m=0.003), rng=0).start(cap_cloud())
+    behind = CENTRE + np.array([0.0, 0.0, RADIUS + 0.02 - 0.003])
+    assert explorer.model_.value(behind[None])[0] > 0
+    record = explorer.run(OffsetProbe([-0.02])).records[0]
+    assert record.observation.n_contacts == 1  # not refused
+    model = explorer.model_
+    assert model.hyperparameters_["estimates"] >= 1
+    assert model.counts_()["inside"] == 1
+    row = model.sources_ == SOURCES.index("inside")
+    np.testing.assert_allclose(model.frame_.to_metres(model.gp_.X_[row])[0], behind,
+                               atol=1e-12)
+    assert model.value(behind[None])[0] < 0
+    X, y = model.gp_.X_.copy(), model.gp_.y_.copy()
+    explorer._rebuild_model()
+    np.testing.assert_array_equal(explorer.model_.gp_.X_, X)
+    np.testing.assert_array_equal(explorer.model_.gp_.y_, y)
 
 
 @pytest.mark.filterwarnings("ignore:merged")  # the same target each time

@@ -98,3 +98,16 @@ def test_renormalise_keeps_the_free_space_as_sites():
     free = model.sources_ == SOURCES.index("free")
     assert np.count_nonzero(free) == 2
     assert np.all(model.gp_.y_[free] > 0)
+
+
+def test_an_inside_point_is_the_mirror_site():
+    """add_inside at a point just inside the sphere: the GP there ends with the moments of
+    its belief truncated to f < 0 (the mirror of the free-space site)."""
+    model = _sphere_model("clearance")  # inside points are sites whatever the free-space label
+    x = CENTRE + np.array([[0.0, 0.0, -RADIUS * 0.97]])
+    mean, var = model.value_and_variance(x)
+    assert model.add_inside(x) == 1 and model.counts_()["inside"] == 1
+    after_mean, after_var = model.value_and_variance(x)
+    m_hat, v_hat = truncated_moments(-mean, var)
+    np.testing.assert_allclose(after_mean, -m_hat, rtol=1e-6)
+    np.testing.assert_allclose(after_var, v_hat, rtol=1e-6)

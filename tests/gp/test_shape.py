@@ -59,7 +59,8 @@ def test_fit_builds_frame_priors_and_labels(sphere_model):
     p = GPParams.paper()
     np.testing.assert_allclose(m.frame_.centre, CENTRE, atol=1e-4)
     assert m.frame_.scale == pytest.approx(RADIUS, rel=1e-3)
-    assert m.counts_() == {"camera": 400, "touch": 0, "free": 0, "prior": 15, "normal": 0}
+    assert m.counts_() == {"camera": 400, "touch": 0, "free": 0, "prior": 15, "normal": 0,
+                           "inside": 0}
     assert m.n_points_ == 415
     prior = m.sources_ == SOURCES.index("prior")
     np.testing.assert_allclose(m.gp_.X_[prior], prior_sphere_points(p))

@@ -29,9 +29,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import gpatlas
-from gpatlas._params import POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
+from gpatlas._params import NON_NEGATIVE, POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
 from gpatlas._validate import NumericalWarning, as_points, positive
-from gpatlas.actions import Observation, Poke, Slide, action_from_dict, prediction_error_m
+from gpatlas.actions import (
+    Observation,
+    Poke,
+    Slide,
+    action_from_dict,
+    approach_directions,
+    prediction_error_m,
+)
 from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
@@ -112,6 +119,13 @@ class ExplorerParams(Params):
         inside, so a phantom surface the probe passed through disappears.
     free_space_per_touch : int
         At most this many free-space points per touch, spread along the path (0 = all).
+    inside_depth_m : float
+        If > 0, the point this far behind each contact along the probe's approach
+        (:func:`gpatlas.actions.approach_directions`) is added as inside the object, the
+        inequality f < 0 (:meth:`gpatlas.gp.shape.ShapeModel.add_inside`): the probe was
+        stopped by material there. Keep it below the thinnest wall. 0 (both presets): off.
+    inside_per_touch : int
+        At most this many such points per touch, spread along its contacts.
     use_normals : bool
         Add the contact normals a probe reports (``Observation.contact_normals``: a force
         sensor's, or a simulated probe's mesh normal) as derivative observations
@@ -149,6 +163,8 @@ class ExplorerParams(Params):
 
     use_free_space: bool = param(True, Boolean())
     free_space_per_touch: int = param(3, Integer(low=0))
+    inside_depth_m: float = param(0.0, NON_NEGATIVE)
+    inside_per_touch: int = param(3, Integer(low=1))
     use_normals: bool = param(False, Boolean())
     normals_per_touch: int = param(5, Integer(low=1))
     naive_probe_directions: int = param(14, Integer(low=0))
@@ -162,8 +178,9 @@ class ExplorerParams(Params):
 
     @classmethod
     def paper(cls) -> ExplorerParams:
-        """The original's: no free-space points (every value spelled out)."""
-        return cls(use_free_space=False, free_space_per_touch=2, use_normals=False,
+        """The original's: no free-space or inside points (every value spelled out)."""
+        return cls(use_free_space=False, free_space_per_touch=2, inside_depth_m=0.0,
+                   inside_per_touch=3, use_normals=False,
                    normals_per_touch=5, naive_probe_directions=14,
                    min_initial_contacts=3, renormalise_radius=1.6, planner_retries=2,
                    contradiction_depth=0.2, max_reach=5.0)
@@ -702,7 +719,15 @@ class Explorer:
         if self.params_.use_free_space and len(obs.free_space):
             k = self.params_.free_space_per_touch
             free = len(obs.free_space) if k == 0 else min(k, len(obs.free_space))
-        return obs.n_contacts + free + 3 * len(self._normal_rows(obs))
+        return obs.n_contacts + free + len(self._inside_rows(obs)) \
+            + 3 * len(self._normal_rows(obs))
+
+    def _inside_rows(self, obs: Observation) -> np.ndarray:
+        """Indices of the contacts behind which an inside point is added (evenly spread, at
+        most ``inside_per_touch``; none when ``inside_depth_m`` is 0)."""
+        if self.params_.inside_depth_m <= 0 or not obs.n_contacts:
+            return np.zeros(0, dtype=int)
+        return spread_indices(obs.n_contacts, self.params_.inside_per_touch)
 
     def _normal_rows(self, obs: Observation) -> np.ndarray:
         """Indices of the contacts whose normals are added (evenly spread, at most
@@ -740,7 +765,7 @@ class Explorer:
             if len(cloud) >= _MIN_FIT_POINTS:
                 self.model_.fit(cloud, source=source, normals=normals)
             for record in self.records_:
-                self._update(record.observation)
+                self._update(action_from_dict(record.action), record.observation)
 
     def _apply(self, action, obs: Observation, plan_status: str, max_variance: float,
                t_plan: float, time_update_s: float | None = None) -> TouchRecord:
@@ -749,7 +774,7 @@ class Explorer:
         extra["prediction_error_m"] = None if plan_status == "naive" \
             else prediction_error_m(action, obs)
         t0 = time.perf_counter()
-        renormalised = self._update(obs)
+        renormalised = self._update(action, obs)
         t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
         self._failures = self._failures + 1 if obs.n_contacts == 0 else 0
         record = TouchRecord(
@@ -771,7 +796,7 @@ class Explorer:
         limit = self.params_.contradiction_depth * self.model_.frame_.scale
         return {"depth_inside_m": depth, "contradicts_model": bool(depth > limit)}
 
-    def _update(self, obs: Observation) -> bool:
+    def _update(self, action, obs: Observation) -> bool:
         if obs.status == "error":
             return False
         if not self.fitted:
@@ -790,6 +815,11 @@ class Explorer:
         if self.params_.use_free_space and len(obs.free_space):
             keep = self._contradicted_free_space(obs)
             self.model_.add_free_space(obs.free_space[keep], obs.free_space_clearance[keep])
+        inside = self._inside_rows(obs)
+        if len(inside):
+            contacts = obs.contacts[inside]
+            self.model_.add_inside(contacts + self.params_.inside_depth_m
+                                   * approach_directions(action, contacts))
         if obs.n_contacts:
             u = self.model_.frame_.to_normalised(obs.contacts)
             if np.max(np.linalg.norm(u, axis=1)) > self.params_.renormalise_radius:

@@ -6,7 +6,9 @@ the GP is fitted:
 
 - surface points (camera or touch) have target 0,
 - prior points on an outer sphere have target +1 (optionally one −1 point at the centroid),
-- free-space points the probe passed through have a positive target,
+- free-space points the probe passed through have a positive target (or, as an inequality
+  f > 0, their Gaussian site), and points known to be inside (``add_inside``) the site of
+  f < 0,
 - measured surface normals (``add_normals``) are derivative observations: ∇f at the contact
   has the normal's direction and the model's own gradient magnitude there.
 
@@ -55,7 +57,7 @@ from gpatlas.gp.regression import ExactGP, NotPositiveDefiniteError
 
 __all__ = ["SOURCES", "Frame", "GPParams", "ShapeModel"]
 
-SOURCES = ("camera", "touch", "free", "prior", "normal")
+SOURCES = ("camera", "touch", "free", "prior", "normal", "inside")
 _SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
 
 
@@ -427,8 +429,9 @@ class ShapeModel:
             codes.append(np.array([_SOURCE_CODE["prior"]]))
         X = np.concatenate(X)
         codes = np.concatenate(codes)
+        # normal and inside rows carry their own noise
         self._ratios = {i: p.noise_for(name) for i, name in enumerate(SOURCES)
-                        if name != "normal"}
+                        if name not in ("normal", "inside")}
         self._scale = None
         self._updates = 0
         self.hyperparameters_ = {"mode": p.hyperparameters, "estimates": 0}
@@ -476,7 +479,7 @@ class ShapeModel:
             raise ValueError(f"clearance must be {pts.shape[0]} finite values >= 0")
         p = self.params_
         if p.free_space_label == "inequality":
-            return self._add_outside(pts)
+            return self._add_sites(pts, "free")
         if p.free_space_label == "fixed":
             labels = np.full(len(pts), p.free_space_fixed_m / self.frame_.scale)
         else:
@@ -490,11 +493,29 @@ class ShapeModel:
         keep &= np.linalg.norm(u, axis=1) <= p.free_space_max_radius
         return self._append(u[keep], labels[keep], "free")
 
-    def _add_outside(self, points) -> int:
-        """Free space as the inequality f(x) > 0: each point's Gaussian site against the
-        model as the points before it left it (sequential, so that two points of one path
-        do not count the same evidence twice), as a row with its own noise. One update."""
+    def add_inside(self, points) -> int:
+        """Append points known to lie inside the object, as the inequality f(x) < 0 (its
+        Gaussian site, :mod:`gpatlas.gp.outside`): e.g. just behind a contact along the
+        probe's approach, where the probe was stopped by material.
+
+        Parameters
+        ----------
+        points : (k, 3) float, metres
+
+        Returns
+        -------
+        int : how many were added (a point the model already puts well inside adds nothing).
+        """
+        self._check_fitted()
+        return self._add_sites(as_points(points, "points"), "inside")
+
+    def _add_sites(self, points, source: str) -> int:
+        """The inequality f(x) > 0 (``"free"``) or f(x) < 0 (``"inside"``) at ``points``:
+        each point's Gaussian site against the model as the points before it left it
+        (sequential, so that two points of one path do not count the same evidence twice),
+        as a row with its own noise. One model update."""
         p = self.params_
+        sign = 1.0 if source == "free" else -1.0  # f < 0 is −f > 0
         u = self.frame_.to_normalised(points)
         u = u[np.linalg.norm(u, axis=1) <= p.free_space_max_radius]
         added = 0
@@ -504,10 +525,10 @@ class ShapeModel:
             mean, var = self.gp_.predict(x[None])
             if not var[0] > 0:
                 continue
-            site_mean, site_var = outside_site(mean, var)
+            site_mean, site_var = outside_site(sign * mean, var)
             if np.isfinite(site_var[0]):
-                self._append(x[None], site_mean, "free", row_noise=site_var / self.gp_.amplitude_,
-                             as_update=False)
+                self._append(x[None], sign * site_mean, source,
+                             row_noise=site_var / self.gp_.amplitude_, as_update=False)
                 added += 1
         if added:  # one model update, as the other labellings (re-estimation schedule)
             self._updates += 1
@@ -642,7 +663,10 @@ class ShapeModel:
         codes = self.sources_[pick]
         learn = tuple(_SOURCE_CODE[name] for name in ("camera", "touch")
                       if np.any(codes == _SOURCE_CODE[name]))
-        present = {int(c): self._ratios[int(c)] for c in np.unique(codes)}
+        # One noise per source in the likelihood: inequality sites (free or inside), whose
+        # rows carry their own noise, enter it with the free-space source's ratio.
+        free = self._ratios[_SOURCE_CODE["free"]]
+        present = {int(c): self._ratios.get(int(c), free) for c in np.unique(codes)}
         likelihood = MarginalLikelihood(X[pick], y[pick], codes, p.kernel, present, learn)
         span = _span(X)  # the bounds of R and the refit's kernel
         if p.kernel == "thin_plate":
@@ -678,8 +702,9 @@ class ShapeModel:
     def renormalise(self) -> ShapeModel:
         """Recompute the frame from all surface points and refit from scratch (explicit, rare).
 
-        Free-space targets and normal observations are rescaled with the frame; prior points
-        are regenerated.
+        Free-space targets and normal observations are rescaled with the frame (inequality
+        sites, free or inside, are made again against the refitted model); prior points are
+        regenerated.
         """
         self._check_fitted()
         surface = self.surface_points_
@@ -694,6 +719,9 @@ class ShapeModel:
         if np.any(free):
             pts = self.frame_.to_metres(self.gp_.X_[free])
             new.add_free_space(pts, self.gp_.y_[free] * self.frame_.scale)
+        inside = self.sources_ == _SOURCE_CODE["inside"]
+        if np.any(inside):
+            new.add_inside(self.frame_.to_metres(self.gp_.X_[inside]))
         normal = self.sources_ == _SOURCE_CODE["normal"]
         if np.any(normal):
             # ∇ in the new frame is (new scale / old scale) × ∇ in the old one.
