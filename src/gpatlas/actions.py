@@ -278,8 +278,7 @@ def approach_directions(action: Poke | Slide, contacts) -> np.ndarray:
     if isinstance(action, Poke):
         return np.repeat(action.direction[None, :], len(contacts), axis=0)
     distance = np.linalg.norm(contacts[:, None, :] - action.waypoints[None, :, :], axis=2)
-    return action.directions[np.argmin(distance, axis=1)] if len(contacts) \
-        else np.zeros((0, 3))
+    return action.directions[np.argmin(distance, axis=1)]
 
 
 @runtime_checkable

@@ -74,6 +74,9 @@ def _default() -> Preset:
     # - GP: noise per source as on the real robot ("10 mm visual, 5 mm tactile"), and a frame
     #   1.3× the first cloud's radius (a partial view under-estimates the object, and the
     #   unseen side should not crowd the prior sphere);
+    # - evidence from touches: free space as the inequality f > 0, and a point 1 mm behind
+    #   each contact as f < 0 (chosen on random pokes and both atlas strategies, both
+    #   object sets, 2 seeds: docs/BENCHMARKS.md, "Do touches make the model better?");
     # - atlas: the original's values with new trees where the predicted surface is uncovered,
     #   so that "converged" holds for the whole predicted surface, not only the first tree's;
     # - stop: V_max = 0.1 as in the paper, no schedule. (0.05 was chosen while a single

@@ -225,7 +225,9 @@ def test_a_20000_point_cloud_with_the_default_cap():
 
 # ------------------------------------------------------------------ surprising touches
 def test_a_contact_deep_inside_the_predicted_object_is_accepted_and_flagged():
-    explorer = Explorer(MaxVariance(resolution=24), rng=0).start(cap())
+    # no inside point behind the contact: the count below is the contact's alone
+    explorer = Explorer(MaxVariance(resolution=24), params=ExplorerParams(inside_depth_m=0.0),
+                        rng=0).start(cap())
     n0 = explorer.model_.n_points_
     down = np.array([0.0, 0.0, -1.0])
     explorer.propose()

@@ -62,6 +62,7 @@ def test_a_touch_that_could_overflow_the_model_counts_its_normal_rows():
     ex = explorer(True)
     obs = Observation(contacts=CENTRE + RADIUS * np.eye(3),
                       contact_normals=np.eye(3))
-    assert ex._points_added_at_most(obs) == 3 + 3  # normals_per_touch = 1: three rows
-    assert explorer(False)._points_added_at_most(obs) == 3
+    # 3 contacts, an inside point behind each, and normals_per_touch = 1: three rows
+    assert ex._points_added_at_most(obs) == 3 + 3 + 3
+    assert explorer(False)._points_added_at_most(obs) == 3 + 3
     assert isinstance(ex.propose(), Poke)

@@ -133,7 +133,8 @@ def test_a_touch_beyond_the_point_cap_is_refused_and_a_full_model_stops(tmp_path
     cloud = cap_cloud()
     n_fit = Explorer(make_strategy(), GPParams.paper(), rng=3).start(cloud).model_.n_points_
     params = GPParams.paper().with_(max_points=n_fit + 2)
-    explorer = Explorer(make_strategy(), params, params=ExplorerParams(use_free_space=False),
+    explorer = Explorer(make_strategy(), params,
+                        params=ExplorerParams(use_free_space=False, inside_depth_m=0.0),
                         rng=3).start(cloud, log=tmp_path / FILENAME)
     action = explorer.propose()
     obs = FreeSpaceSphere().execute(action)

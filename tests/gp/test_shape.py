@@ -128,9 +128,9 @@ def test_add_surface_equals_fitting_all_at_once(rng):
 
 
 def test_free_space_labels_come_from_clearance_and_are_capped():
-    m = ShapeModel().fit(sphere(200))
+    p = GPParams(free_space_label="clearance")
+    m = ShapeModel(p).fit(sphere(200))
     s = m.frame_.scale
-    p = GPParams()
     pts = CENTRE + np.array([[1.2, 0, 0], [0, 1.35, 0], [0, 0, 1.45]]) * RADIUS
     true_distance = np.linalg.norm(pts - CENTRE, axis=1) - RADIUS
     clearance = np.array([0.004, 0.02, 0.5])  # metres; deliberately not the true distance
@@ -160,7 +160,7 @@ def test_free_space_labels_come_from_clearance_and_are_capped():
 
 
 def test_free_space_far_from_the_object_is_ignored():
-    m = ShapeModel().fit(sphere(200))
+    m = ShapeModel(GPParams(free_space_label="clearance")).fit(sphere(200))
     r = GPParams().free_space_max_radius
     pts = CENTRE + np.array([[0.9 * r, 0, 0], [0, 1.1 * r, 0]]) * m.frame_.scale
     assert m.add_free_space(pts, [0.001, 0.001]) == 1
@@ -239,7 +239,7 @@ def test_renormalise_keeps_the_surface():
     top, bottom = split_sphere()
     # R fixed above the span: with the default R = span this very data set gives an indefinite
     # K after renormalising (see test_default_R_keeps_kernel_matrix_semidefinite).
-    m = ShapeModel(GPParams(R=6.0)).fit(top, "camera")
+    m = ShapeModel(GPParams(R=6.0, free_space_label="clearance")).fit(top, "camera")
     old_frame = m.frame_
     m.add_surface(bottom, "touch")
     free_pts = CENTRE + np.array([[0, 0, 1.4], [1.3, 0, 0]]) * RADIUS

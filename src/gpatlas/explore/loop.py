@@ -123,7 +123,8 @@ class ExplorerParams(Params):
         If > 0, the point this far behind each contact along the probe's approach
         (:func:`gpatlas.actions.approach_directions`) is added as inside the object, the
         inequality f < 0 (:meth:`gpatlas.gp.shape.ShapeModel.add_inside`): the probe was
-        stopped by material there. Keep it below the thinnest wall. 0 (both presets): off.
+        stopped by material there. Keep it below the thinnest wall. Default 1 mm (with
+        the inequality free space, docs/BENCHMARKS.md); 0 (the paper preset): off.
     inside_per_touch : int
         At most this many such points per touch, spread along its contacts.
     use_normals : bool
@@ -163,7 +164,7 @@ class ExplorerParams(Params):
 
     use_free_space: bool = param(True, Boolean())
     free_space_per_touch: int = param(3, Integer(low=0))
-    inside_depth_m: float = param(0.0, NON_NEGATIVE)
+    inside_depth_m: float = param(0.001, NON_NEGATIVE)
     inside_per_touch: int = param(3, Integer(low=1))
     use_normals: bool = param(False, Boolean())
     normals_per_touch: int = param(5, Integer(low=1))

@@ -160,10 +160,12 @@ class GPParams(Params):
         the clearance times the model's own gradient magnitude at the point (at least
         ``normal_min_gradient``), a label in the units of f, which is flat near its surface
         (as a normal's magnitude is matched in :meth:`ShapeModel.add_normals`;
-        ``benchmarks/bench_free_space.py`` compares them), or ``inequality``: no label at
-        all, the observation f(x) > 0 added one point at a time as its Gaussian site
-        (assumed-density filtering, :mod:`gpatlas.gp.outside`; the clearance is not used).
-        Never the true distance to the surface, which a robot does not know.
+        ``benchmarks/bench_free_space.py`` compares them), or ``inequality`` (the default):
+        no label at all, the observation f(x) > 0 added one point at a time as its Gaussian
+        site (assumed-density filtering, :mod:`gpatlas.gp.outside`; the clearance is not
+        used). Never the true distance to the surface, which a robot does not know. With
+        ``ExplorerParams.inside_depth_m`` it made touches improve the model on both object
+        sets (docs/BENCHMARKS.md, "Do touches make the model better?").
     free_space_fixed_m : float
     free_space_cap : float
         Largest free-space target (normalised).
@@ -217,7 +219,7 @@ class GPParams(Params):
     noise_touch: float = param(0.0005, POSITIVE)
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
-    free_space_label: str = param("clearance", Options("clearance", "fixed", "matched",
+    free_space_label: str = param("inequality", Options("clearance", "fixed", "matched",
                                                        "inequality"))
     free_space_fixed_m: float = param(0.03, POSITIVE)
     free_space_cap: float = param(0.2, POSITIVE)
