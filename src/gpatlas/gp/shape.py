@@ -532,11 +532,9 @@ class ShapeModel:
                 self._append(x[None], sign * site_mean, source,
                              row_noise=site_var / self.gp_.amplitude_, as_update=False)
                 added += 1
-        if added:  # one model update, as the other labellings (re-estimation schedule)
-            self._updates += 1
-            if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
-                self._estimate_hyperparameters()
-                self._update_amplitude()
+        # one model update, as the other labellings (re-estimation schedule)
+        if added and self._count_update():
+            self._update_amplitude()
         return added
 
     def add_normals(self, points, normals, noise: float | None = None) -> int:
@@ -619,12 +617,21 @@ class ShapeModel:
                 X, y_all, np.concatenate([self._noise_all(), noise]), directions=E)
         self.sources_ = np.concatenate([self.sources_, codes])
         self._row_noise = np.concatenate([self._row_noise, row_noise])
-        self._updates += as_update
-        if as_update and p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
-            self._estimate_hyperparameters()
+        if as_update:
+            self._count_update()
         self._update_amplitude()
         self._warn_if_far(u)
         return len(u)
+
+    def _count_update(self) -> bool:
+        """Count one model update; every ``hyper_every``-th re-estimates the hyperparameters
+        (``"ml"``). Returns whether it did."""
+        p = self.params_
+        self._updates += 1
+        if p.hyperparameters == "ml" and self._updates % p.hyper_every == 0:
+            self._estimate_hyperparameters()
+            return True
+        return False
 
     # ------------------------------------------------------- hyperparameters
     def _noise_all(self, ratios: dict | None = None) -> np.ndarray:
