@@ -130,6 +130,24 @@ def test_estimate_recovers_amplitude_and_per_source_noise():
     assert fit.log_likelihood >= truth - 1e-6
 
 
+def test_estimate_evaluates_each_parameter_vector_once():
+    # One evaluation is an O(n³) factorisation and inverse: the start, L-BFGS-B's own first
+    # evaluation of it and the amplitude at the optimum must not repeat it.
+    rng = np.random.default_rng(4)
+    X, sources = _data(rng, 50)
+    y = np.linalg.norm(X, axis=1) - 0.5
+    lik = MarginalLikelihood(X, y, sources, "squared_exponential", {0: 1e-2, 1: 1e-2, 2: 1e-2},
+                             learn=(0, 1))
+    seen = []
+    profile = lik.profile
+    lik.profile = lambda theta: seen.append(np.array(theta)) or profile(theta)
+    bounds = {0: (1e-7, 1.0), 1: (1e-7, 1.0)}
+    fit = fit_hyperparameters(lik, 0.3, (0.05, 5.0), bounds, max_iterations=200)
+    assert fit.status == "converged" and len(seen) > 2
+    assert len({t.tobytes() for t in seen}) == len(seen)
+    assert fit.amplitude == profile(np.log([fit.scale, fit.ratios[0], fit.ratios[1]]))[0]
+
+
 def test_estimate_respects_bounds_and_backs_off_where_the_thin_plate_is_indefinite():
     rng = np.random.default_rng(6)
     X, sources = _data(rng, 60)

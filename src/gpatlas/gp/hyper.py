@@ -44,13 +44,19 @@ _LOG_2PI = float(np.log(2 * np.pi))
 _SQRT5 = float(np.sqrt(5.0))
 
 
-def _inverse(lower: np.ndarray) -> np.ndarray:
-    """K⁻¹ from the lower Cholesky factor held in ``lower``'s lower triangle (LAPACK potri:
-    a third of the work of solving against the identity)."""
+def _lower_inverse(lower: np.ndarray) -> np.ndarray:
+    """The lower triangle of K⁻¹ (zeros above), from the lower Cholesky factor held in
+    ``lower``'s lower triangle (LAPACK potri: a third of the work of solving against the
+    identity)."""
     inv, info = dpotri(lower, lower=1)
     if info != 0:
         raise LinAlgError(f"potri failed (info {info})")
-    inv = np.tril(inv)
+    return np.tril(inv)
+
+
+def _inverse(lower: np.ndarray) -> np.ndarray:
+    """K⁻¹ (both triangles) from the lower Cholesky factor (see :func:`_lower_inverse`)."""
+    inv = _lower_inverse(lower)
     return inv + np.tril(inv, -1).T
 
 
@@ -220,9 +226,13 @@ class MarginalLikelihood:
         n = len(self.y)
         a = float(self.y @ alpha) / n
         lml = -0.5 * n * (1.0 + np.log(a) + _LOG_2PI) - np.sum(np.log(np.diag(factor[0])))
-        W = np.outer(alpha, alpha) / a - _inverse(factor[0])
-        Wd = np.diag(W)
-        grad = [0.5 * np.sum(W * dkappa)]
+        # W = ααᵀ/a − C⁻¹ as in __call__, without forming it: with M symmetric,
+        # Σ(C⁻¹ ∘ M) = 2 Σ(tril C⁻¹ ∘ M) − Σ diag C⁻¹ · diag M.
+        lower_inv = _lower_inverse(factor[0])
+        inv_diag = np.diag(lower_inv)
+        Wd = alpha ** 2 / a - inv_diag
+        trace = 2.0 * np.einsum("ij,ij->", lower_inv, dkappa) - inv_diag @ np.diag(dkappa)
+        grad = [0.5 * (alpha @ dkappa @ alpha / a - trace)]
         grad += [0.5 * ratios[c] * np.sum(Wd[self.sources == c]) for c in self.learn]
         return a, float(lml), np.asarray(grad)
 
@@ -287,17 +297,28 @@ def fit_hyperparameters(likelihood: MarginalLikelihood, scale: float,
     theta0 = np.log([scale, *(likelihood.noise[c] for c in likelihood.learn)])
     theta0 = np.clip(theta0, [b[0] for b in log_box], [b[1] for b in log_box])
 
+    # Each evaluation is one O(n³) factorisation and inverse; L-BFGS-B evaluates its start
+    # again and the result needs the amplitude at the optimum, so evaluations are kept (a
+    # warm start at the optimum then costs one instead of three).
+    evaluated: dict[bytes, tuple[float, float, np.ndarray]] = {}
+
+    def evaluate(theta) -> tuple[float, float, np.ndarray]:
+        key = np.asarray(theta, dtype=float).tobytes()
+        if key not in evaluated:
+            try:
+                evaluated[key] = likelihood.profile(theta)
+            except LinAlgError:  # not positive definite here: as good as impossible
+                evaluated[key] = (1.0, -_IMPOSSIBLE, np.zeros_like(theta))
+        return evaluated[key]
+
     def objective(theta):
-        try:
-            _, lml, grad = likelihood.profile(theta)
-        except LinAlgError:  # not positive definite here: as good as impossible
-            return _IMPOSSIBLE, np.zeros_like(theta)
+        _, lml, grad = evaluate(theta)
         return -lml, -grad
 
     def result(theta, value, status, message, iterations) -> HyperFit:
         ratios = dict(likelihood.noise)
         ratios.update(zip(likelihood.learn, np.exp(theta[1:]).tolist(), strict=True))
-        a = likelihood.profile(theta)[0] if value < _IMPOSSIBLE else 1.0
+        a = evaluate(theta)[0] if value < _IMPOSSIBLE else 1.0
         lml = -float(value) if value < _IMPOSSIBLE else -np.inf
         return HyperFit(a, float(np.exp(theta[0])), ratios, lml, status, message, iterations)
 
