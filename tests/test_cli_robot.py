@@ -201,7 +201,9 @@ def test_a_millimetre_cloud_needs_units_mm(tmp_path):
 
     mesh = trimesh.load(tmp_path / "m.ply")
     assert 0.08 < mesh.extents.max() < 0.15  # metres
-    data = json.loads(_ok(["plan", "--cloud", cloud, "--units", "mm", "--json"]))
+    # the V_max goal: on this half sphere a 5 mm tolerance leaves the atlas at its budget
+    data = json.loads(_ok(["plan", "--cloud", cloud, "--units", "mm", "--json",
+                           "--variance-target", "0.1"]))
     points = np.asarray(data["path"]["points"])
     assert data["status"] == "solution" and len(points)
     assert np.all(np.abs(np.linalg.norm(points - [0.4, 0.02, 0.3], axis=1) - 0.05) < 0.02)

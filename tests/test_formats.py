@@ -80,7 +80,8 @@ def test_the_schemas_refuse_what_is_wrong(validators, simulated_run):
     bad[0]["observation"]["status"] = "touched"
     assert not validators["touches"].is_valid(bad)
     bad = copy.deepcopy(touches)
-    bad[0]["action"]["kind"] = "poke"  # a poke needs target and direction
+    # each kind needs its own fields: a poke its target and direction, a slide its path
+    bad[0]["action"]["kind"] = {"poke": "slide", "slide": "poke"}[touches[0]["action"]["kind"]]
     assert not validators["touches"].is_valid(bad)
     plan = _load(simulated_run, "plan")
     assert not validators["plan"].is_valid({**plan, "status": "done"})

@@ -79,9 +79,11 @@ def _default() -> Preset:
     #   object sets, 2 seeds: docs/BENCHMARKS.md, "Do touches make the model better?");
     # - atlas: the original's values with new trees where the predicted surface is uncovered,
     #   so that "converged" holds for the whole predicted surface, not only the first tree's;
-    # - stop: V_max = 0.1 as in the paper, no schedule. (0.05 was chosen while a single
-    #   exhausted tree still counted as convergence; with new trees, 0.1 gives fewer touches
-    #   and lower error than the paper preset: docs/BENCHMARKS.md.)
+    # - stop: the goal in millimetres the issue asks for (#12), 5 mm: the whole 95 % band
+    #   within 5 mm of the predicted surface. Measured, it rarely stops within 50 touches
+    #   (the band stays centimetres wide where f is flat), so a run makes its budget and
+    #   says how far the band reaches; V_max = 0.1, the default goal until 2026-12-21,
+    #   stopped after 1–3 touches on models about 5 mm off (docs/BENCHMARKS.md).
     return Preset(
         name="default",
         gp=GPParams(),

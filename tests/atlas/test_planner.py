@@ -32,8 +32,9 @@ CENTRE_M = np.array([0.3, -0.1, 0.2])
 RADIUS_M = 0.1
 SCANNED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "scanned"
 #: AtlasParams' class default before it became the default preset's (the tests written for it
-#: keep it): samples ranked at the projected point.
-PROJECTED = AtlasParams(sampling=Sampling(sample_variance="projected"))
+#: keep it): samples ranked at the projected point, and the original's rule (no focus).
+PROJECTED = AtlasParams(sampling=Sampling(sample_variance="projected")).with_(
+    **{"roots.focus": 0.0})
 TARGET = 0.1
 
 
@@ -68,10 +69,11 @@ def test_params_presets_and_validation():
     assert paper.sampling.sample_variance == "tangent"
     assert default.sampling.sample_variance == "tangent"  # the default preset's
     changed = {k for k, v in _flat(paper).items() if _flat(default)[k] != v}
-    assert changed == {"limits.max_trees"} and paper.limits.max_trees == 1
-    # the run presets: the original's single tree, and the default's forest
-    assert get_preset("paper").atlas == paper
-    assert get_preset("default").atlas == paper.with_(**{"limits.max_trees": 8}) == default
+    assert changed == {"limits.max_trees", "roots.focus"} and paper.limits.max_trees == 1
+    # the run presets: the original's single tree and rule, and the default's focused forest
+    assert get_preset("paper").atlas == paper and paper.roots.focus == 0
+    assert get_preset("default").atlas == paper.with_(
+        **{"limits.max_trees": 8, "roots.focus": 0.5}) == default
     assert paper.sampling.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
     assert (paper.sampling.samples_per_radius, paper.sampling.expansion_bias,
             paper.limits.max_charts, get_preset("paper").stop.variance_target

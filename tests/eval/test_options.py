@@ -207,7 +207,9 @@ def test_a_bad_tolerance_names_the_option(text):
 
 def test_the_goal_options():
     stop = get_preset("default").stop
-    assert stop.tolerance_m is None and stop.goal().describe() == "variance target 0.1"
+    assert stop.tolerance_m == 0.005 and stop.goal().is_tolerance
+    paper = get_preset("paper").stop
+    assert paper.tolerance_m is None and paper.goal().describe() == "variance target 0.1"
     tol = stop_with(stop, tolerance="4mm")
     assert tol.tolerance_m == pytest.approx(0.004) and tol.goal().is_tolerance
     # a variance target given makes V_max the goal again

@@ -27,8 +27,9 @@ def _preset(name="default", touches=4, history=24, **stop):
 @pytest.fixture(scope="module")
 def jug_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("jug_run")
-    # a low target: the run uses its whole budget of 4 touches
-    spec = RunSpec("jug", "max-variance", _preset(touches=4, variance_target=0.02), seed=0)
+    # a low variance target (V_max the goal): the run uses its whole budget of 4 touches
+    spec = RunSpec("jug", "max-variance",
+                   _preset(touches=4, variance_target=0.02, tolerance_m=None), seed=0)
     return out, run_simulated(spec, make_object("jug"), out)
 
 

@@ -27,7 +27,7 @@ def robot_folder(tmp_path_factory):
     d = trimesh.creation.icosphere(subdivisions=3).vertices
     cloud = 0.05 * d[d[:, 2] > 0.3]  # the top cap only
     probe = RayProbe(ball)
-    explorer = Explorer(make_strategy("random"), stop=StopCriteria(max_touches=3),
+    explorer = Explorer(make_strategy("random"), stop=StopCriteria(max_touches=3, tolerance_m=None),
                         params=ExplorerParams(), rng=0).start(cloud, log=folder / FILENAME,
                                                               log_meta={"frame_id": "base"})
     action = explorer.propose()

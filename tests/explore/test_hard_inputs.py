@@ -226,8 +226,8 @@ def test_a_20000_point_cloud_with_the_default_cap():
 # ------------------------------------------------------------------ surprising touches
 def test_a_contact_deep_inside_the_predicted_object_is_accepted_and_flagged():
     # no inside point behind the contact: the count below is the contact's alone
-    explorer = Explorer(MaxVariance(resolution=24), params=ExplorerParams(inside_depth_m=0.0),
-                        rng=0).start(cap())
+    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(tolerance_m=None),
+                        params=ExplorerParams(inside_depth_m=0.0), rng=0).start(cap())
     n0 = explorer.model_.n_points_
     down = np.array([0.0, 0.0, -1.0])
     explorer.propose()
@@ -260,8 +260,8 @@ def test_a_probe_that_hangs_is_timed_out_and_the_loop_goes_on():
 
     probe = TimeoutProbe(Hangs(), timeout_s=0.2)
     assert probe.name == "sphere-world"
-    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(max_touches=4),
-                        rng=0).start(cap())
+    explorer = Explorer(MaxVariance(resolution=24),
+                        stop=StopCriteria(max_touches=4, tolerance_m=None), rng=0).start(cap())
     t0 = time.perf_counter()
     result = explorer.run(probe)
     elapsed = time.perf_counter() - t0
@@ -281,8 +281,8 @@ def test_timeout_probe_passes_exceptions_to_the_loop():
         def execute(self, action):
             raise OSError("serial port closed")
 
-    explorer = Explorer(MaxVariance(resolution=24), stop=StopCriteria(max_touches=2),
-                        rng=0).start(cap())
+    explorer = Explorer(MaxVariance(resolution=24),
+                        stop=StopCriteria(max_touches=2, tolerance_m=None), rng=0).start(cap())
     result = explorer.run(TimeoutProbe(Raises(), timeout_s=5))
     assert [r.observation.message for r in result.records] == ["OSError: serial port closed"] * 2
 

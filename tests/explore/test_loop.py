@@ -58,6 +58,12 @@ def fast_strategy():
     return MaxVariance(resolution=24)
 
 
+def v_max_stop(**kw) -> StopCriteria:
+    """The V_max goal: these tests are about the loop, and on the cap below the default 5 mm
+    tolerance is met at the camera view (the band check finds the whole sphere within it)."""
+    return StopCriteria(tolerance_m=None, **kw)
+
+
 class ScriptedStrategy:
     """Returns pre-scripted proposals (records the variance targets it was asked for)."""
 
@@ -79,7 +85,7 @@ def poke_at_top(_target=None):
 
 # ------------------------------------------------------------------ step-wise API
 def test_step_wise_api_propose_observe():
-    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=3), rng=1).start(
+    explorer = Explorer(fast_strategy(), stop=v_max_stop(max_touches=3), rng=1).start(
         cap_cloud())
     probe = SphereProbe()
     n0 = explorer.model_.n_points_
@@ -105,10 +111,10 @@ def test_step_wise_api_propose_observe():
 
 def test_run_is_the_step_wise_loop():
     probe = SphereProbe()
-    a = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=5).start(cap_cloud())
+    a = Explorer(fast_strategy(), stop=v_max_stop(max_touches=4), rng=5).start(cap_cloud())
     seen = []
     res = a.run(probe, callback=lambda ex, rec: seen.append(rec.index))
-    b = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=5).start(cap_cloud())
+    b = Explorer(fast_strategy(), stop=v_max_stop(max_touches=4), rng=5).start(cap_cloud())
     while (action := b.propose()) is not None:
         b.observe(probe.execute(action))
     assert seen == [0, 1, 2, 3]
@@ -216,7 +222,7 @@ def test_explorer_lowers_the_target_when_the_strategy_converges():
         return Proposal(None, True, t / 2, status="converged")
 
     strategy = ScriptedStrategy([converged, converged, poke_at_top, converged, converged])
-    stop = StopCriteria(variance_target=0.1, schedule_start=0.3, schedule_step=0.1)
+    stop = v_max_stop(variance_target=0.1, schedule_start=0.3, schedule_step=0.1)
     explorer = Explorer(strategy, stop=stop, rng=0).start(cap_cloud())
     action = explorer.propose()
     assert action is not None
@@ -239,7 +245,7 @@ def test_consecutive_failures_stop_and_reset():
             self.i += 1
             return SphereProbe().execute(action) if hit else Observation(status="no_contact")
 
-    stop = StopCriteria(max_touches=20, max_consecutive_failures=3)
+    stop = v_max_stop(max_touches=20, max_consecutive_failures=3)
     # two misses, a hit, then misses only: stops after the 3rd miss in a row (touch 6)
     res = Explorer(fast_strategy(), stop=stop, rng=0).start(cap_cloud()).run(
         Misses([0, 0, 1, 0, 0, 0, 0, 0]))
@@ -291,7 +297,7 @@ def test_a_raising_probe_is_recorded_as_error_and_the_loop_goes_on():
                 raise ConnectionError("robot controller went away")
             return super().execute(action)
 
-    explorer = Explorer(fast_strategy(), stop=StopCriteria(max_touches=4), rng=0).start(
+    explorer = Explorer(fast_strategy(), stop=v_max_stop(max_touches=4), rng=0).start(
         cap_cloud())
     n0 = explorer.model_.n_points_
     res = explorer.run(Flaky())

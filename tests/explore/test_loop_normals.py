@@ -23,7 +23,7 @@ def cap_cloud():
 
 def explorer(use_normals: bool, camera_normals: int = 0, log=None, viewpoint=None):
     ex = Explorer(RandomPoke(), GPParams(camera_normals=camera_normals),
-                  StopCriteria(max_touches=4, variance_target=1e-9),
+                  StopCriteria(max_touches=4, variance_target=1e-9, tolerance_m=None),
                   ExplorerParams(use_normals=use_normals, normals_per_touch=1), rng=5)
     return ex.start(cap_cloud(), log=log, viewpoint=viewpoint)
 

@@ -178,7 +178,10 @@ class Roots(Params):
         at least ``focus`` × the largest variance on the predicted surface (at
         ``focus_vertices`` evenly spread vertices of the coverage surface). When nothing
         there is left, the original rule applies within the same solve: the first chart not
-        known by the goal. 0: always the original rule, however sure the model is there.
+        known by the goal. 0: always the original rule, however sure the model is there
+        (the ``paper`` preset). Default 0.5: under the default tolerance goal the original
+        rule's first charts lie beside the data; with the focus, 20 touches end with a
+        lower mean error in 65 of 72 runs (issue #12, docs/BENCHMARKS.md).
     focus_vertices : int
         Vertices at which that largest variance is estimated.
     """
@@ -186,7 +189,7 @@ class Roots(Params):
     rule: str = param("random_surface_point", Options("random_surface_point"))
     attempts: int = param(10, Integer(low=1))
     coverage_resolution: int = param(32, Integer(low=8))
-    focus: float = param(0.0, Real(0, 1, closed="left"))
+    focus: float = param(0.5, Real(0, 1, closed="left"))
     focus_vertices: int = param(500, Integer(low=1))
 
 

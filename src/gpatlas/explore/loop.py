@@ -65,8 +65,10 @@ class StopCriteria(Params):
     tolerance_m : float or None
         A goal in metres: stop when the surface can move at most this much anywhere — every
         point of the predicted surface within it (1.96 σ_s ≤ τ) and the whole 95 % band within
-        it of the predicted surface (:mod:`gpatlas.atlas.goal`). None (both presets): the goal
-        is ``variance_target``.
+        it of the predicted surface (:mod:`gpatlas.atlas.goal`). Default 5 mm (the default
+        preset's goal, issue #12; measured, it rarely stops within 50 touches: the run then
+        ends at ``max_touches``, not converged, with the band's reach in ``band_max_m``).
+        None (the ``paper`` preset): the goal is ``variance_target``.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -84,7 +86,7 @@ class StopCriteria(Params):
     schedule_step : float
     """
 
-    tolerance_m: float | None = param(None, maybe(POSITIVE))
+    tolerance_m: float | None = param(0.005, maybe(POSITIVE))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
