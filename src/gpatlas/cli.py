@@ -62,7 +62,7 @@ app = typer.Typer(help="Probabilistic tactile shape exploration (GPIS + GPAtlasR
 # The goal options of explore, plan and benchmark (one declaration, one help text).
 VarianceTargetOption = Annotated[float | None, typer.Option(
     "--variance-target", "--max-variance",
-    help="Make the goal a variance target V_max, the original's (both presets' goal; "
+    help="Make the goal a variance target V_max, the original's (the paper preset's goal; "
          "--max-variance is an alias).")]
 SetOption = Annotated[list[str] | None, typer.Option(
     "--set",
@@ -71,7 +71,8 @@ SetOption = Annotated[list[str] | None, typer.Option(
 ToleranceOption = Annotated[str | None, typer.Option(
     "--tolerance",
     help="Make the goal a tolerance: the surface known to within this length everywhere, "
-         "its 95 % band included (e.g. 5mm; a bare number is metres).")]
+         "its 95 % band included (e.g. 5mm; a bare number is metres; the default preset's "
+         "goal is 5mm).")]
 
 # The cloud options of fit and plan (one declaration, one help text): a file or a ROS bag.
 CloudOption = Annotated[Path, typer.Option(

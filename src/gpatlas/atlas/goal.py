@@ -6,8 +6,8 @@ Two kinds, as the problem's own (OMPL keeps the goal with the problem, not the p
   the GP variance there, relative to the GP's amplitude (the variance a unit-amplitude GP
   would have: the scale V_max was made for; with fixed hyperparameters the amplitude is 1),
   is at most V_max — a number in units of the implicit function, not of the surface;
-- a **tolerance** τ in metres (``StopCriteria.tolerance_m``, ``--tolerance 5mm``; both presets
-  keep V_max for now, docs/design.md): a point is known when the
+- a **tolerance** τ in metres (``StopCriteria.tolerance_m``, ``--tolerance 5mm``; the default
+  preset's goal, 5 mm; the ``paper`` preset keeps V_max): a point is known when the
   surface can move at most τ there (z σ_s ≤ τ, with σ_s = σ_f / ‖∇μ‖ the first-order surface
   uncertainty, :func:`gpatlas.gp.band.surface_sigma`), and the exploration is done only when
   the whole 95 % band {|μ| ≤ z σ_f} lies within τ of the predicted surface
