@@ -102,7 +102,7 @@ def main(out=None, touches: int = 10, seed: int = 0, object_name: str = "mug",
     assert isinstance(robot, Probe)  # the protocol the simulated probes implement too
     log = None if out is None else Path(out) / FILENAME
     strategy = make_strategy("atlas-slide")
-    stop = StopCriteria(variance_target=0.1, max_touches=touches)
+    stop = StopCriteria(tolerance_m=0.005, max_touches=touches)  # the default goal: 5 mm
     if resume:
         explorer = Explorer.resume(log, strategy, stop=stop)
     else:

@@ -78,7 +78,9 @@ def _default() -> Preset:
     #   each contact as f < 0 (chosen on random pokes and both atlas strategies, both
     #   object sets, 2 seeds: docs/BENCHMARKS.md, "Do touches make the model better?");
     # - atlas: the original's values with new trees where the predicted surface is uncovered,
-    #   so that "converged" holds for the whole predicted surface, not only the first tree's;
+    #   so that "converged" holds for the whole predicted surface, not only the first tree's,
+    #   and the focus 0.5 (a solution where σ_f is at least half its largest), without which
+    #   a tolerance goal's first chart, beside the data, is the touch;
     # - stop: the goal in millimetres the issue asks for (#12), 5 mm: the whole 95 % band
     #   within 5 mm of the predicted surface. Measured, it rarely stops within 50 touches
     #   (the band stays centimetres wide where f is flat), so a run makes its budget and
