@@ -55,8 +55,8 @@ def run(mesh, mode: str, strategy: str, seed: int, touches: int) -> dict:
     cloud = DepthCamera(preset.camera).capture(mesh, np.random.default_rng(seed))
     explorer = Explorer(make_strategy(strategy, preset.atlas), preset.gp, preset.stop,
                         preset.explorer, np.random.default_rng(seed)).start(cloud)
-    n_initial, fit_estimates = explorer.model_.n_points_, explorer.model_.hyperparameters_[
-        "estimates"]
+    fitted = explorer.model_
+    n_initial, fit_estimates = fitted.n_points_, fitted.hyperparameters_["estimates"]
     explorer.run(RayProbe(mesh, preset.probe, rng=np.random.default_rng(seed)))
     records = explorer.records_
     return {"n_initial": n_initial, "n_final": explorer.model_.n_points_,
