@@ -66,6 +66,11 @@ def run(mesh, mode: str, strategy: str, seed: int, touches: int) -> dict:
             "estimates": explorer.model_.hyperparameters_["estimates"] - fit_estimates}
 
 
+def per_touch_s(row: dict) -> float:
+    """Mean plan + update seconds per touch of one run."""
+    return (row["plan_s"] + row["update_s"]) / max(row["touches"], 1)
+
+
 def report(rows: list[dict], command: str) -> str:
     """The markdown report: one line per object, then the totals and the ratio."""
     lines = ["# Hyperparameter estimation per touch, in the explorer", "",
@@ -81,8 +86,7 @@ def report(rows: list[dict], command: str) -> str:
         by_object.setdefault((row["group"], row["object"]), {})[row["mode"]] = row
     ratios = {"ml-once": [], "fixed": []}
     for (group, name), runs in by_object.items():
-        per = {m: (runs[m]["plan_s"] + runs[m]["update_s"]) / max(runs[m]["touches"], 1)
-               for m in MODES}
+        per = {m: per_touch_s(runs[m]) for m in MODES}
         for base in ratios:
             ratios[base].append(per["ml"] / per[base])
         ml = runs["ml"]
@@ -125,8 +129,7 @@ def main() -> None:
             for mode in modes[k % len(modes):] + modes[:k % len(modes)]:
                 row = run(mesh, mode, args.strategy, args.seed, args.touches)
                 rows.append({"group": group, "object": name, "mode": mode, **row})
-                print(f"{name} {mode}: {row['touches']} touches, "
-                      f"{(row['plan_s'] + row['update_s']) / max(row['touches'], 1):.3f} s "
+                print(f"{name} {mode}: {row['touches']} touches, {per_touch_s(row):.3f} s "
                       f"per touch, {row['estimates']} estimates", file=sys.stderr)
     command = "python benchmarks/bench_explorer_cost.py " + " ".join(sys.argv[1:])
     text = report(rows, command.strip()) + \
