@@ -266,6 +266,30 @@ def test_focus_sends_the_touch_where_the_model_is_least_sure(half_sphere, seed):
     assert unfocused.n_charts == 1 and unfocused.leaf.variance < 0.1 * vertices.max()
 
 
+@pytest.mark.parametrize("case", ["half_sphere", "two_blobs"])
+def test_the_coverage_surface_is_the_whole_grid_mesh_from_a_narrow_band(
+        case, request, monkeypatch):
+    from gpatlas.gp import surface
+
+    model = request.getfixturevalue(case)
+    evaluated, mean_function = [], surface.mean_function
+
+    def counting(gp):
+        mean = mean_function(gp)
+        return lambda points: (evaluated.append(len(points)), mean(points))[1]
+
+    planner = AtlasRRT()
+    planner._coverage = None
+    resolution = planner.params_.roots.coverage_resolution
+    with monkeypatch.context() as patch:
+        patch.setattr(surface, "mean_function", counting)
+        vertices = planner._coverage_vertices(model)
+    whole, _ = surface.mean_level_set(model, SurfaceParams(resolution=resolution))
+    assert len(vertices) > 100
+    np.testing.assert_allclose(vertices, whole, atol=1e-6)
+    assert 0 < sum(evaluated) < 0.6 * resolution**3  # the mean was not taken everywhere
+
+
 def test_focus_does_not_keep_a_known_surface_from_converging(two_blobs):
     focused = PROJECTED.with_(**{"roots.focus": 0.5})
     plan = AtlasRRT(focused).solve(two_blobs, np.random.default_rng(0), 0.2,

@@ -405,10 +405,15 @@ class AtlasRRT:
 
     def _coverage_vertices(self, model) -> np.ndarray:
         """(k, 3) normalised vertices of the predicted surface on the coverage grid (the
-        model does not change during a solve: the focus floor and new roots share them)."""
+        model does not change during a solve: the focus floor and new roots share them).
+
+        The mean is evaluated on the narrow band around f = 0 only: the full grid's mesh (the
+        same faces, vertices within ~1e-7) at a third of the cost, which was most of a
+        focused plan's."""
         if self._coverage is None:
             resolution = self.params_.roots.coverage_resolution
-            self._coverage = mean_level_set(model, SurfaceParams(resolution=resolution))[0]
+            self._coverage = mean_level_set(model, SurfaceParams(resolution=resolution),
+                                            band=True)[0]
         return self._coverage
 
     def _focus_floor(self, model) -> float:
