@@ -10,7 +10,11 @@ Each campaign folder is the --out of a `gpatlas benchmark` run. Prints
    and how many of those honestly (within_tolerance ≥ 0.90, at 3 mm for a V_max goal);
 2. for campaigns run with per-touch metrics (``--history-resolution`` > 0), the error at a
    fixed touch budget k: each run's mean_nn after min(k, its touches) touches (a run that
-   stopped earlier keeps its final model), from ``runs/*/result.json``.
+   stopped earlier keeps its final model), from ``runs/*/result.json``;
+3. for the same campaigns, the touches a strategy needs to reach an error: each run's first
+   touch after which the per-touch mean_nn is at most τ (0 if the camera view's model is
+   already), the median over the runs (a run that never reaches τ counts as more than its
+   touches), and how many runs reach τ at all.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from gpatlas.folders.campaign import read_results_csv
 PAPER = {"random": (90, 3.6), "atlas-poke": (19, 3.4), "atlas-slide": (8, 2.5)}
 ORDER = ("random", "atlas-poke", "atlas-slide", "max-variance")
 BUDGETS = (5, 10, 20, 30, 50)
+#: Errors (mm) whose touches-to-reach table 3 gives.
+LEVELS_MM = (5.0, 4.0, 3.0)
 
 
 def _fmt(values, scale=1.0, digits=1) -> str:
@@ -104,6 +110,42 @@ def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
     return "\n".join(lines)
 
 
+def touches_to(result: dict, level_m: float) -> float:
+    """The first touch after which the run's mean_nn is at most ``level_m`` (0: the camera
+    view's model already is; inf: never within the run)."""
+    if float(result["initial_mean_nn_m"]) <= level_m:
+        return 0.0
+    return next((float(h["touch"]) for h in result["history"]
+                 if h.get("mean_nn_m") is not None and h["mean_nn_m"] <= level_m),
+                float("inf"))
+
+
+def _median_touches(values: list[float], budget: int) -> str:
+    median = float(np.median(values))  # inf when more than half never reach the level
+    return f"{median:.0f}" if np.isfinite(median) else f"> {budget}"
+
+
+def touches_table(folders: list[Path], levels_mm=LEVELS_MM) -> str:
+    lines = ["| objects | preset | strategy | runs | budget | "
+             + " | ".join(f"touches to ≤ {t:g} mm (runs reaching it)" for t in levels_mm)
+             + " |", "|---|---|---|---|---|" + "---|" * len(levels_mm)]
+    for folder in folders:
+        for (preset, strategy), runs in _groups(folder).items():
+            results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
+                       for r in runs]
+            if not all("initial_mean_nn_m" in res for res in results):
+                break  # a campaign without per-touch metrics
+            budget = max(int(res["touches"]) for res in results)
+            cells = []
+            for level in levels_mm:
+                needed = [touches_to(res, level * 1e-3) for res in results]
+                reached = sum(np.isfinite(needed))
+                cells.append(f"{_median_touches(needed, budget)} ({reached}/{len(needed)})")
+            lines.append(f"| {folder.name} | {preset} | {strategy} | {len(runs)} | {budget} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit(__doc__)
@@ -111,3 +153,5 @@ if __name__ == "__main__":
     print(table(paths))
     print()
     print(budget_table(paths))
+    print()
+    print(touches_table(paths))
