@@ -93,20 +93,27 @@ def error_after(result: dict, k: int) -> float:
     return float(entry["mean_nn_m"])
 
 
-def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
-    lines = ["| objects | preset | strategy | runs | initial mm | "
-             + " | ".join(f"after {k} mm" for k in budgets) + " |",
-             "|---|---|---|---|---|" + "---|" * len(budgets)]
+def _group_results(folders: list[Path]):
+    """``(folder, preset, strategy, results)`` per group of campaigns with per-touch metrics,
+    ``results`` the runs' result.json."""
     for folder in folders:
         for (preset, strategy), runs in _groups(folder).items():
             results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
                        for r in runs]
             if not all("initial_mean_nn_m" in res for res in results):
                 break  # a campaign without per-touch metrics
-            cells = [_fmt([error_after(res, k) for res in results], 1000, 2) for k in budgets]
-            initial = _fmt([res["initial_mean_nn_m"] for res in results], 1000, 2)
-            lines.append(f"| {folder.name} | {preset} | {strategy} | {len(runs)} | {initial} | "
-                         + " | ".join(cells) + " |")
+            yield folder, preset, strategy, results
+
+
+def budget_table(folders: list[Path], budgets=BUDGETS) -> str:
+    lines = ["| objects | preset | strategy | runs | initial mm | "
+             + " | ".join(f"after {k} mm" for k in budgets) + " |",
+             "|---|---|---|---|---|" + "---|" * len(budgets)]
+    for folder, preset, strategy, results in _group_results(folders):
+        cells = [_fmt([error_after(res, k) for res in results], 1000, 2) for k in budgets]
+        initial = _fmt([res["initial_mean_nn_m"] for res in results], 1000, 2)
+        lines.append(f"| {folder.name} | {preset} | {strategy} | {len(results)} | {initial} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -129,20 +136,15 @@ def touches_table(folders: list[Path], levels_mm=LEVELS_MM) -> str:
     lines = ["| objects | preset | strategy | runs | budget | "
              + " | ".join(f"touches to ≤ {t:g} mm (runs reaching it)" for t in levels_mm)
              + " |", "|---|---|---|---|---|" + "---|" * len(levels_mm)]
-    for folder in folders:
-        for (preset, strategy), runs in _groups(folder).items():
-            results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
-                       for r in runs]
-            if not all("initial_mean_nn_m" in res for res in results):
-                break  # a campaign without per-touch metrics
-            budget = max(int(res["touches"]) for res in results)
-            cells = []
-            for level in levels_mm:
-                needed = [touches_to(res, level * 1e-3) for res in results]
-                reached = sum(np.isfinite(needed))
-                cells.append(f"{_median_touches(needed, budget)} ({reached}/{len(needed)})")
-            lines.append(f"| {folder.name} | {preset} | {strategy} | {len(runs)} | {budget} | "
-                         + " | ".join(cells) + " |")
+    for folder, preset, strategy, results in _group_results(folders):
+        budget = max(int(res["touches"]) for res in results)
+        cells = []
+        for level in levels_mm:
+            needed = [touches_to(res, level * 1e-3) for res in results]
+            reached = sum(np.isfinite(needed))
+            cells.append(f"{_median_touches(needed, budget)} ({reached}/{len(needed)})")
+        lines.append(f"| {folder.name} | {preset} | {strategy} | {len(results)} | {budget} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
