@@ -1,5 +1,5 @@
-"""What the planner's coverage surface costs a focused plan: the mean on the whole grid against
-the mean on the narrow band around f = 0 (the planner's since issue #12's focus default).
+"""What the planner's coverage surface costs a focused plan: the mean on the whole grid (the
+planner before) against the mean on the narrow band around f = 0 (the planner now).
 
 Run ``python benchmarks/bench_focus_plan.py [--touches T] [--solves K] [--seed S]``: prints a
 markdown report and writes ``benchmarks/results/bench_focus_plan.md``.

@@ -276,7 +276,11 @@ def test_the_coverage_surface_is_the_whole_grid_mesh_from_a_narrow_band(
 
     def counting(gp):
         mean = mean_function(gp)
-        return lambda points: (evaluated.append(len(points)), mean(points))[1]
+
+        def value(points):
+            evaluated.append(len(points))
+            return mean(points)
+        return value
 
     planner = AtlasRRT()
     planner._coverage = None
