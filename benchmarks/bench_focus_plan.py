@@ -19,6 +19,7 @@ position within 1e-6 m) for every seed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import sys
 import time
@@ -70,10 +71,8 @@ def time_solves(model, goal, solves: int) -> dict:
     for seed in range(solves):
         order = ("band", "grid") if seed % 2 == 0 else ("grid", "band")
         for way in order:
-            patch = mock.patch.object(planner, "mean_level_set", _whole_grid) \
-                if way == "grid" else mock.patch.object(planner, "mean_level_set",
-                                                        mean_level_set)
-            with patch:
+            with mock.patch.object(planner, "mean_level_set", _whole_grid) \
+                    if way == "grid" else contextlib.nullcontext():
                 t = time.perf_counter()
                 plan = planner.AtlasRRT(params).solve(model, np.random.default_rng(seed), goal)
                 seconds[way] += time.perf_counter() - t
