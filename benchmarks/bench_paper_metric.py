@@ -74,11 +74,10 @@ def paper_terms(model, mesh, rng: np.random.Generator) -> dict:
     if len(rec) == 0:
         return {**row, **dict.fromkeys(COLUMNS[2:-1], float("nan"))}
     row["outside"] = float(np.mean(value(lattice) > 0))
-    d_rg, d_gr = distances(rec, dense)
-    row.update(accuracy_mm=d_rg.mean() * 1e3, completeness_mm=d_gr.mean() * 1e3)
-    for n in GT_SIZES:
+    for n in GT_SIZES:  # ascending: the last pass is against the whole dense sample
         d_rg, d_gr = distances(rec, dense[:n])
         row[f"paper_{n // 1000}k_mm"] = (d_rg.sum() + d_gr.sum()) / (len(rec) + n) * 1e3
+    row.update(accuracy_mm=d_rg.mean() * 1e3, completeness_mm=d_gr.mean() * 1e3)
     return row
 
 
