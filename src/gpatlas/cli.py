@@ -670,7 +670,9 @@ def surface(
     ] = None,
 ) -> None:
     """Rebuild the model from a run's session log and write its reconstructed surface (metres,
-    in the frame of the touches), without ground truth."""
+    in the frame of the touches), without ground truth. The printed ``touch_z_rms`` is the
+    calibration check of the touches (≈ 1: σ means what it says; below 1 too wide)."""
+    from gpatlas._files import jsonable
     from gpatlas.eval.session_run import replay_session, session_surface
     from gpatlas.perception.io import write_surface_mesh
 
@@ -679,6 +681,7 @@ def surface(
     if not len(mesh.faces):
         raise ValueError(f"{folder}: the model's surface is empty at this resolution")
     write_surface_mesh(out, mesh)
-    typer.echo(json.dumps({"folder": str(folder), "touches": len(session.explorer.records_),
-                           "refused": len(session.refused), "out": str(out),
-                           "vertices": len(mesh.vertices), "faces": len(mesh.faces)}))
+    typer.echo(json.dumps(jsonable({
+        "folder": str(folder), "touches": len(session.explorer.records_),
+        "refused": len(session.refused), "out": str(out), "vertices": len(mesh.vertices),
+        "faces": len(mesh.faces), "touch_z_rms": session.explorer.result().touch_z_rms})))

@@ -322,7 +322,8 @@ def _row(obj, strategy, seed, touches, err_m, status="ok"):
             "paper_rmse_m": err_m, "mean_nn_m": 2 * err_m, "within_tolerance": 0.8,
             "fscore_5mm": 0.5, "converged": True,
             "time_plan_s": 0.25, "time_update_s": 0.5, "ci95_coverage": 0.9,
-            "z_rms": 0.1 * seed, "band_max_m": 0.01 + 0.002 * seed}
+            "z_rms": 0.1 * seed, "touch_z_rms": 0.5 + 0.2 * seed,
+            "band_max_m": 0.01 + 0.002 * seed}
 
 
 def test_summary_table_values_against_hand_computation():
@@ -334,9 +335,10 @@ def test_summary_table_values_against_hand_computation():
     assert "| y | 5.0 ± 1.4 | 3.00 ± 2.83 |" in text
     # mean of object means 7.0; per-seed averages (6, 8) -> sd 1.414; error (1.5, 4.0) mm
     assert "| **mean** | 7.0 ± 1.4 | 2.75 ± 1.77 |" in text
-    # band max: (10, 12) mm -> 11.0 ± 1.4
+    # band max: (10, 12) mm -> 11.0 ± 1.4; touch z rms (0.5, 0.7) -> 0.600 ± 0.141
     assert "| x | s | 2/2 | 2/2 | 9.0 ± 1.4 | 2.50 ± 0.71 | 5.00 ± 1.41 | 0.800 ± 0.000 | " \
-           "11.0 ± 1.4 | 0.500 ± 0.000 | 0.900 ± 0.000 | 0.050 ± 0.071 | 0.750 ± 0.000 |" in text
+           "11.0 ± 1.4 | 0.500 ± 0.000 | 0.900 ± 0.000 | 0.050 ± 0.071 | 0.600 ± 0.141 | " \
+           "0.750 ± 0.000 |" in text
     assert "```\ngpatlas benchmark --objects x,y\n```" in text
     failed = summary_markdown([*rows, {**_row("y", "s", 2, 0, 0.0, "error"),
                                        "error": "ValueError: boom"}])

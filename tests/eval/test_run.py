@@ -1,5 +1,6 @@
 """End-to-end simulated runs: the result.json contract, the loop's behaviour, in-hand scenes."""
 
+import json
 from dataclasses import replace
 from itertools import pairwise
 
@@ -43,6 +44,10 @@ def test_result_has_every_design_field_and_the_run_files(jug_run):
         assert (out / name).exists(), name
     assert 0 < result["paper_rmse_m"] < 0.05  # metres, not millimetres
     assert 0 < result["z_rms"] < 10  # calibration of the GP's sigma at the true surface
+    # the robot's own check: the contacts against the model before each touch
+    touches = json.loads((out / "touches.json").read_text())
+    z = [t["contact_z_rms"] for t in touches if t["contact_z_rms"] is not None]
+    assert 0 < result["touch_z_rms"] == pytest.approx(np.sqrt(np.mean(np.square(z))))
 
 
 def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):

@@ -4,6 +4,7 @@ surface, a result without ground truth and a report (issue #13, section 4)."""
 from __future__ import annotations
 
 import hashlib
+import json
 
 import numpy as np
 import pytest
@@ -71,6 +72,7 @@ def test_session_files_report_what_the_log_knows(robot_folder, tmp_path):
     surface = read_surface(folder)
     assert surface is not None and np.all(surface.variance >= 0)
     assert result["max_variance"] == pytest.approx(surface.variance.max())
+    assert result["touch_z_rms"] > 0  # the touches' calibration check needs no ground truth
 
 
 def test_report_and_surface_commands_on_a_log_only_folder(robot_folder, tmp_path):
@@ -84,9 +86,11 @@ def test_report_and_surface_commands_on_a_log_only_folder(robot_folder, tmp_path
                               "--resolution", "24"])
     assert out.exit_code == 0, out.output
     assert (tmp_path / "s.ply").is_file()
+    touch_z_rms = json.loads(out.output)["touch_z_rms"]
     out = runner.invoke(app, ["report", str(folder)])
     assert out.exit_code == 0, out.output
     assert (folder / "report.html").is_file() and (folder / "result.json").is_file()
+    assert touch_z_rms == read_result(folder)["touch_z_rms"] > 0
     empty = tmp_path / "empty"
     empty.mkdir()
     out = runner.invoke(app, ["surface", str(empty), "--out", str(tmp_path / "e.ply")])

@@ -244,7 +244,7 @@ def test_a_contact_deep_inside_the_predicted_object_is_accepted_and_flagged():
     explorer.propose()
     miss = explorer.observe(Observation(status="no_contact"))
     assert miss.extra == {"depth_inside_m": None, "contradicts_model": False,
-                          "prediction_error_m": None}
+                          "prediction_error_m": None, "contact_z_rms": None}
 
 
 # ------------------------------------------------------------------ failing probes

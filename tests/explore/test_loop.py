@@ -7,7 +7,13 @@ import pytest
 
 from gpatlas.actions import Observation, Poke, Slide, approach_directions, prediction_error_m
 from gpatlas.atlas.planner import AtlasParams
-from gpatlas.explore.loop import Explorer, ExplorerParams, StopCriteria
+from gpatlas.explore.loop import (
+    ExplorationResult,
+    Explorer,
+    ExplorerParams,
+    StopCriteria,
+    TouchRecord,
+)
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance, Proposal
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.shape import SOURCES, GPParams
@@ -205,6 +211,48 @@ def test_every_planned_touch_records_its_prediction_error():
     result = explorer.run(OffsetProbe(offsets))
     errors = [r.extra["prediction_error_m"] for r in result.records]
     assert errors == [None if o is None else pytest.approx(o) for o in offsets]
+
+
+@pytest.mark.filterwarnings("ignore:merged")  # the same target each time
+def test_every_touch_records_how_many_sigmas_its_contact_lay_from_the_prediction():
+    """contact_z_rms is the model's own standardised value at the contact, taken before the
+    update (after it, the contact is data and its z is ≈ 0); touch_z_rms is their RMS."""
+    offsets = [-0.02, None, 0.004]
+    explorer = Explorer(ScriptedStrategy([poke_at_top] * 3), stop=StopCriteria(max_touches=3),
+                        rng=0).start(cap_cloud())
+    probe = OffsetProbe(offsets)
+    expected = []
+    while (action := explorer.propose()) is not None:
+        obs = probe.execute(action)
+        before = explorer.model_.standardised_surface_value(obs.contacts) \
+            if obs.n_contacts else None
+        record = explorer.observe(obs)
+        z = record.extra["contact_z_rms"]
+        if before is None:
+            assert z is None
+            continue
+        assert z == pytest.approx(abs(before[0]), rel=1e-9)
+        assert abs(explorer.model_.standardised_surface_value(obs.contacts)[0]) < z
+        expected.append(z)
+    assert expected[0] > 1  # 2 cm above a camera-seen top: far outside its band
+    assert explorer.result().touch_z_rms == pytest.approx(np.sqrt(np.mean(np.square(expected))))
+
+
+def test_touch_z_rms_counts_each_touch_once():
+    def record(n_contacts, z):
+        obs = Observation(contacts=np.zeros((n_contacts, 3))) if n_contacts \
+            else Observation(status="no_contact")
+        return TouchRecord(0, {}, obs, "solution", 0.1, 0.5, 0.0, 0.0, 10,
+                           extra={"contact_z_rms": z})
+
+    def result(*records):
+        return ExplorationResult("s", len(records), 0, False, "max_touches", 0.5, 0.0, 0.0, 10,
+                                 records)
+
+    # a slide's three contacts at z 1 and a poke's at z 3: √((1² + 3²) / 2); no contact: none
+    assert result(record(3, 1.0), record(1, 3.0), record(0, None)).touch_z_rms == \
+        pytest.approx(np.sqrt(5.0))
+    assert np.isnan(result(record(0, None)).touch_z_rms)
 
 
 def test_variance_target_schedule():

@@ -408,3 +408,26 @@ def test_calibrated_on_a_half_seen_ellipsoid():
     gt = on_ellipsoid(fibonacci_sphere(1500))
     f, v = model.value_and_variance(gt)
     assert 0.90 <= ci95_coverage(f, np.sqrt(v)) <= 0.98
+
+
+def test_standardised_surface_value_is_the_leave_one_out_residual_of_a_touch():
+    """Cross-check against the leave-one-out identity (Rasmussen & Williams eq. 5.12): with
+    the point added as a touch (y = 0), its predictive mean and variance without it are
+    y − α_i / [K⁻¹]_ii and 1 / [K⁻¹]_ii, K = a (κ + diag ρ) with the touch's noise."""
+    top, bottom = split_sphere(300)
+    model = ShapeModel().fit(top)
+    gp = model.gp_
+    above = CENTRE + np.array([0.0, 0.0, 1.3 * RADIUS])
+    queries = np.vstack([bottom[:3], above])
+    z = model.standardised_surface_value(queries)
+    ratio = model.params_.noise_touch  # no touch in the model: the ratio as given
+    for q, z_q in zip(model.frame_.to_normalised(queries), z, strict=True):
+        X = np.vstack([gp.X_, q])
+        K = gp.amplitude_ * (gp.kernel_(X, X) + np.diag(np.append(gp.noise_, ratio)))
+        K_inv = np.linalg.inv(K)
+        alpha = K_inv @ np.append(gp.y_, 0.0)
+        loo_mean, loo_sd = -alpha[-1] / K_inv[-1, -1], 1 / np.sqrt(K_inv[-1, -1])
+        assert z_q == pytest.approx(loo_mean / loo_sd, rel=1e-6)
+    assert z[-1] > 0  # 1.3 radii above the seen top lies outside
+    with pytest.raises(ValueError, match="source"):
+        model.standardised_surface_value(queries, "free")

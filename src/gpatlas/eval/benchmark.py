@@ -681,7 +681,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
               "Mean ± sd over seeds; time per touch = planning + model update.", ""]
     header = ["object", "strategy", "runs", "converged", "touches", "paper_rmse mm",
               "mean_nn mm", "within tolerance", "band max mm", "F-score 5 mm", "CI95 coverage",
-              "z rms", "time/touch s"]
+              "z rms", "touch z rms", "time/touch s"]
     body = []
     for o in [*objects, "**all**"]:
         for s in strategies:
@@ -700,6 +700,7 @@ def summary_markdown(rows: Sequence[dict], spec: CampaignSpec | None = None,
                          _mean_sd(_values(sel, "fscore_5mm"), 3),
                          _mean_sd(_values(sel, "ci95_coverage"), 3),
                          _mean_sd(_values(sel, "z_rms"), 3),
+                         _mean_sd(_values(sel, "touch_z_rms"), 3),
                          _mean_sd(per_touch, 3)])
     lines += _table(header, body)
     if failed:

@@ -204,9 +204,11 @@ class TouchRecord:
     ``extra`` holds ``depth_inside_m`` (how deep the deepest contact lay inside the predicted
     object before the update, metres; 0 when every contact was outside, None without contacts
     or model), ``contradicts_model`` (``depth_inside_m`` above
-    ``ExplorerParams.contradiction_depth``) and ``prediction_error_m``
+    ``ExplorerParams.contradiction_depth``), ``prediction_error_m``
     (:func:`gpatlas.actions.prediction_error_m`; None without contacts or for the first,
-    unplanned touches).
+    unplanned touches) and ``contact_z_rms``: the RMS over the contacts of
+    :meth:`~gpatlas.gp.shape.ShapeModel.standardised_surface_value` before the update (None
+    without contacts or model), ≈ 1 where the model's uncertainty is calibrated.
     """
 
     index: int
@@ -244,6 +246,18 @@ class ExplorationResult:
     time_update_s: float
     n_points: int
     records: tuple[TouchRecord, ...]
+
+    @property
+    def touch_z_rms(self) -> float:
+        """The calibration check a robot can make: the RMS over the touches with contacts of
+        their ``contact_z_rms`` — how many standard deviations the model before each touch
+        put its contacts from its predicted surface. Each touch counts once (a slide's
+        contacts along one line are not independent checks). ≈ 1 for a calibrated model,
+        below 1 under-confident (σ too wide), above 1 over-confident; NaN without a contact
+        on a fitted model."""
+        z = [r.extra["contact_z_rms"] for r in self.records
+             if r.extra.get("contact_z_rms") is not None]
+        return float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")
 
 
 class TimeoutProbe:
@@ -792,12 +806,14 @@ class Explorer:
     def _check_against_model(self, obs: Observation) -> dict:
         """How deep the contacts lie inside the predicted object (before the update)."""
         if not self.fitted or obs.n_contacts == 0 or obs.status == "error":
-            return {"depth_inside_m": None, "contradicts_model": False}
+            return {"depth_inside_m": None, "contradicts_model": False, "contact_z_rms": None}
         f = self.model_.value(obs.contacts)
         g = np.linalg.norm(self.model_.gradient(obs.contacts), axis=1)
         depth = float(max(0.0, np.max(-f / np.maximum(g, _MIN_GRADIENT_PER_M))))
         limit = self.params_.contradiction_depth * self.model_.frame_.scale
-        return {"depth_inside_m": depth, "contradicts_model": bool(depth > limit)}
+        z = self.model_.standardised_surface_value(obs.contacts, "touch")
+        return {"depth_inside_m": depth, "contradicts_model": bool(depth > limit),
+                "contact_z_rms": float(np.sqrt(np.mean(z**2)))}
 
     def _update(self, action, obs: Observation) -> bool:
         if obs.status == "error":

@@ -45,7 +45,8 @@ RESULT_COLUMNS = (
     "contacts", "converged", "stop_reason", "max_variance", "paper_rmse_m", "mean_nn_m",
     "within_tolerance", "tolerance_m", "rmse_m",
     "chamfer_m", "chamfer_l2_m2", "hausdorff_m", "fscore_1mm", "fscore_5mm", "ci95_coverage",
-    "z_rms", "time_plan_s", "time_update_s", "wall_time_s", "n_points", "n_initial_points",
+    "z_rms", "touch_z_rms", "time_plan_s", "time_update_s", "wall_time_s", "n_points",
+    "n_initial_points",
 )
 #: Columns that depend on the machine's speed (leave them out when comparing campaigns).
 TIMING_COLUMNS = ("time_plan_s", "time_update_s", "wall_time_s")

@@ -756,6 +756,29 @@ class ShapeModel:
     def variance(self, points) -> np.ndarray:
         return self.value_and_variance(points)[1]
 
+    def standardised_surface_value(self, points, source: str = "touch") -> np.ndarray:
+        """μ / σ of a surface observation (f = 0) at ``points`` in the model's predictive
+        distribution, σ² = the variance of f plus the noise of ``source``: how many standard
+        deviations the model puts the observed surface from where it predicted it (> 0: the
+        point lay outside the predicted object). For an observation the model has not seen
+        yet, a calibrated model makes this standard normal — a check of the uncertainty a
+        robot can run without ground truth.
+
+        Parameters
+        ----------
+        points : (n, 3) float, metres
+        source : str
+            ``camera`` or ``touch``.
+
+        Returns
+        -------
+        (n,) float
+        """
+        self._check_source(source, surface=True)
+        mean, var = self.value_and_variance(points)
+        noise = self.gp_.amplitude_ * self._ratios[_SOURCE_CODE[source]]
+        return mean / np.sqrt(var + noise)
+
     def gradient(self, points) -> np.ndarray:
         """∇f at ``points`` (n, 3) metres, per metre, (n, 3)."""
         self._check_fitted()
