@@ -9,7 +9,9 @@ folder exists; millimetres), and every seed: the simulated depth camera's view (
 camera, 1 mm depth noise) and the default preset's shape model fitted to it with
 ``hyperparameters="fixed"`` (amplitude 1: the model before issue #12, camera noise 0.01) and
 ``"ml"`` with the camera noise ratio bounded below by 0.01 (the bound before), 0.001 (the
-default) and 0.0001 (the touch bound half of it each time). Measured at 5,000 samples of the
+default) and 0.0001 (the touch bound half of it each time), and ``"ml"`` with the camera
+noise given in metres instead (``noise_camera_m`` = 1 mm, the simulated camera's). Measured
+at 5,000 samples of the
 true surface: ``z_rms`` (RMS of μ/σ; 1 for a calibrated model) and ``ci95_coverage`` (share
 with |μ| ≤ 1.96 σ; 0.95 for a calibrated model); ``mean_nn_m`` of the extracted surface
 (result.json's definition); and the camera noise the model assumes, in millimetres along the
@@ -26,23 +28,31 @@ import numpy as np
 
 from _objects import evaluation_objects, per_view_table
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
-from gpatlas.gp.shape import GPParams, ShapeModel
+from gpatlas.gp.shape import SOURCES, GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.sim.camera import DepthCamera
 
-#: (label, hyperparameters, camera noise ratio); the touch ratio is half the camera's.
-VARIANTS = (("fixed 0.01", "fixed", 0.01), ("ml ≥ 0.01", "ml", 0.01),
-            ("ml ≥ 0.001 (default)", "ml", 0.001), ("ml ≥ 0.0001", "ml", 0.0001))
+#: (label, hyperparameters, camera noise ratio, camera noise in metres or None); the touch
+#: ratio is half the camera's.
+VARIANTS = (("fixed 0.01", "fixed", 0.01, None), ("ml ≥ 0.01", "ml", 0.01, None),
+            ("ml ≥ 0.001 (default)", "ml", 0.001, None), ("ml ≥ 0.0001", "ml", 0.0001, None),
+            ("ml, camera 1 mm", "ml", 0.001, 0.001))
 
 
-def measure(mesh, cloud, truth, mode, noise) -> dict:
-    model = ShapeModel(GPParams(hyperparameters=mode, noise_camera=noise,
-                                noise_touch=noise / 2)).fit(cloud)
+def measure(mesh, cloud, truth, mode, noise, noise_m) -> dict:
+    # (no touches here: the touch bounds only have to be consistent)
+    model = ShapeModel(GPParams(hyperparameters=mode, noise_camera=noise, noise_touch=noise / 2,
+                                noise_touch_max=max(noise / 2, GPParams().noise_touch_max),
+                                noise_camera_m=noise_m)).fit(cloud)
     f, v = model.value_and_variance(truth)
     surface = extract_surface(model, SurfaceParams())
     recon = sample_surface(surface, 5000, np.random.default_rng(0))
-    a, ratio = model.gp_.amplitude_, model.gp_.noise_[0]
-    grad = np.linalg.norm(model.gradient(cloud), axis=1)
+    a = model.gp_.amplitude_
+    ratio = model.gp_.noise_[0] if noise_m is None else model.gp_.noise_[
+        model.sources_ == SOURCES.index("camera")]
+    points = cloud if noise_m is None else model.frame_.to_metres(
+        model.gp_.X_[model.sources_ == SOURCES.index("camera")])
+    grad = np.linalg.norm(model.gradient(points), axis=1)
     return {"z": z_rms(f, np.sqrt(v)), "cov": ci95_coverage(f, np.sqrt(v)),
             "nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
             "noise_mm": float(np.median(np.sqrt(ratio * a) / grad)) * 1e3, "a": a}
@@ -58,9 +68,9 @@ def main() -> None:
         truth = sample_surface(mesh, 5000, np.random.default_rng(12345))
         for seed in range(args.seeds):
             cloud = DepthCamera().capture(mesh, np.random.default_rng(seed))
-            for label, mode, noise in VARIANTS:
+            for label, mode, noise, noise_m in VARIANTS:
                 rows.append({"group": group, "object": name, "seed": seed, "variant": label,
-                             **measure(mesh, cloud, truth, mode, noise)})
+                             **measure(mesh, cloud, truth, mode, noise, noise_m)})
             print(name, seed, flush=True)
     lines = ["# Calibration and error on initial camera views", "",
              f"{args.seeds} seeds per object; 5,000 true-surface points per object.", "",
@@ -68,7 +78,7 @@ def main() -> None:
              "ci95_coverage mean [min, max] | mean_nn mm mean | camera noise mm median | "
              "amplitude median |", "|---|---|---|---|---|---|---|---|"]
     for group in ("built-in", "scanned"):
-        for label, _, _ in VARIANTS:
+        for label, *_ in VARIANTS:
             sel = [r for r in rows if r["group"] == group and r["variant"] == label]
             if not sel:
                 continue
@@ -84,7 +94,14 @@ def main() -> None:
              if q["variant"] == now and (q["object"], q["seed"]) == (r["object"], r["seed"])]
     better = sum(q["nn_mm"] < r["nn_mm"] for r, q in pairs)
     lines += ["", f"mean_nn with the default bound (0.001) below that with 0.01 on {better} of "
-              f"{len(pairs)} views.", "", "Per view (mean_nn mm / z_rms):", ""]
+              f"{len(pairs)} views."]
+    metres = [(r, q) for r in rows if r["variant"] == now for q in rows
+              if q["variant"] == VARIANTS[4][0] and (q["object"], q["seed"]) == (r["object"],
+                                                                               r["seed"])]
+    better = sum(q["nn_mm"] < r["nn_mm"] for r, q in metres)
+    lines += ["", f"mean_nn with the camera noise given as 1 mm (the simulated camera's) below "
+              f"that with the default bound on {better} of {len(metres)} views.", "",
+              "Per view (mean_nn mm / z_rms):", ""]
     lines += per_view_table(rows, [v[0] for v in VARIANTS])
     text = "\n".join(lines) + "\n"
     print(text)

@@ -431,3 +431,41 @@ def test_standardised_surface_value_is_the_leave_one_out_residual_of_a_touch():
     assert z[-1] > 0  # 1.3 radii above the seen top lies outside
     with pytest.raises(ValueError, match="source"):
         model.standardised_surface_value(queries, "free")
+
+
+def test_camera_noise_in_metres_is_that_distance_along_the_normal():
+    """noise_camera_m: each camera point's noise in f is σ_m ‖∇μ‖ (first order), so the noise
+    the model assumes along the normal, √(a ρ) / ‖∇μ‖, is σ_m up to the last refit's change
+    of ∇μ (on this clean sphere, none); the ratio is not estimated. With the ratio instead,
+    the noise in metres is whatever the gradient makes of it (here 0.1 mm)."""
+    top, _ = split_sphere(600)
+
+    def assumed_noise_m(model):
+        gp = model.gp_
+        camera = model.sources_ == SOURCES.index("camera")
+        gradient = np.linalg.norm(model.gradient(model.frame_.to_metres(gp.X_[camera])), axis=1)
+        return np.sqrt(gp.amplitude_ * gp.noise_[camera]) / gradient
+
+    one, two = (ShapeModel(GPParams(noise_camera_m=s)).fit(top) for s in (0.001, 0.002))
+    for model, sigma in ((one, 0.001), (two, 0.002)):
+        noise = assumed_noise_m(model)
+        assert np.median(noise) == pytest.approx(sigma, rel=0.05)
+        assert np.ptp(model.gp_.noise_[model.sources_ == SOURCES.index("camera")]) > 0
+        assert model.hyperparameters_["noise_camera"] == GPParams().noise_camera  # not learned
+    by_ratio = assumed_noise_m(ShapeModel().fit(top))
+    assert not 0.0005 < np.median(by_ratio) < 0.004
+
+
+def test_touch_noise_in_metres_uses_the_gradient_before_the_contact():
+    top, bottom = split_sphere(400)
+    model = ShapeModel(GPParams(noise_touch_m=0.0005)).fit(top)
+    contact = bottom[:1]
+    g = np.linalg.norm(model.gradient(contact)) * model.frame_.scale  # per normalised unit
+    amplitude = model.gp_.amplitude_
+    model.add_surface(contact, "touch")
+    expected = (0.0005 / model.frame_.scale * g) ** 2 / amplitude
+    assert model.gp_.noise_[-1] == pytest.approx(expected, rel=1e-9)
+    plain = ShapeModel().fit(top).add_surface(contact, "touch")
+    assert plain == 1
+    with pytest.raises(ValueError, match="noise_touch_m"):
+        GPParams(noise_touch_m=-0.001)

@@ -61,6 +61,12 @@ SOURCES = ("camera", "touch", "free", "prior", "normal", "inside")
 _SOURCE_CODE = {name: i for i, name in enumerate(SOURCES)}
 
 
+#: How often a fit recomputes the noise of points given in metres (each refit changes ∇μ;
+#: the prototype on the 18 camera views: within 1.7× of the given noise after two).
+_METRES_NOISE_PASSES = 2
+#: Smallest ‖∇μ‖ (per normalised unit) a noise in metres is converted with, so that no point
+#: gets zero noise; ‖∇μ‖ at the camera points is 0.001–0.06 on the campaigns' views.
+_MIN_NOISE_GRADIENT = 1e-3
 #: Heights of the original's three prior rings, as fractions of the prior radius
 #: (z = -4/3, 0, 4/3 at radius 2).
 _ORIGINAL_RING_Z = (-2.0 / 3.0, 0.0, 2.0 / 3.0)
@@ -125,6 +131,15 @@ class GPParams(Params):
         18 objects, 0.001 instead of 0.01 gives a smaller error on 29 of them and a median
         z_rms of 0.95 / 0.86 (built-in / scanned) instead of 1.57 / 1.22
         (``benchmarks/bench_calibration.py``).
+    noise_camera_m, noise_touch_m : float or None
+        A sensor's noise in metres (standard deviation along the surface normal: a depth
+        camera's spec, a touch sensor's accuracy), instead of the ratios above. Each point of
+        that source then gets its own noise in f, this distance times the model's gradient
+        magnitude there (first order: a point displaced by δ along the normal changes f by
+        ‖∇f‖ δ), and the noise is not estimated. Camera points get it after the fit
+        (recomputed twice), contacts against the model they are added to; both are
+        recomputed after every re-estimate of the hyperparameters (the likelihood sees the
+        median of a source's ratios). Default None: the ratios.
     hyperparameters : str
         ``"fixed"`` (the original: amplitude 1, the noise and kernel scale as given) or
         ``"ml"``: type-II maximum likelihood (:mod:`gpatlas.gp.hyper`). The amplitude a takes
@@ -217,6 +232,8 @@ class GPParams(Params):
     centroid_label: float = param(-1.0, Real())
     noise_camera: float = param(0.001, POSITIVE)
     noise_touch: float = param(0.0005, POSITIVE)
+    noise_camera_m: float | None = param(None, maybe(POSITIVE))
+    noise_touch_m: float | None = param(None, maybe(POSITIVE))
     noise_free: float = param(0.05, POSITIVE)
     noise_prior: float = param(0.05, POSITIVE)
     free_space_label: str = param("inequality", Options("clearance", "fixed", "matched",
@@ -258,6 +275,7 @@ class GPParams(Params):
                    prior_ring_z=_ORIGINAL_RING_Z, prior_azimuths=5, prior_count=None,
                    prior_label=1.0, centroid_prior=False, centroid_label=-1.0,
                    noise_camera=0.05, noise_touch=0.05, noise_free=0.05, noise_prior=0.05,
+                   noise_camera_m=None, noise_touch_m=None,
                    free_space_label="clearance", free_space_fixed_m=0.03, free_space_cap=0.2,
                    free_space_max_radius=1.5, merge_distance=1e-4, max_points=12000,
                    frame_scale_factor=1.0, far_warning_radius=1.9, hyperparameters="fixed",
@@ -440,12 +458,13 @@ class ShapeModel:
         y = np.concatenate(y)
         kernel = p.make_kernel(_span(X))
         self.sources_ = codes.astype(np.int8)
-        self._row_noise = np.full(len(X), np.nan)  # set only for normal observations
+        self._row_noise = np.full(len(X), np.nan)  # normals' and noise-in-metres rows' own
         # With "ml" the estimate refits the GP: factorise with the start values only if it
         # fails (the factorisation is the fit's O(N³)).
         if p.hyperparameters != "ml" or not self._estimate_hyperparameters((X, y, kernel)):
             self.gp_ = ExactGP(kernel).fit(X, y, self._noise_all())
         self._update_amplitude()
+        self._apply_metres_noise(passes=_METRES_NOISE_PASSES)
         self._warn_if_far(surface)
         if picked is not None and len(picked):
             self._add_normals(given[picked], normals[picked], self.params_.camera_normal_noise,
@@ -458,7 +477,8 @@ class ShapeModel:
         self._check_source(source, surface=True)
         pts = as_points(points, "points")
         u = self._drop_duplicates(self.frame_.to_normalised(pts), self.gp_.X_)
-        return self._append(u, np.zeros(len(u)), source)
+        row_noise = None if self._noise_m(source) is None else self._metres_ratios(u, source)
+        return self._append(u, np.zeros(len(u)), source, row_noise=row_noise)
 
     def add_free_space(self, points, clearance) -> int:
         """Append free-space points the probe passed through.
@@ -671,11 +691,12 @@ class ShapeModel:
         pick = self._estimation_subset()
         codes = self.sources_[pick]
         learn = tuple(_SOURCE_CODE[name] for name in ("camera", "touch")
-                      if np.any(codes == _SOURCE_CODE[name]))
+                      if np.any(codes == _SOURCE_CODE[name]) and self._noise_m(name) is None)
         # One noise per source in the likelihood: inequality sites (free or inside), whose
-        # rows carry their own noise, enter it with the free-space source's ratio.
+        # rows carry their own noise, enter it with the free-space source's ratio, and a
+        # source with its noise in metres with the median of its rows'.
         free = self._ratios[_SOURCE_CODE["free"]]
-        present = {int(c): self._ratios.get(int(c), free) for c in np.unique(codes)}
+        present = {int(c): self._likelihood_ratio(int(c), free) for c in np.unique(codes)}
         likelihood = MarginalLikelihood(X[pick], y[pick], codes, p.kernel, present, learn)
         span = _span(X)  # the bounds of R and the refit's kernel
         if p.kernel == "thin_plate":
@@ -706,7 +727,49 @@ class ShapeModel:
         self.gp_, self._ratios, self._scale = refit, ratios, fit.scale
         self.hyperparameters_.update(scale=fit.scale, noise_camera=ratios[0],
                                      noise_touch=ratios[1])
+        if data is None:  # fit() converts after its own amplitude update
+            self._update_amplitude()
+            self._apply_metres_noise(passes=1)
         return True
+
+    def _noise_m(self, source: str) -> float | None:
+        """The noise of a surface source in metres, or None (its ratio applies)."""
+        return getattr(self.params_, f"noise_{source}_m", None)
+
+    def _metres_ratios(self, u: np.ndarray, source: str) -> np.ndarray:
+        """Noise ratios of the points ``u`` (normalised) whose noise is ``noise_<source>_m``
+        along the normal: (σ_m / scale · ‖∇μ‖)² / a."""
+        g = np.maximum(np.linalg.norm(self.gp_.gradient(u), axis=1), _MIN_NOISE_GRADIENT)
+        return (self._noise_m(source) / self.frame_.scale * g) ** 2 / self.gp_.amplitude_
+
+    def _apply_metres_noise(self, passes: int) -> None:
+        """Give every point of a source with its noise in metres its ratio against the
+        current model and refit with them, ``passes`` times (each refit changes ∇μ)."""
+        metres = [c for c in (_SOURCE_CODE["camera"], _SOURCE_CODE["touch"])
+                  if self._noise_m(SOURCES[c]) is not None and np.any(self.sources_ == c)]
+        for _ in range(passes if metres else 0):
+            before = self._row_noise.copy()
+            for c in metres:
+                rows = self.sources_ == c
+                self._row_noise[rows] = self._metres_ratios(self.gp_.X_[rows], SOURCES[c])
+            try:
+                self.gp_ = ExactGP(self.gp_.kernel_).fit(self.gp_.X_, self.gp_.y_,
+                                                         self._noise_all(),
+                                                         directions=self.gp_.directions_)
+            except NotPositiveDefiniteError as err:
+                self._row_noise = before
+                warnings.warn(f"refit with the noise in metres failed ({err}); keeping the "
+                              "previous noise", NumericalWarning, stacklevel=3)
+                return
+            self._update_amplitude()
+
+    def _likelihood_ratio(self, code: int, default: float) -> float:
+        """The one noise ratio of source ``code`` in the likelihood (see the caller)."""
+        if self._noise_m(SOURCES[code]) is not None:
+            own = self._row_noise[self.sources_ == code]
+            if np.any(np.isfinite(own)):
+                return float(np.nanmedian(own))
+        return self._ratios.get(code, default)
 
     def renormalise(self) -> ShapeModel:
         """Recompute the frame from all surface points and refit from scratch (explicit, rare).
