@@ -804,7 +804,8 @@ class Explorer:
         return record
 
     def _check_against_model(self, obs: Observation) -> dict:
-        """How deep the contacts lie inside the predicted object (before the update)."""
+        """How deep the contacts lie inside the predicted object, and by how many standard
+        deviations the model misplaced them (before the update)."""
         if not self.fitted or obs.n_contacts == 0 or obs.status == "error":
             return {"depth_inside_m": None, "contradicts_model": False, "contact_z_rms": None}
         f = self.model_.value(obs.contacts)
