@@ -469,3 +469,22 @@ def test_touch_noise_in_metres_uses_the_gradient_before_the_contact():
     assert plain == 1
     with pytest.raises(ValueError, match="noise_touch_m"):
         GPParams(noise_touch_m=-0.001)
+
+
+def test_a_failed_refit_with_the_noise_in_metres_keeps_the_model(monkeypatch):
+    import gpatlas.gp.shape as shape
+    from gpatlas.gp.regression import NotPositiveDefiniteError
+
+    top, _ = split_sphere(300)
+    model = ShapeModel(GPParams(noise_camera_m=0.001)).fit(top)
+    gp, noise = model.gp_, model.gp_.noise_.copy()
+
+    class Failing(ExactGP):
+        def fit(self, *args, **kwargs):
+            raise NotPositiveDefiniteError("forced")
+
+    monkeypatch.setattr(shape, "ExactGP", Failing)
+    with pytest.warns(NumericalWarning, match="noise in metres failed"):
+        model._apply_metres_noise(passes=1)
+    assert model.gp_ is gp
+    np.testing.assert_array_equal(model._noise_all(), noise)
