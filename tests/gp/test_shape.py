@@ -462,9 +462,12 @@ def test_touch_noise_in_metres_uses_the_gradient_before_the_contact():
     contact = bottom[:1]
     g = np.linalg.norm(model.gradient(contact)) * model.frame_.scale  # per normalised unit
     amplitude = model.gp_.amplitude_
+    mean, var = model.value_and_variance(contact)
+    z = model.standardised_surface_value(contact)  # with the noise the contact will get
     model.add_surface(contact, "touch")
     expected = (0.0005 / model.frame_.scale * g) ** 2 / amplitude
     assert model.gp_.noise_[-1] == pytest.approx(expected, rel=1e-9)
+    assert z == pytest.approx(mean / np.sqrt(var + amplitude * expected), rel=1e-9)
     plain = ShapeModel().fit(top).add_surface(contact, "touch")
     assert plain == 1
     with pytest.raises(ValueError, match="noise_touch_m"):

@@ -821,9 +821,10 @@ class ShapeModel:
 
     def standardised_surface_value(self, points, source: str = "touch") -> np.ndarray:
         """μ / σ of a surface observation (f = 0) at ``points`` in the model's predictive
-        distribution, σ² = the variance of f plus the noise of ``source``: how many standard
-        deviations the model puts the observed surface from where it predicted it (> 0: the
-        point lay outside the predicted object). For an observation the model has not seen
+        distribution, σ² = the variance of f plus the noise of ``source`` (its ratio, or its
+        noise in metres at the point's gradient, as a new point of it would get): how many
+        standard deviations the model puts the observed surface from where it predicted it
+        (> 0: the point lay outside the predicted object). For an observation the model has not seen
         yet, a calibrated model makes this standard normal — a check of the uncertainty a
         robot can run without ground truth.
 
@@ -839,8 +840,9 @@ class ShapeModel:
         """
         self._check_source(source, surface=True)
         mean, var = self.value_and_variance(points)
-        noise = self.gp_.amplitude_ * self._ratios[_SOURCE_CODE[source]]
-        return mean / np.sqrt(var + noise)
+        ratio = self._ratios[_SOURCE_CODE[source]] if self._noise_m(source) is None \
+            else self._metres_ratios(self._to_u(points), source)
+        return mean / np.sqrt(var + self.gp_.amplitude_ * ratio)
 
     def gradient(self, points) -> np.ndarray:
         """∇f at ``points`` (n, 3) metres, per metre, (n, 3)."""
