@@ -1,6 +1,6 @@
 """The objects the benchmarks measure: every built-in object, then every scanned one in
-``../shared/data/scanned`` beside the checkout (millimetres) where that folder exists; and the
-per-view table of the initial-view benchmarks.
+``../shared/data/scanned`` beside the checkout (millimetres) where that folder exists; the
+per-view table of the initial-view benchmarks; and the camera noise a model assumes.
 
 Imported by the benchmark scripts (run as ``python benchmarks/NAME.py``, which puts this
 folder on the import path)."""
@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from gpatlas.gp.shape import SOURCES
 from gpatlas.sim.objects import builtin_objects, load_object, make_object
 
 SCANNED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scanned"
@@ -33,3 +36,12 @@ def per_view_table(rows, columns) -> list[str]:
                  if (r["object"], r["seed"]) == (name, seed)]
         lines.append(f"| {name} | {seed} | " + " | ".join(cells) + " |")
     return lines
+
+
+def assumed_camera_noise_m(model) -> float:
+    """The camera noise ``model`` assumes along the normal, √(a ρ) / ‖∇μ‖ (metres), median
+    over its camera points (each with its own ρ when the noise is given in metres)."""
+    camera = model.sources_ == SOURCES.index("camera")
+    gp = model.gp_
+    gradient = np.linalg.norm(model.gradient(model.frame_.to_metres(gp.X_[camera])), axis=1)
+    return float(np.median(np.sqrt(gp.amplitude_ * gp.noise_[camera]) / gradient))

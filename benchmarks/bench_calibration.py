@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from _objects import evaluation_objects, per_view_table
+from _objects import assumed_camera_noise_m, evaluation_objects, per_view_table
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
-from gpatlas.gp.shape import SOURCES, GPParams, ShapeModel
+from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.sim.camera import DepthCamera
 
@@ -47,15 +47,9 @@ def measure(mesh, cloud, truth, mode, noise, noise_m) -> dict:
     f, v = model.value_and_variance(truth)
     surface = extract_surface(model, SurfaceParams())
     recon = sample_surface(surface, 5000, np.random.default_rng(0))
-    a = model.gp_.amplitude_
-    ratio = model.gp_.noise_[0] if noise_m is None else model.gp_.noise_[
-        model.sources_ == SOURCES.index("camera")]
-    points = cloud if noise_m is None else model.frame_.to_metres(
-        model.gp_.X_[model.sources_ == SOURCES.index("camera")])
-    grad = np.linalg.norm(model.gradient(points), axis=1)
     return {"z": z_rms(f, np.sqrt(v)), "cov": ci95_coverage(f, np.sqrt(v)),
             "nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
-            "noise_mm": float(np.median(np.sqrt(ratio * a) / grad)) * 1e3, "a": a}
+            "noise_mm": assumed_camera_noise_m(model) * 1e3, "a": model.gp_.amplitude_}
 
 
 def main() -> None:

@@ -29,10 +29,10 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.stats import spearmanr
 
+from _objects import assumed_camera_noise_m
 from gpatlas.eval.metrics import ground_truth_points
 from gpatlas.eval.session_run import replay_session
 from gpatlas.folders.campaign import RUNS
-from gpatlas.gp.shape import SOURCES
 
 #: Distance bins (metres) of the ground-truth samples from the nearest surface datum.
 BINS = (0.0, 0.002, 0.005, 0.01, 0.02, np.inf)
@@ -51,15 +51,12 @@ def measure(folder: Path) -> dict:
     z = mean / np.sqrt(var)
     data = model.surface_points_
     near = np.digitize(cKDTree(data).query(truth)[0], BINS[1:-1])
-    camera = model.frame_.to_metres(model.gp_.X_[model.sources_ == SOURCES.index("camera")])
-    _, gradient = model.normal(camera)
-    noise = np.sqrt(model.gp_.amplitude_ * model.hyperparameters_["noise_camera"])
     return {"strategy": folder.name.split("__")[1], "z_rms": float(np.sqrt(np.mean(z**2))),
             "touch_z_rms": explorer.result().touch_z_rms,
             "share": [float(np.mean(near == b)) for b in range(len(BINS) - 1)],
             "bin_z_rms": [float(np.sqrt(np.mean(z[near == b] ** 2))) if np.any(near == b)
                           else float("nan") for b in range(len(BINS) - 1)],
-            "camera_noise_mm": float(np.median(noise / gradient)) * 1e3}
+            "camera_noise_mm": assumed_camera_noise_m(model) * 1e3}
 
 
 def _bin_label(b: int) -> str:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _objects import evaluation_objects, per_view_table
+from _objects import assumed_camera_noise_m, evaluation_objects, per_view_table
 from gpatlas.eval.metrics import ci95_coverage, sample_surface, surface_metrics, z_rms
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
@@ -52,11 +52,9 @@ def measure(cloud, normals, truth, count: int) -> dict:
     f, v = model.value_and_variance(truth)
     recon = sample_surface(extract_surface(model, SurfaceParams()), 5000,
                            np.random.default_rng(0))
-    a, ratio = model.gp_.amplitude_, model.gp_.noise_[0]
-    grad = np.linalg.norm(model.gradient(cloud), axis=1)
     return {"z": z_rms(f, np.sqrt(v)), "cov": ci95_coverage(f, np.sqrt(v)),
             "nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
-            "noise_mm": float(np.median(np.sqrt(ratio * a) / grad)) * 1e3}
+            "noise_mm": assumed_camera_noise_m(model) * 1e3}
 
 
 def main() -> None:

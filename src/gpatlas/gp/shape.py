@@ -747,7 +747,9 @@ class ShapeModel:
         current model and refit with them, ``passes`` times (each refit changes ∇μ)."""
         metres = [c for c in (_SOURCE_CODE["camera"], _SOURCE_CODE["touch"])
                   if self._noise_m(SOURCES[c]) is not None and np.any(self.sources_ == c)]
-        for _ in range(passes if metres else 0):
+        if not metres:
+            return
+        for _ in range(passes):
             before = self._row_noise.copy()
             for c in metres:
                 rows = self.sources_ == c
@@ -824,9 +826,9 @@ class ShapeModel:
         distribution, σ² = the variance of f plus the noise of ``source`` (its ratio, or its
         noise in metres at the point's gradient, as a new point of it would get): how many
         standard deviations the model puts the observed surface from where it predicted it
-        (> 0: the point lay outside the predicted object). For an observation the model has not seen
-        yet, a calibrated model makes this standard normal — a check of the uncertainty a
-        robot can run without ground truth.
+        (> 0: the point lay outside the predicted object). For an observation the model has
+        not seen yet, a calibrated model makes this standard normal — a check of the
+        uncertainty a robot can run without ground truth.
 
         Parameters
         ----------
