@@ -323,6 +323,31 @@ def test_resume_rebuilds_a_registered_strategy_from_the_log(tmp_path):
     back.close()
 
 
+def test_a_log_from_before_a_parameter_was_added_replays_with_its_default(tmp_path,
+                                                                           uninterrupted):
+    """A parameter added to gpatlas after the log was written (here: the GP's noise in
+    metres, removed from the logged parameters) takes its default, which keeps the old
+    behaviour; a logged value that differs from the call is still refused."""
+    import shutil
+
+    path = tmp_path / FILENAME
+    shutil.copy(uninterrupted[0], path)
+    con = sqlite3.connect(path)
+    (value,) = con.execute("SELECT value FROM meta WHERE key = 'params'").fetchone()
+    params = json.loads(value)
+    del params["gp"]["noise_camera_m"], params["gp"]["noise_touch_m"]
+    con.execute("UPDATE meta SET value = ? WHERE key = 'params'", (json.dumps(params),))
+    con.commit()
+    con.close()
+    replayed = Explorer.resume(path, make_strategy())
+    np.testing.assert_array_equal(replayed.model_.value(queries()),
+                                  uninterrupted[1].model_.value(queries()))
+    replayed.close()
+    with pytest.raises(ValueError, match=r"gp\.noise_camera_m: log None, now 0\.001"):
+        Explorer.resume(path, make_strategy(),
+                        gp_params=GPParams.paper().with_(noise_camera_m=0.001))
+
+
 def test_resume_refuses_different_parameters(tmp_path, uninterrupted):
     path = uninterrupted[0]
     with pytest.raises(ValueError, match=r"stop\.max_touches: log 6, now 9.*"

@@ -334,6 +334,17 @@ def _params_of(strategy, gp_params, stop, params) -> dict:
             "surface_resolution": getattr(strategy, "resolution", None)}
 
 
+def _with_added_defaults(logged: dict) -> dict:
+    """Logged parameters with each GP, stop and explorer parameter added to gpatlas since the
+    log was written at its default: a new parameter's default keeps the behaviour of before
+    it, so the logged run used it (the replay warns if the model comes out different)."""
+    out = dict(logged)
+    for key, cls in (("gp", GPParams), ("stop", StopCriteria), ("explorer", ExplorerParams)):
+        if isinstance(out.get(key), dict):
+            out[key] = {**cls().to_dict(), **out[key]}
+    return out
+
+
 def _plan_summary(proposal, retries: int) -> dict | None:
     if proposal is None:
         return None
@@ -487,7 +498,7 @@ class Explorer:
         log = SessionLog.open(path, lock=True)
         try:
             meta = log.meta()
-            logged = meta["params"]
+            logged = _with_added_defaults(meta["params"])
             try:
                 if strategy is None:
                     atlas = AtlasParams(**logged["atlas"]) if logged["atlas"] else None
