@@ -10,8 +10,9 @@ camera, 1 mm depth noise) and the default preset's shape model fitted to it with
 ``hyperparameters="fixed"`` (amplitude 1: the model before issue #12, camera noise 0.01) and
 ``"ml"`` with the camera noise ratio bounded below by 0.01 (the bound before), 0.001 (the
 default) and 0.0001 (the touch bound half of it each time), and ``"ml"`` with the camera
-noise given in metres instead (``noise_camera_m`` = 1 mm, the simulated camera's). Measured
-at 5,000 samples of the
+noise given in metres instead (``noise_camera_m`` = 1 mm, the simulated camera's), and
+``"ml"`` with the thin-plate R allowed up to 12 × the span instead of 3 × (the estimate sits at
+its upper bound: does the bound matter?). Measured at 5,000 samples of the
 true surface: ``z_rms`` (RMS of μ/σ; 1 for a calibrated model) and ``ci95_coverage`` (share
 with |μ| ≤ 1.96 σ; 0.95 for a calibrated model); ``mean_nn_m`` of the extracted surface
 (result.json's definition); and the camera noise the model assumes, in millimetres along the
@@ -32,24 +33,42 @@ from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.sim.camera import DepthCamera
 
-#: (label, hyperparameters, camera noise ratio, camera noise in metres or None); the touch
-#: ratio is half the camera's.
-VARIANTS = (("fixed 0.01", "fixed", 0.01, None), ("ml ≥ 0.01", "ml", 0.01, None),
-            ("ml ≥ 0.001 (default)", "ml", 0.001, None), ("ml ≥ 0.0001", "ml", 0.0001, None),
-            ("ml, camera 1 mm", "ml", 0.001, 0.001))
+#: (label, hyperparameters, camera noise ratio, camera noise in metres or None, other
+#: GPParams); the touch ratio is half the camera's.
+VARIANTS = (("fixed 0.01", "fixed", 0.01, None, {}), ("ml ≥ 0.01", "ml", 0.01, None, {}),
+            ("ml ≥ 0.001 (default)", "ml", 0.001, None, {}),
+            ("ml ≥ 0.0001", "ml", 0.0001, None, {}), ("ml, camera 1 mm", "ml", 0.001, 0.001, {}),
+            ("ml, R ≤ 12 × span", "ml", 0.001, None, {"R_max_span_factor": 12.0}))
 
 
-def measure(mesh, cloud, truth, mode, noise, noise_m) -> dict:
+def measure(mesh, cloud, truth, mode, noise, noise_m, other) -> dict:
     # (no touches here: the touch bounds only have to be consistent)
     model = ShapeModel(GPParams(hyperparameters=mode, noise_camera=noise, noise_touch=noise / 2,
                                 noise_touch_max=max(noise / 2, GPParams().noise_touch_max),
-                                noise_camera_m=noise_m)).fit(cloud)
+                                noise_camera_m=noise_m, **other)).fit(cloud)
     f, v = model.value_and_variance(truth)
     surface = extract_surface(model, SurfaceParams())
     recon = sample_surface(surface, 5000, np.random.default_rng(0))
     return {"z": z_rms(f, np.sqrt(v)), "cov": ci95_coverage(f, np.sqrt(v)),
             "nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
-            "noise_mm": assumed_camera_noise_m(model) * 1e3, "a": model.gp_.amplitude_}
+            "noise_mm": assumed_camera_noise_m(model) * 1e3, "a": model.gp_.amplitude_,
+            "R": model.gp_.kernel.params().get("R", np.nan)}
+
+
+def r_bound_lines(rows, default: str, wide: str) -> list[str]:
+    """How far the wider R bound moves the estimate, mean_nn and z_rms, view by view."""
+    pairs = [(r, q) for r in rows if r["variant"] == default for q in rows
+             if q["variant"] == wide and (q["object"], q["seed"]) == (r["object"], r["seed"])]
+    if not pairs:
+        return []
+    ratio = np.array([q["R"] / r["R"] for r, q in pairs])
+    dnn = np.array([q["nn_mm"] - r["nn_mm"] for r, q in pairs])
+    dz = np.array([q["z"] - r["z"] for r, q in pairs])
+    return ["", f"R allowed up to 12 × the span: the estimate is {np.median(ratio):.2f} × the "
+            f"default's (median; range {ratio.min():.2f}–{ratio.max():.2f}); mean_nn changes by "
+            f"{dnn.min():+.2f} to {dnn.max():+.2f} mm (lower on "
+            f"{int(np.sum(dnn < 0))} of {len(pairs)} views), z_rms by {dz.min():+.2f} to "
+            f"{dz.max():+.2f}."]
 
 
 def main() -> None:
@@ -62,9 +81,9 @@ def main() -> None:
         truth = sample_surface(mesh, 5000, np.random.default_rng(12345))
         for seed in range(args.seeds):
             cloud = DepthCamera().capture(mesh, np.random.default_rng(seed))
-            for label, mode, noise, noise_m in VARIANTS:
+            for label, mode, noise, noise_m, other in VARIANTS:
                 rows.append({"group": group, "object": name, "seed": seed, "variant": label,
-                             **measure(mesh, cloud, truth, mode, noise, noise_m)})
+                             **measure(mesh, cloud, truth, mode, noise, noise_m, other)})
             print(name, seed, flush=True)
     lines = ["# Calibration and error on initial camera views", "",
              f"{args.seeds} seeds per object; 5,000 true-surface points per object.", "",
@@ -94,8 +113,9 @@ def main() -> None:
                                                                                r["seed"])]
     better = sum(q["nn_mm"] < r["nn_mm"] for r, q in metres)
     lines += ["", f"mean_nn with the camera noise given as 1 mm (the simulated camera's) below "
-              f"that with the default bound on {better} of {len(metres)} views.", "",
-              "Per view (mean_nn mm / z_rms):", ""]
+              f"that with the default bound on {better} of {len(metres)} views."]
+    lines += r_bound_lines(rows, now, VARIANTS[5][0])
+    lines += ["", "Per view (mean_nn mm / z_rms):", ""]
     lines += per_view_table(rows, [v[0] for v in VARIANTS])
     text = "\n".join(lines) + "\n"
     print(text)
