@@ -1,0 +1,72 @@
+"""Two campaigns' final metrics run by run, from their results.csv alone.
+
+Usage: python benchmarks/compare_results.py NEW OLD [NEW OLD ...] > table.md
+
+NEW and OLD are ``gpatlas benchmark --out`` folders, or any folders holding a campaign's
+``results.csv`` (the copies under ``benchmarks/results/campaigns/`` will do: no run folders
+are needed). Runs are paired by run id (the same object, strategy, preset and seed: the same
+camera view). Per pair of campaigns and per strategy (and all together) it prints OLD → NEW:
+the mean ``mean_nn_m`` and in how many runs NEW's is lower, the median ``z_rms``, the mean
+``ci95_coverage``, the median ``band_max_m``, the mean ``within_tolerance`` and
+``paper_rmse_m``, and the median ``touch_z_rms``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+STRATEGIES = ("atlas-slide", "atlas-poke", "random", "max-variance")
+
+
+def _rows(folder: Path) -> dict[str, dict]:
+    with open(folder / "results.csv", newline="", encoding="utf-8") as f:
+        return {r["run_id"]: r for r in csv.DictReader(f) if r["status"] == "ok"}
+
+
+def _column(rows: dict, ids: list, key: str, scale: float = 1.0) -> np.ndarray:
+    return np.array([float(rows[i][key]) * scale if rows[i][key] else np.nan for i in ids])
+
+
+def compare(new: Path, old: Path) -> list[str]:
+    """The markdown table of ``new`` against ``old``."""
+    rows_new, rows_old = _rows(new), _rows(old)
+    ids = [i for i in rows_new if i in rows_old]
+    lines = [f"`{new.name}` against `{old.name}`: {len(ids)} paired runs (old → new).", "",
+             "| strategy | runs | mean_nn mm | new lower | median z_rms | mean ci95 | "
+             "median band_max mm | within tol. | paper_rmse mm | median touch_z_rms |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    groups = [(s, [i for i in ids if rows_new[i]["strategy"] == s]) for s in STRATEGIES]
+    for name, sel in [g for g in groups if g[1]] + [("all", ids)]:
+        def pair(key, stat, scale=1.0, digits=2, sel=sel):
+            a, b = _column(rows_old, sel, key, scale), _column(rows_new, sel, key, scale)
+            return f"{stat(a):.{digits}f} → {stat(b):.{digits}f}"
+        nn_old = _column(rows_old, sel, "mean_nn_m", 1e3)
+        nn_new = _column(rows_new, sel, "mean_nn_m", 1e3)
+        lines.append(
+            f"| {name} | {len(sel)} | {pair('mean_nn_m', np.mean, 1e3)} | "
+            f"{int(np.sum(nn_new < nn_old))} of {len(sel)} | {pair('z_rms', np.median)} | "
+            f"{pair('ci95_coverage', np.mean, digits=3)} | "
+            f"{pair('band_max_m', np.median, 1e3, 1)} | "
+            f"{pair('within_tolerance', np.mean, digits=3)} | "
+            f"{pair('paper_rmse_m', np.mean, 1e3)} | {pair('touch_z_rms', np.nanmedian)} |")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path, help="NEW OLD [NEW OLD ...]")
+    args = parser.parse_args()
+    if len(args.folders) % 2:
+        parser.error("give the folders in pairs: NEW OLD [NEW OLD ...]")
+    lines = []
+    for new, old in zip(args.folders[::2], args.folders[1::2], strict=True):
+        lines += [*compare(new, old), ""]
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
