@@ -47,16 +47,57 @@ def measure(folder: Path) -> dict:
     model = explorer.model_
     mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
     truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
-    mean, var = model.value_and_variance(truth)
-    z = mean / np.sqrt(var)
-    data = model.surface_points_
-    near = np.digitize(cKDTree(data).query(truth)[0], BINS[1:-1])
+    z, near = z_by_distance(model, truth)
     return {"strategy": folder.name.split("__")[1], "z_rms": float(np.sqrt(np.mean(z**2))),
             "touch_z_rms": explorer.result().touch_z_rms,
             "share": [float(np.mean(near == b)) for b in range(len(BINS) - 1)],
-            "bin_z_rms": [float(np.sqrt(np.mean(z[near == b] ** 2))) if np.any(near == b)
-                          else float("nan") for b in range(len(BINS) - 1)],
+            "bin_z_rms": bin_z_rms(z, near),
             "camera_noise_mm": assumed_camera_noise_m(model) * 1e3}
+
+
+def z_by_distance(model, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """z = μ/σ_f at ``truth`` (n, 3) metres, and each point's distance bin (index into
+    ``BINS``) from the nearest surface datum of ``model``."""
+    mean, var = model.value_and_variance(truth)
+    near = np.digitize(cKDTree(model.surface_points_).query(truth)[0], BINS[1:-1])
+    return mean / np.sqrt(var), near
+
+
+def bin_z_rms(z: np.ndarray, near: np.ndarray) -> list[float]:
+    """RMS of z per distance bin (NaN for an empty bin)."""
+    return [float(np.sqrt(np.mean(z[near == b] ** 2))) if np.any(near == b) else float("nan")
+            for b in range(len(BINS) - 1)]
+
+
+def cells(campaigns: dict[str, list[dict]]):
+    """(campaign name, strategy, its rows) for every non-empty cell, in report order."""
+    for name, rows in campaigns.items():
+        for strategy in STRATEGIES:
+            sel = [r for r in rows if r["strategy"] == strategy]
+            if sel:
+                yield name, strategy, sel
+
+
+def table_head(header: list[str]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+
+def run_folders(items: list[str], suffix: str = "") -> dict[str, list[Path]]:
+    """NAME=FOLDER arguments → {name: the run folders under FOLDER/runs whose name ends with
+    ``suffix``}; ValueError naming a bad argument or a folder without runs."""
+    folders = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"expected NAME=FOLDER, got {item!r}")
+        if not (Path(path) / RUNS).is_dir():
+            raise ValueError(f"{path}: no {RUNS}/ folder (not a gpatlas benchmark --out)")
+        runs = sorted(p for p in (Path(path) / RUNS).iterdir()
+                      if p.is_dir() and p.name.endswith(suffix))
+        if not runs:
+            raise ValueError(f"{path}: no run folders under {RUNS}/ ending {suffix!r}")
+        folders[name] = runs
+    return folders
 
 
 def _bin_label(b: int) -> str:
@@ -75,23 +116,19 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
              "samples (mean over runs) and z_rms (median over runs).", ""]
     header = ["campaign", "strategy", "runs", "z_rms", "touch_z_rms", "ρ", "camera noise mm",
               *[f"{_bin_label(b)}: share, z_rms" for b in range(len(BINS) - 1)]]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, rows in campaigns.items():
-        for strategy in STRATEGIES:
-            sel = [r for r in rows if r["strategy"] == strategy]
-            if not sel:
-                continue
-            gt = np.array([r["z_rms"] for r in sel])
-            touch = np.array([r["touch_z_rms"] for r in sel])
-            ok = np.isfinite(touch)
-            rho = spearmanr(touch[ok], gt[ok])[0] if ok.sum() > 2 else float("nan")
-            cells = [name, strategy, str(len(sel)), f"{np.median(gt):.2f}",
-                     f"{np.nanmedian(touch):.2f}", f"{rho:.2f}",
-                     f"{np.median([r['camera_noise_mm'] for r in sel]):.1f}"]
-            for b in range(len(BINS) - 1):
-                share = np.mean([r["share"][b] for r in sel])
-                cells.append(f"{share:.2f}, {np.nanmedian([r['bin_z_rms'][b] for r in sel]):.2f}")
-            lines.append("| " + " | ".join(cells) + " |")
+    lines += table_head(header)
+    for name, strategy, sel in cells(campaigns):
+        gt = np.array([r["z_rms"] for r in sel])
+        touch = np.array([r["touch_z_rms"] for r in sel])
+        ok = np.isfinite(touch)
+        rho = spearmanr(touch[ok], gt[ok])[0] if ok.sum() > 2 else float("nan")
+        row = [name, strategy, str(len(sel)), f"{np.median(gt):.2f}",
+               f"{np.nanmedian(touch):.2f}", f"{rho:.2f}",
+               f"{np.median([r['camera_noise_mm'] for r in sel]):.1f}"]
+        for b in range(len(BINS) - 1):
+            share = np.mean([r["share"][b] for r in sel])
+            row.append(f"{share:.2f}, {np.nanmedian([r['bin_z_rms'][b] for r in sel]):.2f}")
+        lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -101,15 +138,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--report", default="bench_calibration_by_distance.md")
     args = parser.parse_args()
-    folders = {}
-    for item in args.campaigns:
-        name, sep, path = item.partition("=")
-        if not sep:
-            parser.error(f"expected NAME=FOLDER, got {item!r}")
-        runs = sorted(p for p in (Path(path) / RUNS).iterdir() if p.is_dir())
-        if not runs:
-            parser.error(f"{path}: no run folders under {RUNS}/")
-        folders[name] = runs
+    try:
+        folders = run_folders(args.campaigns)
+    except ValueError as exc:
+        parser.error(str(exc))
     with Pool(args.workers) as pool:
         campaigns = {name: pool.map(measure, runs) for name, runs in folders.items()}
     command = "python benchmarks/bench_calibration_by_distance.py " + " ".join(

@@ -31,13 +31,20 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
-from bench_calibration_by_distance import BINS, N_GROUND_TRUTH, STRATEGIES, _bin_label
+from bench_calibration_by_distance import (
+    BINS,
+    N_GROUND_TRUTH,
+    _bin_label,
+    bin_z_rms,
+    cells,
+    run_folders,
+    table_head,
+    z_by_distance,
+)
 from gpatlas.eval.metrics import ground_truth_points, sample_surface, surface_metrics
 from gpatlas.eval.session_run import _LoggedStrategy, session_surface
 from gpatlas.explore.loop import Explorer
-from gpatlas.folders.campaign import RUNS
 
 BASE = "as logged"
 
@@ -84,18 +91,13 @@ def measure(folder: Path, variants: dict) -> dict:
     row = {"strategy": folder.name.split("__")[1]}
     for label, changes in variants.items():
         explorer = replayed_with(folder, changes)
-        model = explorer.model_
-        mean, var = model.value_and_variance(truth)
-        z = mean / np.sqrt(var)
-        near = np.digitize(cKDTree(model.surface_points_).query(truth)[0], BINS[1:-1])
+        z, near = z_by_distance(explorer.model_, truth)
         recon = sample_surface(session_surface(explorer), N_GROUND_TRUTH,
                                np.random.default_rng(0))
         row[label] = {"z_rms": float(np.sqrt(np.mean(z**2))),
                       "coverage": float(np.mean(np.abs(z) <= 1.96)),
                       "mean_nn_mm": surface_metrics(recon, truth).mean_nn_m * 1e3,
-                      "bin_z_rms": [float(np.sqrt(np.mean(z[near == b] ** 2)))
-                                    if np.any(near == b) else float("nan")
-                                    for b in range(len(BINS) - 1)]}
+                      "bin_z_rms": bin_z_rms(z, near)}
     return row
 
 
@@ -109,22 +111,18 @@ def report(campaigns: dict[str, list[dict]], variants: dict, command: str) -> st
              "contact (median over runs).", ""]
     header = ["campaign", "strategy", "variant", "runs", "mean_nn mm", "lower", "z_rms",
               "ci95", *[_bin_label(b) for b in range(len(BINS) - 1)]]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, rows in campaigns.items():
-        for strategy in STRATEGIES:
-            sel = [r for r in rows if r["strategy"] == strategy]
-            if not sel:
-                continue
-            base = np.array([r[BASE]["mean_nn_mm"] for r in sel])
-            for label in variants:
-                nn = np.array([r[label]["mean_nn_mm"] for r in sel])
-                bins = np.nanmedian(np.array([r[label]["bin_z_rms"] for r in sel]), axis=0)
-                lower = "—" if label == BASE else f"{int(np.sum(nn < base))} of {len(sel)}"
-                lines.append("| " + " | ".join([
-                    name, strategy, label, str(len(sel)), f"{nn.mean():.2f}", lower,
-                    f"{np.median([r[label]['z_rms'] for r in sel]):.2f}",
-                    f"{np.mean([r[label]['coverage'] for r in sel]):.3f}",
-                    *[f"{b:.2f}" for b in bins]]) + " |")
+    lines += table_head(header)
+    for name, strategy, sel in cells(campaigns):
+        base = np.array([r[BASE]["mean_nn_mm"] for r in sel])
+        for label in variants:
+            nn = np.array([r[label]["mean_nn_mm"] for r in sel])
+            bins = np.nanmedian(np.array([r[label]["bin_z_rms"] for r in sel]), axis=0)
+            lower = "—" if label == BASE else f"{int(np.sum(nn < base))} of {len(sel)}"
+            lines.append("| " + " | ".join([
+                name, strategy, label, str(len(sel)), f"{nn.mean():.2f}", lower,
+                f"{np.median([r[label]['z_rms'] for r in sel]):.2f}",
+                f"{np.mean([r[label]['coverage'] for r in sel]):.3f}",
+                *[f"{b:.2f}" for b in bins]]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -142,16 +140,10 @@ def main() -> None:
         variants = dict([(BASE, {}), *(parse_variant(v) for v in args.variant)])
     except ValueError as exc:
         parser.error(str(exc))
-    folders = {}
-    for item in args.campaigns:
-        name, sep, path = item.partition("=")
-        if not sep:
-            parser.error(f"expected NAME=FOLDER, got {item!r}")
-        runs = sorted(p for p in (Path(path) / RUNS).iterdir()
-                      if p.is_dir() and p.name.endswith(args.runs))
-        if not runs:
-            parser.error(f"{path}: no run folders under {RUNS}/ ending {args.runs!r}")
-        folders[name] = runs
+    try:
+        folders = run_folders(args.campaigns, args.runs)
+    except ValueError as exc:
+        parser.error(str(exc))
     with Pool(args.workers) as pool:
         campaigns = {name: pool.map(partial(measure, variants=variants), runs)
                      for name, runs in folders.items()}
