@@ -100,7 +100,7 @@ def run_folders(items: list[str], suffix: str = "") -> dict[str, list[Path]]:
     return folders
 
 
-def _bin_label(b: int) -> str:
+def bin_label(b: int) -> str:
     lo, hi = BINS[b] * 1e3, BINS[b + 1] * 1e3
     return f"> {lo:.0f} mm" if np.isinf(hi) else f"{lo:.0f}–{hi:.0f} mm"
 
@@ -115,7 +115,7 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
              "ground-truth sample from the nearest camera point or contact: the share of the "
              "samples (mean over runs) and z_rms (median over runs).", ""]
     header = ["campaign", "strategy", "runs", "z_rms", "touch_z_rms", "ρ", "camera noise mm",
-              *[f"{_bin_label(b)}: share, z_rms" for b in range(len(BINS) - 1)]]
+              *[f"{bin_label(b)}: share, z_rms" for b in range(len(BINS) - 1)]]
     lines += table_head(header)
     for name, strategy, sel in cells(campaigns):
         gt = np.array([r["z_rms"] for r in sel])

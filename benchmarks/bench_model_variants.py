@@ -35,7 +35,7 @@ import trimesh
 from bench_calibration_by_distance import (
     BINS,
     N_GROUND_TRUTH,
-    _bin_label,
+    bin_label,
     bin_z_rms,
     cells,
     run_folders,
@@ -110,7 +110,7 @@ def report(campaigns: dict[str, list[dict]], variants: dict, command: str) -> st
              "z_rms per distance of a ground-truth sample from the nearest camera point or "
              "contact (median over runs).", ""]
     header = ["campaign", "strategy", "variant", "runs", "mean_nn mm", "lower", "z_rms",
-              "ci95", *[_bin_label(b) for b in range(len(BINS) - 1)]]
+              "ci95", *[bin_label(b) for b in range(len(BINS) - 1)]]
     lines += table_head(header)
     for name, strategy, sel in cells(campaigns):
         base = np.array([r[BASE]["mean_nn_mm"] for r in sel])
