@@ -5,10 +5,11 @@ Run ``python benchmarks/bench_model_variants.py NAME=CAMPAIGN ... --variant LABE
 [--variant ...] [--runs SUFFIX] [--workers W] [--report FILE]``: prints a markdown report and
 writes it to ``benchmarks/results/`` (default ``bench_model_variants.md``).
 
-Each run folder's session log is copied to a temporary file, the copy's logged GP parameters
-are changed (values are JSON: ``gp.kernel="matern52"``, ``gp.prior_radius=1.5``) and the copy
-is replayed (:meth:`Explorer.resume`): every logged observation — camera view, contacts, free
-space, inside points — is applied again to a model built with the changed parameters. The
+Each run folder's session log is replayed with the changed GP parameters
+(``replay_session(folder, gp=...)``, what ``gpatlas surface --set gp.KEY=VALUE`` does; values
+are JSON: ``gp.kernel="matern52"``, ``gp.prior_radius=1.5``): every logged observation —
+camera view, contacts, free space, inside points — is applied again to a model built with
+the changed parameters. The
 touches are the logged ones, so this measures the model on the data a run gathered, not what a
 planner would do with that model (a campaign with ``--set`` measures that). The run's own log
 is never changed. Per variant, at 20,000 samples of the true surface (seeded as result.json's
@@ -21,9 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import sqlite3
-import tempfile
 import warnings
 from functools import partial
 from multiprocessing import Pool
@@ -43,14 +41,13 @@ from bench_calibration_by_distance import (
     z_by_distance,
 )
 from gpatlas.eval.metrics import ground_truth_points, sample_surface, surface_metrics
-from gpatlas.eval.session_run import _LoggedStrategy, session_surface
-from gpatlas.explore.loop import Explorer
+from gpatlas.eval.session_run import replay_session, session_surface
 
 BASE = "as logged"
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """``LABEL=gp.KEY=VALUE[,gp.KEY=VALUE]`` → (label, {"gp.KEY": value})."""
+    """``LABEL=gp.KEY=VALUE[,gp.KEY=VALUE]`` → (label, {"KEY": value}) of GPParams."""
     label, sep, rest = text.partition("=")
     if not sep or not rest:
         raise ValueError(f"expected LABEL=gp.KEY=VALUE[,...], got {text!r}")
@@ -59,28 +56,8 @@ def parse_variant(text: str) -> tuple[str, dict]:
         key, sep, value = item.partition("=")
         if not sep or not key.startswith("gp."):
             raise ValueError(f"expected gp.KEY=VALUE in {text!r}, got {item!r}")
-        changes[key] = json.loads(value)
+        changes[key.removeprefix("gp.")] = json.loads(value)
     return label, changes
-
-
-def replayed_with(folder: Path, changes: dict) -> Explorer:
-    """The run's explorer replayed from a copy of its log with ``changes`` to its GP."""
-    with tempfile.TemporaryDirectory(prefix="gpatlas-variant-") as tmp:
-        copy = Path(tmp) / "session.sqlite"
-        shutil.copy(folder / "session.sqlite", copy)
-        con = sqlite3.connect(copy)
-        try:
-            params = json.loads(con.execute(
-                "SELECT value FROM meta WHERE key = 'params'").fetchone()[0])
-            for key, value in changes.items():
-                params["gp"][key.removeprefix("gp.")] = value
-            con.execute("UPDATE meta SET value = ? WHERE key = 'params'", (json.dumps(params),))
-            con.commit()
-        finally:
-            con.close()
-        explorer = Explorer.resume(copy, _LoggedStrategy(params))
-        explorer.close()
-    return explorer
 
 
 def measure(folder: Path, variants: dict) -> dict:
@@ -90,7 +67,7 @@ def measure(folder: Path, variants: dict) -> dict:
     truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
     row = {"strategy": folder.name.split("__")[1]}
     for label, changes in variants.items():
-        explorer = replayed_with(folder, changes)
+        explorer = replay_session(folder, gp=changes).explorer
         z, near = z_by_distance(explorer.model_, truth)
         recon = sample_surface(session_surface(explorer), N_GROUND_TRUTH,
                                np.random.default_rng(0))

@@ -668,6 +668,10 @@ def surface(
     resolution: Annotated[int | None, typer.Option(
         help="Marching-cubes grid points per axis. Default: the default preset's (64).")
     ] = None,
+    settings: Annotated[list[str] | None, typer.Option(
+        "--set",
+        help="Rebuild with another GP from the same observations: gp.KEY=VALUE (e.g. --set "
+             "gp.noise_touch_m=0.0005); repeat for more. The log is not changed.")] = None,
 ) -> None:
     """Rebuild the model from a run's session log and write its reconstructed surface (metres,
     in the frame of the touches), without ground truth. The printed ``touch_z_rms`` is the
@@ -675,8 +679,13 @@ def surface(
     from gpatlas._files import jsonable
     from gpatlas.eval.session_run import replay_session, session_surface
     from gpatlas.perception.io import write_surface_mesh
+    from gpatlas.presets import parse_settings
 
-    session = replay_session(folder)
+    changes = parse_settings(settings)
+    other = sorted(k for k in changes if not k.startswith("gp."))
+    if other:
+        raise ValueError(f"--set: surface rebuilds the GP only (gp.KEY=VALUE), got {other[0]!r}")
+    session = replay_session(folder, {k.removeprefix("gp."): v for k, v in changes.items()})
     mesh = session_surface(session.explorer, resolution)
     if not len(mesh.faces):
         raise ValueError(f"{folder}: the model's surface is empty at this resolution")

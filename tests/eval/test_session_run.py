@@ -95,3 +95,39 @@ def test_report_and_surface_commands_on_a_log_only_folder(robot_folder, tmp_path
     empty.mkdir()
     out = runner.invoke(app, ["surface", str(empty), "--out", str(tmp_path / "e.ply")])
     assert out.exit_code == 2 and "no session.sqlite" in out.output
+
+
+def test_a_replay_with_another_gp_builds_another_model_and_leaves_the_log(robot_folder):
+    folder, explorer = robot_folder
+    before = _digest(folder / FILENAME)
+    session = replay_session(folder, gp={"prior_radius": 1.5})
+    assert _digest(folder / FILENAME) == before
+    model = session.explorer.model_
+    assert model.params_.prior_radius == 1.5 != explorer.model_.params_.prior_radius
+    # the same observations (camera view and touches), another model
+    assert len(session.explorer.records_) == len(explorer.records_)
+    np.testing.assert_allclose(model.surface_points_, explorer.model_.surface_points_)
+    assert not np.allclose(model.value(np.zeros((1, 3))), explorer.model_.value(np.zeros((1, 3))))
+    assert replay_session(folder).explorer.model_.params_.prior_radius == 2.0
+
+
+def test_a_replay_refuses_a_gp_change_it_cannot_make(robot_folder):
+    folder, _ = robot_folder
+    with pytest.raises(ValueError, match="no parameter 'no_such'"):
+        replay_session(folder, gp={"no_such": 1})
+    with pytest.raises(ValueError, match="prior_radius"):
+        replay_session(folder, gp={"prior_radius": -1.0})
+
+
+def test_surface_command_rebuilds_with_another_gp(robot_folder, tmp_path):
+    folder, _ = robot_folder
+    runner = CliRunner()
+    plain = runner.invoke(app, ["surface", str(folder), "--out", str(tmp_path / "a.ply"),
+                                "--resolution", "24"])
+    changed = runner.invoke(app, ["surface", str(folder), "--out", str(tmp_path / "b.ply"),
+                                  "--resolution", "24", "--set", "gp.prior_radius=1.5"])
+    assert plain.exit_code == changed.exit_code == 0, changed.output
+    assert json.loads(plain.output)["touch_z_rms"] != json.loads(changed.output)["touch_z_rms"]
+    out = runner.invoke(app, ["surface", str(folder), "--out", str(tmp_path / "c.ply"),
+                              "--set", "atlas.roots.focus=0"])
+    assert out.exit_code == 2 and "gp.KEY=VALUE" in out.output

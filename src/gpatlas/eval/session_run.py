@@ -24,6 +24,7 @@ from gpatlas._files import jsonable, write_json_atomic
 from gpatlas.explore.loop import Explorer
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.folders import run as run_folder
+from gpatlas.gp.shape import GPParams
 from gpatlas.gp.surface import SurfaceParams, extract_surface
 from gpatlas.perception.io import write_cloud, write_surface_mesh
 
@@ -67,11 +68,21 @@ def _log_path(folder) -> Path:
     return path
 
 
-def replay_session(folder) -> ReplayedSession:
+def replay_session(folder, gp: dict | None = None) -> ReplayedSession:
     """``folder``'s session log with every accepted touch replayed.
 
     The log is copied first (SQLite's online backup: a consistent snapshot even while a robot
     writes it) and the copy is replayed, so the log itself is neither locked nor changed.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A run folder holding ``session.sqlite``.
+    gp : dict, optional
+        GP parameters to change, ``{name: value}`` of :class:`~gpatlas.gp.shape.GPParams`
+        (checked by its constraints; ``ValueError`` names a bad one): the same observations
+        then build another model — the same touches, another GP. Only the copy's logged
+        parameters change.
     """
     path = _log_path(folder)
     with tempfile.TemporaryDirectory(prefix="gpatlas-replay-") as tmp:
@@ -85,6 +96,14 @@ def replay_session(folder) -> ReplayedSession:
         with SessionLog.open(copy) as log:
             meta = log.meta()
             params = meta["params"]
+            if gp:
+                try:
+                    changed = GPParams(**params["gp"]).with_(**gp)
+                except ValueError as err:
+                    raise ValueError(f"{folder}: cannot change the logged GP parameters: "
+                                     f"{err}") from None
+                params = {**params, "gp": changed.to_dict()}
+                log.set_meta("params", params)
         with warnings.catch_warnings():  # what the run warned about, it warned then
             warnings.simplefilter("ignore")
             explorer = Explorer.resume(copy, _LoggedStrategy(params))
