@@ -552,9 +552,10 @@ class ShapeModel:
                 self._append(x[None], sign * site_mean, source,
                              row_noise=site_var / self.gp_.amplitude_, as_update=False)
                 added += 1
-        # one model update, as the other labellings (re-estimation schedule)
-        if added and self._count_update():
-            self._update_amplitude()
+        # one model update, as the other labellings (re-estimation schedule; a re-estimate
+        # updates the amplitude itself, and each append already did)
+        if added:
+            self._count_update()
         return added
 
     def add_normals(self, points, normals, noise: float | None = None) -> int:
