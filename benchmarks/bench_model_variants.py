@@ -21,7 +21,6 @@ the reconstructed surface (64³, result.json's definition).
 from __future__ import annotations
 
 import argparse
-import json
 import warnings
 from functools import partial
 from multiprocessing import Pool
@@ -42,22 +41,18 @@ from bench_calibration_by_distance import (
 )
 from gpatlas.eval.metrics import ground_truth_points, sample_surface, surface_metrics
 from gpatlas.eval.session_run import replay_session, session_surface
+from gpatlas.presets import gp_settings
 
 BASE = "as logged"
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """``LABEL=gp.KEY=VALUE[,gp.KEY=VALUE]`` → (label, {"KEY": value}) of GPParams."""
+    """``LABEL=gp.KEY=VALUE[,gp.KEY=VALUE]`` → (label, {"KEY": value}) of GPParams (the
+    values read as ``--set`` reads them)."""
     label, sep, rest = text.partition("=")
     if not sep or not rest:
         raise ValueError(f"expected LABEL=gp.KEY=VALUE[,...], got {text!r}")
-    changes = {}
-    for item in rest.split(","):
-        key, sep, value = item.partition("=")
-        if not sep or not key.startswith("gp."):
-            raise ValueError(f"expected gp.KEY=VALUE in {text!r}, got {item!r}")
-        changes[key.removeprefix("gp.")] = json.loads(value)
-    return label, changes
+    return label, gp_settings(rest.split(","))
 
 
 def measure(folder: Path, variants: dict) -> dict:

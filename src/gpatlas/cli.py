@@ -679,13 +679,9 @@ def surface(
     from gpatlas._files import jsonable
     from gpatlas.eval.session_run import replay_session, session_surface
     from gpatlas.perception.io import write_surface_mesh
-    from gpatlas.presets import parse_settings
+    from gpatlas.presets import gp_settings
 
-    changes = parse_settings(settings)
-    other = sorted(k for k in changes if not k.startswith("gp."))
-    if other:
-        raise ValueError(f"--set: surface rebuilds the GP only (gp.KEY=VALUE), got {other[0]!r}")
-    session = replay_session(folder, {k.removeprefix("gp."): v for k, v in changes.items()})
+    session = replay_session(folder, gp_settings(settings))
     mesh = session_surface(session.explorer, resolution)
     if not len(mesh.faces):
         raise ValueError(f"{folder}: the model's surface is empty at this resolution")

@@ -15,8 +15,8 @@ from gpatlas.gp.surface import SurfaceParams
 from gpatlas.sim.camera import CameraParams
 from gpatlas.sim.probe import ProbeParams
 
-__all__ = ["NORMALS", "PRESETS", "Preset", "apply_settings", "get_preset", "parse_settings",
-           "with_normals"]
+__all__ = ["NORMALS", "PRESETS", "Preset", "apply_settings", "get_preset", "gp_settings",
+           "parse_settings", "with_normals"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +136,16 @@ def parse_settings(texts) -> dict:
             value = raw.strip()
         changes[key.strip()] = value
     return changes
+
+
+def gp_settings(texts) -> dict:
+    """``--set gp.KEY=VALUE`` texts (:func:`parse_settings`) that may change the GP only, as
+    ``{GPParams name: value}``; ValueError names the first other key."""
+    changes = parse_settings(texts)
+    other = sorted(k for k in changes if not k.startswith("gp."))
+    if other:
+        raise ValueError(f"--set: only the GP can change here (gp.KEY=VALUE), got {other[0]!r}")
+    return {k.removeprefix("gp."): v for k, v in changes.items()}
 
 
 def apply_settings(preset, texts):
