@@ -297,8 +297,10 @@ def test_non_converging_projection_is_a_planner_status():
     assert plan.status == "failed" and plan.n_charts == 0 and len(plan.path_points) == 0
     proposal = AtlasPoke(atlas_params=stuck).propose(model, np.random.default_rng(0), 0.1)
     assert proposal.action is None and proposal.status == "failed" and not proposal.converged
+    # seeded as the solves above: unseeded, 1 of 40 seeds planned a "converged" atlas and
+    # the test failed at random (seed 26)
     explorer = Explorer(AtlasPoke(atlas_params=stuck),
-                        params=ExplorerParams(planner_retries=0)).start(cap())
+                        params=ExplorerParams(planner_retries=0), rng=0).start(cap())
     assert explorer.propose() is None and explorer.stop_reason_ == "planner_failed"
 
 
