@@ -1,0 +1,187 @@
+"""A thin-plate plus Matérn 5/2 kernel on the campaigns' data: does the likelihood want a
+short-range part, and what would it do to σ's profile and to the surface (issue #12)?
+
+Run ``python benchmarks/bench_sum_kernel.py NAME=CAMPAIGN ... [--runs SUFFIX] [--workers W]
+[--report FILE]``: prints a markdown report and writes it to ``benchmarks/results/`` (default
+``bench_sum_kernel.md``).
+
+The thin-plate kernel gives the best surface, but its σ is too wide within 5 mm of the data
+and too narrow beyond 2 cm (``bench_calibration_by_distance.py``); a stationary kernel has
+the other profile around a worse surface (``bench_model_variants.py``). Their sum is one GP:
+
+    κ(r) = κ_tp(r; R) + w R³ κ_m(r; ℓ)
+
+(w relative to the thin-plate's prior variance R³, ℓ in the model's normalised units). Each
+run's final model is rebuilt from its session log; on its training rows (the same inputs,
+targets, derivative rows, R and noise-to-signal ratios as logged: K = a (κ + diag ρ), as the
+shape model writes it) every (w, ℓ) of the grid gets the amplitude a that maximises the log
+marginal likelihood (closed form), and the grid point with the largest likelihood is the
+likelihood's choice (w = 0 is the logged model itself).
+The likelihood's choice and two fixed mixtures are then measured as
+``bench_model_variants.py`` measures a variant: z_rms and ci95_coverage at 20,000 true-surface
+samples, z_rms by distance from the data, mean_nn of the reconstructed surface.
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.linalg import cho_factor, cho_solve
+from scipy.optimize import minimize
+
+from bench_calibration_by_distance import N_GROUND_TRUTH, cells, run_folders
+from bench_model_variants import BASE, model_measures, report
+from gpatlas.eval.metrics import ground_truth_points
+from gpatlas.eval.session_run import replay_session
+from gpatlas.gp.derivatives import joint_covariance
+from gpatlas.gp.kernels import Kernel, Matern52, ThinPlate
+from gpatlas.gp.regression import ExactGP
+
+#: log-bounds of (w, ℓ) for the likelihood's search, and its starting points.
+BOUNDS = ((np.log(1e-6), np.log(1e3)), (np.log(0.02), np.log(20.0)))
+STARTS = ((1e-3, 0.2), (0.1, 1.6))
+FIXED = {"w 0.01, ℓ 0.2": (0.01, 0.2), "w 0.1, ℓ 0.1": (0.1, 0.1)}
+CHOICE = "likelihood's choice"
+
+
+class ThinPlatePlusMatern(Kernel):
+    """κ_tp(r; R) + w R³ κ_m(r; ℓ): the sum of two covariances, itself one."""
+
+    name = "thin_plate_plus_matern52"
+
+    def __init__(self, R: float, weight: float, length_scale: float):
+        self.weights = [float(weight), float(length_scale)]
+        self.parts = (ThinPlate(R=R),
+                      Matern52(length_scale=length_scale, variance=weight * R**3))
+
+    def _sum(self, method: str, r, out):
+        total = sum(getattr(part, method)(r) for part in self.parts)
+        if out is None:
+            return total
+        out[...] = total
+        return out
+
+    def value(self, r, out=None):
+        return self._sum("value", r, out)
+
+    def grad_factor(self, r, out=None):
+        return self._sum("grad_factor", r, out)
+
+    def hessian_factor(self, r, out=None):
+        return self._sum("hessian_factor", r, out)
+
+
+def profile_likelihood(kernel: Kernel, X, y, E, ratios) -> tuple[float, float]:
+    """``(log p(y), a)`` of K = a (κ + diag ratios) at its best amplitude a = yᵀ(κ + diag
+    ratios)⁻¹y / n (closed form, as the shape model's; −inf if K cannot be factorised)."""
+    K = joint_covariance(kernel, X, E, X, E)
+    K[np.diag_indices_from(K)] += ratios
+    try:
+        lower = cho_factor(K, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return -np.inf, np.nan
+    n = len(y)
+    amplitude = float(y @ cho_solve(lower, y, check_finite=False)) / n
+    log_det = 2.0 * np.sum(np.log(np.diag(lower[0])))
+    return -0.5 * (n + n * np.log(2 * np.pi * amplitude) + log_det), amplitude
+
+
+def with_kernel(explorer, kernel: Kernel, amplitude: float, rows: tuple):
+    """``explorer`` with its model's GP refitted on the training ``rows`` (X, y, E, ratios)
+    under ``kernel`` and ``amplitude``."""
+    X, y, E, ratios = rows
+    explorer.model_.gp_ = ExactGP(kernel).fit(X, y, ratios, directions=E)
+    explorer.model_.gp_.set_amplitude(amplitude)
+    return explorer
+
+
+def measure(folder: Path) -> dict:
+    """The likelihood over the grid and the measures of its choice and the fixed mixtures."""
+    warnings.simplefilter("ignore")
+    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
+    truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
+    explorer = replay_session(folder).explorer
+    logged = explorer.model_.gp_
+    R = logged.kernel_.R
+    rows = (logged.X_.copy(), logged.y_.copy(), logged.directions_.copy(), logged.noise_.copy())
+    fixed = {label: ThinPlatePlusMatern(R, *key) for label, key in FIXED.items()}
+    fixed[CHOICE], gain = likeliest_mixture(R, rows)
+    row = {"strategy": folder.name.split("__")[1], BASE: model_measures(explorer, truth),
+           "choice": [np.nan, np.nan] if fixed[CHOICE] is None else fixed[CHOICE].weights,
+           "gain": gain}
+    fixed[CHOICE] = fixed[CHOICE] or logged.kernel_
+    for label, kernel in fixed.items():
+        _, amplitude = profile_likelihood(kernel, *rows)
+        row[label] = model_measures(with_kernel(explorer, kernel, amplitude, rows), truth)
+    return row
+
+
+def likeliest_mixture(R: float, rows: tuple):
+    """The (w, ℓ) of largest likelihood within ``BOUNDS`` (Nelder–Mead in the logs from each
+    of ``STARTS``): ``(kernel, gain over w = 0)``, or ``(None, 0)`` when no mixture beats
+    the thin-plate kernel alone."""
+    base, _ = profile_likelihood(ThinPlate(R=R), *rows)
+
+    def negative(log_w_ell):
+        log_w_ell = np.clip(log_w_ell, *np.array(BOUNDS).T)
+        return -profile_likelihood(ThinPlatePlusMatern(R, *np.exp(log_w_ell)), *rows)[0]
+
+    best = min((minimize(negative, np.log(start), method="Nelder-Mead",
+                         options={"xatol": 0.05, "fatol": 0.1, "maxfev": 80})
+                for start in STARTS), key=lambda fit: fit.fun)
+    if -best.fun <= base:
+        return None, 0.0
+    w, ell = np.exp(np.clip(best.x, *np.array(BOUNDS).T))
+    return ThinPlatePlusMatern(R, w, ell), float(-best.fun - base)
+
+
+def choices(campaigns: dict[str, list[dict]]) -> list[str]:
+    """Per cell: how often the likelihood keeps the thin-plate kernel alone, which mixtures
+    it chooses otherwise and by how much it prefers them."""
+    lines = ["", "Per cell, the likelihood's choice (w in [1e-6, 1e3], ℓ in [0.02, 20], or "
+             "w = 0): how many runs keep w = 0, the chosen (w, ℓ) of the others (median), and "
+             "the gain in log likelihood of the choice over w = 0 (median, max).", "",
+             "| campaign | strategy | runs | w = 0 chosen | w (median) | ℓ (median) | "
+             "gain median | gain max |", "|---|---|---|---|---|---|---|---|"]
+    for name, strategy, sel in cells(campaigns):
+        mixed = [r["choice"] for r in sel if r["choice"][0] > 0]
+        w, ell = (np.median(np.array(mixed), axis=0) if mixed else (np.nan, np.nan))
+        gains = [r["gain"] for r in sel]
+        lines.append(f"| {name} | {strategy} | {len(sel)} | {len(sel) - len(mixed)} of "
+                     f"{len(sel)} | {w:.0e} | {ell:.2f} | {np.median(gains):.1f} | "
+                     f"{max(gains):.1f} |")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("campaigns", nargs="+", help="NAME=FOLDER of a gpatlas benchmark")
+    parser.add_argument("--runs", default="", help="only run folders whose name ends so "
+                        "(e.g. __s0)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--report", default="bench_sum_kernel.md")
+    args = parser.parse_args()
+    try:
+        folders = run_folders(args.campaigns, args.runs)
+    except ValueError as exc:
+        parser.error(str(exc))
+    with Pool(args.workers) as pool:
+        campaigns = {name: pool.map(measure, runs) for name, runs in folders.items()}
+    command = ("python benchmarks/bench_sum_kernel.py "
+               + " ".join(f"{name}=<{name} campaign folder>" for name in folders)
+               + (f" --runs {args.runs}" if args.runs else ""))
+    text = report(campaigns, [BASE, CHOICE, *FIXED], command,
+                  title="A thin-plate plus Matérn 5/2 kernel on the campaigns' data",
+                  script="bench_sum_kernel.py")
+    text += "\n".join(choices(campaigns)) + "\n"
+    print(text)
+    (Path(__file__).parent / "results" / args.report).write_text(text, encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
