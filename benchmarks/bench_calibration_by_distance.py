@@ -1,9 +1,10 @@
 """Where the GP's uncertainty is calibrated: z = μ/σ at ground-truth points by their distance
 from the data, and the robot's own check (``touch_z_rms``) against it (issue #12).
 
-Run ``python benchmarks/bench_calibration_by_distance.py NAME=CAMPAIGN ... [--workers W]
-[--report FILE]`` on campaign folders made by ``gpatlas benchmark`` (their ``runs/`` keep each
-run's session log and ground truth): prints a markdown report and writes it to
+Run ``python benchmarks/bench_calibration_by_distance.py NAME=CAMPAIGN ... [--runs SUFFIX]
+[--workers W] [--report FILE]`` on campaign folders made by ``gpatlas benchmark`` (their
+``runs/`` keep each run's session log and ground truth; ``--runs``: only the run folders whose
+name ends so): prints a markdown report and writes it to
 ``benchmarks/results/`` (default ``bench_calibration_by_distance.md``).
 
 Each run's final model is rebuilt from its session log (:func:`replay_session`; the replay
@@ -132,24 +133,50 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def campaign_parser(description: str, report: str) -> argparse.ArgumentParser:
+    """The arguments of every benchmark over campaign folders: NAME=FOLDER ..., ``--runs``,
+    ``--workers`` and ``--report`` (default ``report``, under ``benchmarks/results/``)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("campaigns", nargs="+", help="NAME=FOLDER of a gpatlas benchmark")
+    parser.add_argument("--runs", default="", help="only run folders whose name ends so "
+                        "(e.g. __s0)")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--report", default="bench_calibration_by_distance.md")
-    args = parser.parse_args()
+    parser.add_argument("--report", default=report)
+    return parser
+
+
+def measure_campaigns(parser: argparse.ArgumentParser, args, measure) -> dict[str, list]:
+    """``measure(folder)`` of every run folder the parsed ``args`` name, per campaign, in
+    ``args.workers`` processes (a bad folder argument is the parser's error)."""
     try:
-        folders = run_folders(args.campaigns)
+        folders = run_folders(args.campaigns, args.runs)
     except ValueError as exc:
         parser.error(str(exc))
     with Pool(args.workers) as pool:
-        campaigns = {name: pool.map(measure, runs) for name, runs in folders.items()}
-    command = "python benchmarks/bench_calibration_by_distance.py " + " ".join(
-        f"{name}=<{name} campaign folder>" for name in folders)
-    text = report(campaigns, command)
+        return {name: pool.map(measure, runs) for name, runs in folders.items()}
+
+
+def campaign_command(script: str, args, extra: str = "") -> str:
+    """The command line of a report, the campaign folders shown by name (``extra``: its
+    further options)."""
+    names = [item.partition("=")[0] for item in args.campaigns]
+    return (f"python benchmarks/{script} "
+            + " ".join(f"{name}=<{name} campaign folder>" for name in names)
+            + extra + (f" --runs {args.runs}" if args.runs else ""))
+
+
+def write_report(args, text: str) -> None:
+    """Print ``text`` and write it to ``benchmarks/results/<args.report>``."""
     print(text)
-    out = Path(__file__).parent / "results" / args.report
-    out.write_text(text, encoding="utf-8")
+    (Path(__file__).parent / "results" / args.report).write_text(text, encoding="utf-8")
+
+
+def main() -> None:
+    parser = campaign_parser(__doc__.splitlines()[0], "bench_calibration_by_distance.md")
+    args = parser.parse_args()
+    campaigns = measure_campaigns(parser, args, measure)
+    command = campaign_command("bench_calibration_by_distance.py", args)
+    write_report(args, report(campaigns, command))
 
 
 if __name__ == "__main__":

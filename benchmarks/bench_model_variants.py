@@ -20,10 +20,8 @@ the reconstructed surface (64³, result.json's definition).
 
 from __future__ import annotations
 
-import argparse
 import warnings
 from functools import partial
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +32,12 @@ from bench_calibration_by_distance import (
     N_GROUND_TRUTH,
     bin_label,
     bin_z_rms,
+    campaign_command,
+    campaign_parser,
     cells,
-    run_folders,
+    measure_campaigns,
     table_head,
+    write_report,
     z_by_distance,
 )
 from gpatlas.eval.metrics import ground_truth_points, sample_surface, surface_metrics
@@ -107,33 +108,18 @@ def report(campaigns: dict[str, list[dict]], variants, command: str,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("campaigns", nargs="+", help="NAME=FOLDER of a gpatlas benchmark")
+    parser = campaign_parser(__doc__.splitlines()[0], "bench_model_variants.md")
     parser.add_argument("--variant", action="append", default=[],
                         help="LABEL=gp.KEY=VALUE[,gp.KEY=VALUE] (JSON values); repeatable")
-    parser.add_argument("--runs", default="", help="only run folders whose name ends so "
-                        "(e.g. __s0)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--report", default="bench_model_variants.md")
     args = parser.parse_args()
     try:
         variants = dict([(BASE, {}), *(parse_variant(v) for v in args.variant)])
     except ValueError as exc:
         parser.error(str(exc))
-    try:
-        folders = run_folders(args.campaigns, args.runs)
-    except ValueError as exc:
-        parser.error(str(exc))
-    with Pool(args.workers) as pool:
-        campaigns = {name: pool.map(partial(measure, variants=variants), runs)
-                     for name, runs in folders.items()}
-    command = ("python benchmarks/bench_model_variants.py "
-               + " ".join(f"{name}=<{name} campaign folder>" for name in folders)
-               + "".join(f" --variant '{v}'" for v in args.variant)
-               + (f" --runs {args.runs}" if args.runs else ""))
-    text = report(campaigns, variants, command)
-    print(text)
-    (Path(__file__).parent / "results" / args.report).write_text(text, encoding="utf-8")
+    campaigns = measure_campaigns(parser, args, partial(measure, variants=variants))
+    command = campaign_command("bench_model_variants.py", args,
+                               "".join(f" --variant '{v}'" for v in args.variant))
+    write_report(args, report(campaigns, variants, command))
 
 
 if __name__ == "__main__":

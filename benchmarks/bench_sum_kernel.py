@@ -14,19 +14,17 @@ the other profile around a worse surface (``bench_model_variants.py``). Their su
 (w relative to the thin-plate's prior variance R³, ℓ in the model's normalised units). Each
 run's final model is rebuilt from its session log; on its training rows (the same inputs,
 targets, derivative rows, R and noise-to-signal ratios as logged: K = a (κ + diag ρ), as the
-shape model writes it) every (w, ℓ) of the grid gets the amplitude a that maximises the log
-marginal likelihood (closed form), and the grid point with the largest likelihood is the
-likelihood's choice (w = 0 is the logged model itself).
-The likelihood's choice and two fixed mixtures are then measured as
-``bench_model_variants.py`` measures a variant: z_rms and ci95_coverage at 20,000 true-surface
-samples, z_rms by distance from the data, mean_nn of the reconstructed surface.
+shape model writes it) every (w, ℓ) gets the amplitude a that maximises the log marginal
+likelihood (closed form), and a Nelder–Mead search in (log w, log ℓ) within ``BOUNDS``, from
+each of ``STARTS``, finds the likelihood's choice (or keeps w = 0, the logged model itself,
+when no mixture it finds is likelier). The likelihood's choice and two fixed mixtures are then
+measured as ``bench_model_variants.py`` measures a variant: z_rms and ci95_coverage at 20,000
+true-surface samples, z_rms by distance from the data, mean_nn of the reconstructed surface.
 """
 
 from __future__ import annotations
 
-import argparse
 import warnings
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +32,14 @@ import trimesh
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
-from bench_calibration_by_distance import N_GROUND_TRUTH, cells, run_folders
+from bench_calibration_by_distance import (
+    N_GROUND_TRUTH,
+    campaign_command,
+    campaign_parser,
+    cells,
+    measure_campaigns,
+    write_report,
+)
 from bench_model_variants import BASE, model_measures, report
 from gpatlas.eval.metrics import ground_truth_points
 from gpatlas.eval.session_run import replay_session
@@ -101,7 +106,7 @@ def with_kernel(explorer, kernel: Kernel, amplitude: float, rows: tuple):
 
 
 def measure(folder: Path) -> dict:
-    """The likelihood over the grid and the measures of its choice and the fixed mixtures."""
+    """The measures of the logged model, the likelihood's choice and the fixed mixtures."""
     warnings.simplefilter("ignore")
     mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
     truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
@@ -159,28 +164,13 @@ def choices(campaigns: dict[str, list[dict]]) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("campaigns", nargs="+", help="NAME=FOLDER of a gpatlas benchmark")
-    parser.add_argument("--runs", default="", help="only run folders whose name ends so "
-                        "(e.g. __s0)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--report", default="bench_sum_kernel.md")
+    parser = campaign_parser(__doc__.splitlines()[0], "bench_sum_kernel.md")
     args = parser.parse_args()
-    try:
-        folders = run_folders(args.campaigns, args.runs)
-    except ValueError as exc:
-        parser.error(str(exc))
-    with Pool(args.workers) as pool:
-        campaigns = {name: pool.map(measure, runs) for name, runs in folders.items()}
-    command = ("python benchmarks/bench_sum_kernel.py "
-               + " ".join(f"{name}=<{name} campaign folder>" for name in folders)
-               + (f" --runs {args.runs}" if args.runs else ""))
-    text = report(campaigns, [BASE, CHOICE, *FIXED], command,
+    campaigns = measure_campaigns(parser, args, measure)
+    text = report(campaigns, [BASE, CHOICE, *FIXED], campaign_command("bench_sum_kernel.py", args),
                   title="A thin-plate plus Matérn 5/2 kernel on the campaigns' data",
                   script="bench_sum_kernel.py")
-    text += "\n".join(choices(campaigns)) + "\n"
-    print(text)
-    (Path(__file__).parent / "results" / args.report).write_text(text, encoding="utf-8")
+    write_report(args, text + "\n".join(choices(campaigns)) + "\n")
 
 
 if __name__ == "__main__":
