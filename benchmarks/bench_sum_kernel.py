@@ -60,7 +60,7 @@ class ThinPlatePlusMatern(Kernel):
     name = "thin_plate_plus_matern52"
 
     def __init__(self, R: float, weight: float, length_scale: float):
-        self.weights = [float(weight), float(length_scale)]
+        self.mixture = (float(weight), float(length_scale))  # (w, ℓ)
         self.parts = (ThinPlate(R=R),
                       Matern52(length_scale=length_scale, variance=weight * R**3))
 
@@ -117,7 +117,7 @@ def measure(folder: Path) -> dict:
     fixed = {label: ThinPlatePlusMatern(R, *key) for label, key in FIXED.items()}
     fixed[CHOICE], gain = likeliest_mixture(R, rows)
     row = {"strategy": folder.name.split("__")[1], BASE: model_measures(explorer, truth),
-           "choice": [np.nan, np.nan] if fixed[CHOICE] is None else fixed[CHOICE].weights,
+           "choice": [np.nan, np.nan] if fixed[CHOICE] is None else list(fixed[CHOICE].mixture),
            "gain": gain}
     fixed[CHOICE] = fixed[CHOICE] or logged.kernel_
     for label, kernel in fixed.items():
