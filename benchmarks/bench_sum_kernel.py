@@ -47,7 +47,8 @@ from gpatlas.gp.derivatives import joint_covariance
 from gpatlas.gp.kernels import Kernel, Matern52, ThinPlate
 from gpatlas.gp.regression import ExactGP
 
-#: log-bounds of (w, ℓ) for the likelihood's search, and its starting points.
+#: log-bounds of (w, ℓ) for the likelihood's search (the report's text names them), and its
+#: starting points.
 BOUNDS = ((np.log(1e-6), np.log(1e3)), (np.log(0.02), np.log(20.0)))
 STARTS = ((1e-3, 0.2), (0.1, 1.6))
 FIXED = {"w 0.01, ℓ 0.2": (0.01, 0.2), "w 0.1, ℓ 0.1": (0.1, 0.1)}
@@ -96,12 +97,12 @@ def profile_likelihood(kernel: Kernel, X, y, E, ratios) -> tuple[float, float]:
     return -0.5 * (n + n * np.log(2 * np.pi * amplitude) + log_det), amplitude
 
 
-def with_kernel(explorer, kernel: Kernel, amplitude: float, rows: tuple):
+def with_kernel(explorer, kernel: Kernel, rows: tuple):
     """``explorer`` with its model's GP refitted on the training ``rows`` (X, y, E, ratios)
-    under ``kernel`` and ``amplitude``."""
+    under ``kernel``, at the amplitude of largest likelihood (as the shape model's)."""
     X, y, E, ratios = rows
-    explorer.model_.gp_ = ExactGP(kernel).fit(X, y, ratios, directions=E)
-    explorer.model_.gp_.set_amplitude(amplitude)
+    gp = ExactGP(kernel).fit(X, y, ratios, directions=E)
+    explorer.model_.gp_ = gp.set_amplitude(gp.ml_amplitude())
     return explorer
 
 
@@ -121,8 +122,7 @@ def measure(folder: Path) -> dict:
            "gain": gain}
     fixed[CHOICE] = fixed[CHOICE] or logged.kernel_
     for label, kernel in fixed.items():
-        _, amplitude = profile_likelihood(kernel, *rows)
-        row[label] = model_measures(with_kernel(explorer, kernel, amplitude, rows), truth)
+        row[label] = model_measures(with_kernel(explorer, kernel, rows), truth)
     return row
 
 
