@@ -28,7 +28,9 @@ def _rows(folder: Path) -> dict[str, dict]:
 
 
 def _column(rows: dict, ids: list, key: str, scale: float = 1.0) -> np.ndarray:
-    return np.array([float(rows[i][key]) * scale if rows[i][key] else np.nan for i in ids])
+    """``key`` of the runs ``ids`` times ``scale``; NaN where it is empty or, in a campaign
+    older than the column, missing."""
+    return np.array([float(rows[i][key]) * scale if rows[i].get(key) else np.nan for i in ids])
 
 
 def compare(new: Path, old: Path) -> list[str]:
