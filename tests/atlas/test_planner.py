@@ -69,11 +69,13 @@ def test_params_presets_and_validation():
     assert paper.sampling.sample_variance == "tangent"
     assert default.sampling.sample_variance == "tangent"  # the default preset's
     changed = {k for k, v in _flat(paper).items() if _flat(default)[k] != v}
-    assert changed == {"limits.max_trees", "roots.focus"} and paper.limits.max_trees == 1
-    # the run presets: the original's single tree and rule, and the default's focused forest
-    assert get_preset("paper").atlas == paper and paper.roots.focus == 0
+    assert changed == {"limits.max_trees", "roots.focus", "roots.slide_on_m"}
+    # the run presets: the original's single tree, rule and pokes at a root solution, and
+    # the default's focused forest that slides on from one
+    assert get_preset("paper").atlas == paper and paper.limits.max_trees == 1
+    assert paper.roots.focus == 0 and paper.roots.slide_on_m == 0
     assert get_preset("default").atlas == paper.with_(
-        **{"limits.max_trees": 8, "roots.focus": 0.5}) == default
+        **{"limits.max_trees": 8, "roots.focus": 0.5, "roots.slide_on_m": 0.05}) == default
     assert paper.sampling.annulus_inner_fraction == pytest.approx(np.sqrt(0.8))
     assert (paper.sampling.samples_per_radius, paper.sampling.expansion_bias,
             paper.limits.max_charts, get_preset("paper").stop.variance_target

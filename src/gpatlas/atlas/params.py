@@ -184,6 +184,15 @@ class Roots(Params):
         lower mean error in 65 of 72 runs (issue #12, docs/BENCHMARKS.md).
     focus_vertices : int
         Vertices at which that largest variance is estimated.
+    slide_on_m : float
+        When the solution is a tree's root — a path of one chart, so an ``atlas-slide``
+        would be a single poke (a later tree's root on an uncovered part of the predicted
+        surface usually is) — slide on from it this far (metres), away from the training
+        surface point nearest to it: waypoints every centimetre on that point's chord
+        through the root, continued, projected onto f = 0 along ∇f. 0: poke it (the
+        original, and the ``paper`` preset). Default 5 cm: after 50 touches a lower mean
+        error in 27 of 36 runs (atlas-slide, both object sets, two seeds; sliding in from
+        the known side instead was worse, issue #12, docs/BENCHMARKS.md).
     """
 
     rule: str = param("random_surface_point", Options("random_surface_point"))
@@ -191,6 +200,7 @@ class Roots(Params):
     coverage_resolution: int = param(32, Integer(low=8))
     focus: float = param(0.5, Real(0, 1, closed="left"))
     focus_vertices: int = param(500, Integer(low=1))
+    slide_on_m: float = param(0.05, Real(0, None))
 
 
 @dataclass(frozen=True)
@@ -240,5 +250,5 @@ class AtlasParams(Params):
                                   min_gradient_norm=1e-3),
             limits=Limits(max_charts=300, max_iterations=3000, max_trees=1),
             roots=Roots(rule="random_surface_point", attempts=10, coverage_resolution=32,
-                        focus=0.0, focus_vertices=500),
+                        focus=0.0, focus_vertices=500, slide_on_m=0.0),
         )

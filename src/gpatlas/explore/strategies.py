@@ -19,10 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpatlas.actions import Poke, Slide
+from gpatlas.atlas.chart import project_to_surface
 from gpatlas.atlas.goal import Goal, as_goal
+from gpatlas.atlas.params import Projection
 from gpatlas.atlas.planner import AtlasParams, AtlasRRT, Plan
+from gpatlas.geometry import unit_rows
 from gpatlas.gp.band import BandParams, band_check
 from gpatlas.gp.surface import SurfaceParams, extract_surface
+
+#: Spacing of the waypoints of a slide on from a root solution (``Roots.slide_on_m``), metres.
+SLIDE_ON_SPACING_M = 0.01
 
 __all__ = [
     "STRATEGIES",
@@ -174,7 +180,7 @@ class _AtlasStrategy:
     def __init__(self, atlas_params: AtlasParams | None = None):
         self.atlas_params = atlas_params
 
-    def _action(self, plan: Plan):
+    def _action(self, plan: Plan, model):
         raise NotImplementedError
 
     def propose(self, model, rng: np.random.Generator, goal) -> Proposal:
@@ -183,7 +189,7 @@ class _AtlasStrategy:
         plan = AtlasRRT(self.atlas_params).solve(model, rng, goal)
         vmax = float(np.max([c.variance for c in plan.charts])) if plan.charts else float("nan")
         if plan.status == "solution":
-            return Proposal(self._action(plan), False, vmax, plan, plan.status,
+            return Proposal(self._action(plan, model), False, vmax, plan, plan.status,
                             time.perf_counter() - t0)
         if plan.status == "converged":
             poke = band_poke(model, goal, np.argmax)  # the band's farthest reach
@@ -198,7 +204,7 @@ class AtlasPoke(_AtlasStrategy):
 
     name = "atlas-poke"
 
-    def _action(self, plan: Plan):
+    def _action(self, plan: Plan, model):
         return Poke(plan.path_points[-1], -plan.path_normals[-1])
 
 
@@ -207,10 +213,45 @@ class AtlasSlide(_AtlasStrategy):
 
     name = "atlas-slide"
 
-    def _action(self, plan: Plan):
-        if len(plan.path_points) == 1:
-            return Poke(plan.path_points[0], -plan.path_normals[0])
-        return Slide(plan.path_points, -plan.path_normals)
+    def _action(self, plan: Plan, model):
+        points, normals = plan.path_points, plan.path_normals
+        if len(points) == 1:
+            params = self.atlas_params or AtlasParams()
+            on = slide_on(model, points[0], params.roots.slide_on_m, params.projection)
+            if on is None:
+                return Poke(points[0], -normals[0])
+            points, normals = np.vstack([points, on[0]]), np.vstack([normals, on[1]])
+        return Slide(points, -normals)
+
+
+def slide_on(model, target, length_m: float, projection: Projection):
+    """Waypoints of a slide on from ``target`` (3,) metres, ``length_m`` away from the
+    model's training surface point nearest to it: points every ``SLIDE_ON_SPACING_M`` on that
+    point's chord through the target, continued (the target excluded), projected onto f = 0
+    along ∇f; those that do not converge are left out (``Roots.slide_on_m``).
+
+    Returns
+    -------
+    (points (k, 3), outward unit normals (k, 3)) in metres, or None when there is nothing to
+    slide to (``length_m`` 0, the nearest datum at the target, no projection converged).
+    """
+    data = model.surface_points_
+    if length_m <= 0 or len(data) == 0:
+        return None
+    away = target - data[np.argmin(np.linalg.norm(data - target, axis=1))]
+    distance = float(np.linalg.norm(away))
+    if distance < SLIDE_ON_SPACING_M:
+        return None
+    steps = int(np.ceil(length_m / SLIDE_ON_SPACING_M))
+    chord = target + np.linspace(0.0, length_m, steps + 1)[1:, None] * (away / distance)
+    frame = model.frame_
+    u = frame.to_normalised(chord)
+    result = project_to_surface(model.gp_, u, model.gp_.gradient(u), projection)
+    ok = result.converged
+    if not np.any(ok):
+        return None
+    normals, _ = unit_rows(result.gradients[ok])
+    return frame.to_metres(result.points[ok]), normals
 
 
 STRATEGIES = {cls.name: cls for cls in (AtlasSlide, AtlasPoke, RandomPoke, MaxVariance)}
