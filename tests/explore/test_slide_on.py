@@ -73,7 +73,6 @@ def test_atlas_slide_slides_on_from_a_root_solution_and_pokes_without(cap_model)
     on_points, _ = slide_on(cap_model, target, 0.05, PROJECTION)
     assert isinstance(action, Slide) and len(on_points) >= 2
     np.testing.assert_allclose(action.waypoints, np.vstack([target, on_points]))
-    np.testing.assert_allclose(action.waypoints[0], target)
     np.testing.assert_allclose(action.directions[0], -normal)
     off = AtlasParams().with_(**{"roots.slide_on_m": 0.0})
     poke = AtlasSlide(off)._action(root_plan, cap_model)

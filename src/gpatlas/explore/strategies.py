@@ -230,6 +230,16 @@ def slide_on(model, target, length_m: float, projection: Projection):
     point's chord through the target, continued (the target excluded), projected onto f = 0
     along ∇f; those that do not converge are left out (``Roots.slide_on_m``).
 
+    Parameters
+    ----------
+    model : ShapeModel (fitted)
+    target : (3,) float, metres
+        The root solution, on the predicted surface.
+    length_m : float
+        How far to slide on from it (metres).
+    projection : Projection
+        The planner's projection parameters (``AtlasParams.projection``).
+
     Returns
     -------
     (points (k, 3), outward unit normals (k, 3)) in metres, or None when there is nothing to
