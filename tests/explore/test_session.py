@@ -348,6 +348,36 @@ def test_a_log_from_before_a_parameter_was_added_replays_with_its_default(tmp_pa
                         gp_params=GPParams.paper().with_(noise_camera_m=0.001))
 
 
+def test_a_log_from_before_slide_on_replays_as_it_ran(tmp_path):
+    """An atlas parameter added with a behaviour-changing default (``roots.slide_on_m``)
+    takes, for a log written before it, the value that reproduces that log (0, a poke),
+    not its default; in ``Explorer.resume`` and in ``replay_session`` alike."""
+    from gpatlas.eval.session_run import replay_session
+
+    path = tmp_path / FILENAME
+    atlas = AtlasParams().with_(**{"roots.slide_on_m": 0.0, "limits.max_charts": 40,
+                                   "limits.max_iterations": 200})
+    explorer = Explorer(AtlasSlide(atlas), stop=StopCriteria(max_touches=2),
+                        rng=0).start(cap_cloud(), log=path)
+    explorer.run(FreeSpaceSphere())
+    explorer.close()
+    con = sqlite3.connect(path)
+    (value,) = con.execute("SELECT value FROM meta WHERE key = 'params'").fetchone()
+    params = json.loads(value)
+    del params["atlas"]["roots"]["slide_on_m"]
+    con.execute("UPDATE meta SET value = ? WHERE key = 'params'", (json.dumps(params),))
+    con.commit()
+    con.close()
+    back = Explorer.resume(path)
+    assert back.strategy.atlas_params == atlas
+    np.testing.assert_array_equal(back.model_.value(queries()), explorer.model_.value(queries()))
+    back.close()
+    replayed = replay_session(tmp_path).explorer
+    assert replayed.strategy.atlas_params.roots.slide_on_m == 0.0
+    np.testing.assert_array_equal(replayed.model_.value(queries()),
+                                  explorer.model_.value(queries()))
+
+
 def test_resume_refuses_different_parameters(tmp_path, uninterrupted):
     path = uninterrupted[0]
     with pytest.raises(ValueError, match=r"stop\.max_touches: log 6, now 9.*"

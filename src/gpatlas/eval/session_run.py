@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from gpatlas._files import jsonable, write_json_atomic
-from gpatlas.explore.loop import Explorer
+from gpatlas.explore.loop import Explorer, with_added_defaults
 from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.folders import run as run_folder
 from gpatlas.gp.shape import GPParams
@@ -95,7 +95,7 @@ def replay_session(folder, gp: dict | None = None) -> ReplayedSession:
                 dst.close()
         with SessionLog.open(copy) as log:
             meta = log.meta()
-            params = meta["params"]
+            params = with_added_defaults(meta["params"])
             if gp:
                 try:
                     changed = GPParams(**params["gp"]).with_(**gp)

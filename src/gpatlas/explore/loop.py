@@ -40,7 +40,7 @@ from gpatlas.actions import (
     prediction_error_m,
 )
 from gpatlas.atlas.goal import Goal
-from gpatlas.atlas.params import VARIANCE_TARGET
+from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere, spread_indices
 from gpatlas.gp.band import Z95
@@ -334,14 +334,35 @@ def _params_of(strategy, gp_params, stop, params) -> dict:
             "surface_resolution": getattr(strategy, "resolution", None)}
 
 
-def _with_added_defaults(logged: dict) -> dict:
-    """Logged parameters with each GP, stop and explorer parameter added to gpatlas since the
-    log was written at its default: a new parameter's default keeps the behaviour of before
-    it, so the logged run used it (the replay warns if the model comes out different)."""
+#: Parameters added to gpatlas with a default that changes what a run does, and the value
+#: that reproduces the runs logged before they existed.
+_VALUE_BEFORE_ADDED = {"atlas": {"roots": {"slide_on_m": 0.0}}}
+
+
+def with_added_defaults(logged: dict) -> dict:
+    """Logged parameters with each GP, stop, explorer and atlas parameter added to gpatlas
+    since the log was written: at its value in ``_VALUE_BEFORE_ADDED``, else at its default,
+    which keeps the behaviour of before it. So the logged run used it (the replay warns if
+    the model comes out different)."""
     out = dict(logged)
-    for key, cls in (("gp", GPParams), ("stop", StopCriteria), ("explorer", ExplorerParams)):
+    for key, cls in (("gp", GPParams), ("stop", StopCriteria), ("explorer", ExplorerParams),
+                     ("atlas", AtlasParams)):
         if isinstance(out.get(key), dict):
-            out[key] = {**cls().to_dict(), **out[key]}
+            out[key] = _filled(out[key], cls().to_dict(), _VALUE_BEFORE_ADDED.get(key, {}))
+    return out
+
+
+def _filled(logged: dict, defaults: dict, before: dict) -> dict:
+    """``logged`` with every key of ``defaults`` it lacks, nested groups too (``before``'s
+    value where it has one)."""
+    out = dict(logged)
+    for name, default in defaults.items():
+        if isinstance(default, dict):
+            group = out.get(name, {})
+            if isinstance(group, dict):
+                out[name] = _filled(group, default, before.get(name, {}))
+        elif name not in out:
+            out[name] = before.get(name, default)
     return out
 
 
@@ -492,13 +513,12 @@ class Explorer:
         -------
         Explorer
         """
-        from gpatlas.atlas.planner import AtlasParams
         from gpatlas.explore.strategies import make_strategy
 
         log = SessionLog.open(path, lock=True)
         try:
             meta = log.meta()
-            logged = _with_added_defaults(meta["params"])
+            logged = with_added_defaults(meta["params"])
             try:
                 if strategy is None:
                     atlas = AtlasParams(**logged["atlas"]) if logged["atlas"] else None
