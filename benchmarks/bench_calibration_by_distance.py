@@ -46,14 +46,19 @@ def measure(folder: Path) -> dict:
     warnings.simplefilter("ignore")
     explorer = replay_session(folder).explorer
     model = explorer.model_
-    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
-    truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
-    z, near = z_by_distance(model, truth)
+    z, near = z_by_distance(model, truth_samples(folder))
     return {"strategy": folder.name.split("__")[1], "z_rms": float(np.sqrt(np.mean(z**2))),
             "touch_z_rms": explorer.result().touch_z_rms,
             "share": [float(np.mean(near == b)) for b in range(len(BINS) - 1)],
             "bin_z_rms": bin_z_rms(z, near),
             "camera_noise_mm": assumed_camera_noise_m(model) * 1e3}
+
+
+def truth_samples(folder: Path) -> np.ndarray:
+    """(N_GROUND_TRUTH, 3) samples of a run folder's true surface, seeded as result.json's
+    ``z_rms``."""
+    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
+    return ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
 
 
 def z_by_distance(model, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

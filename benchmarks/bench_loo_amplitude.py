@@ -25,12 +25,10 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import trimesh
 from scipy.linalg import cho_factor, cho_solve
 
 from bench_calibration_by_distance import (
     BINS,
-    N_GROUND_TRUTH,
     bin_label,
     bin_z_rms,
     campaign_command,
@@ -38,15 +36,16 @@ from bench_calibration_by_distance import (
     cells,
     measure_campaigns,
     table_head,
+    truth_samples,
     write_report,
     z_by_distance,
 )
-from gpatlas.eval.metrics import ground_truth_points
 from gpatlas.eval.session_run import replay_session
 from gpatlas.gp.regression import ExactGP
+from gpatlas.gp.shape import SOURCES
 
-#: Source codes of the surface rows (``gpatlas.gp.shape.SOURCES``: camera, touch).
-SURFACE_CODES = (0, 1)
+#: Source codes of the surface rows: camera points and contacts.
+SURFACE_CODES = (SOURCES.index("camera"), SOURCES.index("touch"))
 AMPLITUDES = ("ML", "LOO, all rows", "LOO, surface")
 
 
@@ -92,13 +91,11 @@ def measure(folder: Path) -> dict:
     a_ml = gp.ml_amplitude()
     amplitudes = {"ML": a_ml, "LOO, all rows": float(np.mean(r**2 / v)),
                   "LOO, surface": float(np.mean(r[surface] ** 2 / v[surface]))}
-    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
-    truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
-    z_ml, near = z_by_distance(model, truth)
-    z_ml *= np.sqrt(gp.amplitude_ / a_ml)  # the model's own amplitude is the ML one
+    truth = truth_samples(folder)
+    z_model, near = z_by_distance(model, truth)  # σ at the model's own amplitude
     row = {"strategy": folder.name.split("__")[1]}
     for label, a in amplitudes.items():
-        z = z_ml * np.sqrt(a_ml / a)
+        z = z_model * np.sqrt(gp.amplitude_ / a)
         row[label] = {"ratio": a / a_ml, "z_rms": float(np.sqrt(np.mean(z**2))),
                       "coverage": float(np.mean(np.abs(z) <= 1.96)),
                       "bin_z_rms": bin_z_rms(z, near)}

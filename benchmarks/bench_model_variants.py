@@ -25,7 +25,6 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from bench_calibration_by_distance import (
     BINS,
@@ -37,10 +36,11 @@ from bench_calibration_by_distance import (
     cells,
     measure_campaigns,
     table_head,
+    truth_samples,
     write_report,
     z_by_distance,
 )
-from gpatlas.eval.metrics import ground_truth_points, sample_surface, surface_metrics
+from gpatlas.eval.metrics import sample_surface, surface_metrics
 from gpatlas.eval.session_run import replay_session, session_surface
 from gpatlas.presets import gp_settings
 
@@ -59,8 +59,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
 def measure(folder: Path, variants: dict) -> dict:
     """Every variant's calibration and error on one run folder's data."""
     warnings.simplefilter("ignore")
-    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
-    truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
+    truth = truth_samples(folder)
     row = {"strategy": folder.name.split("__")[1]}
     for label, changes in variants.items():
         row[label] = model_measures(replay_session(folder, gp=changes).explorer, truth)

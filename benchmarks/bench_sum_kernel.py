@@ -28,20 +28,18 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import trimesh
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
 from bench_calibration_by_distance import (
-    N_GROUND_TRUTH,
     campaign_command,
     campaign_parser,
     cells,
     measure_campaigns,
+    truth_samples,
     write_report,
 )
 from bench_model_variants import BASE, model_measures, report
-from gpatlas.eval.metrics import ground_truth_points
 from gpatlas.eval.session_run import replay_session
 from gpatlas.gp.derivatives import joint_covariance
 from gpatlas.gp.kernels import Kernel, Matern52, ThinPlate
@@ -109,8 +107,7 @@ def with_kernel(explorer, kernel: Kernel, rows: tuple):
 def measure(folder: Path) -> dict:
     """The measures of the logged model, the likelihood's choice and the fixed mixtures."""
     warnings.simplefilter("ignore")
-    mesh = trimesh.load(folder / "ground_truth.ply", force="mesh")
-    truth = ground_truth_points(mesh, N_GROUND_TRUTH, np.random.default_rng(0))
+    truth = truth_samples(folder)
     explorer = replay_session(folder).explorer
     logged = explorer.model_.gp_
     R = logged.kernel_.R
