@@ -45,9 +45,9 @@ from gpatlas.gp.derivatives import joint_covariance
 from gpatlas.gp.kernels import Kernel, Matern52, ThinPlate
 from gpatlas.gp.regression import ExactGP
 
-#: log-bounds of (w, ℓ) for the likelihood's search (the report's text names them), and its
-#: starting points.
-BOUNDS = ((np.log(1e-6), np.log(1e3)), (np.log(0.02), np.log(20.0)))
+#: bounds of (w, ℓ) for the likelihood's search (searched in logs), and its starting points.
+W_BOUNDS, ELL_BOUNDS = (1e-6, 1e3), (0.02, 20.0)
+BOUNDS = tuple((np.log(low), np.log(high)) for low, high in (W_BOUNDS, ELL_BOUNDS))
 STARTS = ((1e-3, 0.2), (0.1, 1.6))
 FIXED = {"w 0.01, ℓ 0.2": (0.01, 0.2), "w 0.1, ℓ 0.1": (0.1, 0.1)}
 CHOICE = "likelihood's choice"
@@ -145,7 +145,8 @@ def likeliest_mixture(R: float, rows: tuple):
 def choices(campaigns: dict[str, list[dict]]) -> list[str]:
     """Per cell: how often the likelihood keeps the thin-plate kernel alone, which mixtures
     it chooses otherwise and by how much it prefers them."""
-    lines = ["", "Per cell, the likelihood's choice (w in [1e-6, 1e3], ℓ in [0.02, 20], or "
+    lines = ["", f"Per cell, the likelihood's choice (w in [{W_BOUNDS[0]:g}, {W_BOUNDS[1]:g}], "
+             f"ℓ in [{ELL_BOUNDS[0]:g}, {ELL_BOUNDS[1]:g}], or "
              "w = 0): how many runs keep w = 0, the chosen (w, ℓ) of the others (median), and "
              "the gain in log likelihood of the choice over w = 0 (median, max).", "",
              "| campaign | strategy | runs | w = 0 chosen | w (median) | ℓ (median) | "
