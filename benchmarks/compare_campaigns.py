@@ -2,13 +2,15 @@
 
 Usage: python benchmarks/compare_campaigns.py NEW OLD [--budgets 5,10,20] > table.md
 
-NEW and OLD are ``gpatlas benchmark --out`` folders with per-touch metrics
-(``--history-resolution`` > 0) and their ``runs/``. Runs are paired by run id (the same object,
-strategy, preset and seed: the same camera view), so OLD may have a larger budget than NEW
-(its first touches are compared). For every object set (campaign pair) it prints, per budget
-k, the mean per-touch ``mean_nn_m`` after k touches in each, how many NEW runs are lower and
-how many are higher by more than 0.3 mm; and, over the first touches of NEW's budget, the
-number of poke actions and of contacts in each.
+NEW and OLD are ``gpatlas benchmark --out`` folders with their ``runs/``, and with per-touch
+metrics (``--history-resolution`` > 0) unless ``--budgets ""``. Runs are paired by run id
+(the same object, strategy, preset and seed: the same camera view), so OLD may have a larger
+budget than NEW (its first touches are compared). For every object set (campaign pair) it
+prints, per budget k, the mean per-touch ``mean_nn_m`` after k touches in each, how many NEW
+runs are lower and how many are higher by more than 0.3 mm; and, over the first touches of
+NEW's budget, the number of poke actions and of contacts in each, and how many runs made the
+same touches in both (the same kinds of action, contacts within ``SAME_M``; code that
+changes nothing reproduces every run so).
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import numpy as np
 
 from paper_table import error_after
 
+#: Contacts nearer than this (metres) count as the same in a rerun.
+SAME_M = 1e-9
+
 
 def _runs(folder: Path) -> dict:
     return {p.parent.name: p.parent for p in sorted((folder / "runs").glob("*/result.json"))}
@@ -30,29 +35,45 @@ def _touches(run: Path, n: int) -> list:
     return json.loads((run / "touches.json").read_text())[:n]
 
 
+def first_difference(a: list, b: list) -> int | None:
+    """The index of the first touch in which the logs ``a`` and ``b`` differ (the kind of
+    action, the number of contacts, or a contact by more than ``SAME_M``); None if none."""
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
+        ca = np.asarray(x["observation"]["contacts"] or np.zeros((0, 3)))
+        cb = np.asarray(y["observation"]["contacts"] or np.zeros((0, 3)))
+        if (x["action"]["kind"] != y["action"]["kind"] or ca.shape != cb.shape
+                or (ca.size and np.max(np.abs(ca - cb)) > SAME_M)):
+            return i
+    return None if len(a) == len(b) else min(len(a), len(b))
+
+
 def compare(new: Path, old: Path, budgets) -> list[str]:
     runs_new, runs_old = _runs(new), _runs(old)
     ids = [i for i in runs_new if i in runs_old]
     results = {i: (json.loads((runs_new[i] / "result.json").read_text()),
                    json.loads((runs_old[i] / "result.json").read_text())) for i in ids}
-    lines = [f"`{new.name}` against `{old.name}`: {len(ids)} paired runs.", "",
-             "| touches | mean_nn mm, old | mean_nn mm, new | new lower | new higher by > 0.3 mm |",
-             "|---|---|---|---|---|"]
+    lines = [f"`{new.name}` against `{old.name}`: {len(ids)} paired runs."]
+    if budgets:
+        lines += ["", "| touches | mean_nn mm, old | mean_nn mm, new | new lower | "
+                  "new higher by > 0.3 mm |", "|---|---|---|---|---|"]
     for k in budgets:
         o = np.array([error_after(b, k) for _, b in results.values()]) * 1e3
         w = np.array([error_after(a, k) for a, _ in results.values()]) * 1e3
         lines.append(f"| {k} | {o.mean():.2f} | {w.mean():.2f} | {int(np.sum(w < o))} | "
                      f"{int(np.sum(w > o + 0.3))} |")
     counts = {"old": [0, 0], "new": [0, 0]}
+    same = 0
     for i, (a, _) in results.items():
         n = int(a["touches"])
-        for name, run in (("new", runs_new[i]), ("old", runs_old[i])):
-            touches = _touches(run, n)
-            counts[name][0] += sum(t["action"]["kind"] == "poke" for t in touches)
-            counts[name][1] += sum(len(t["observation"]["contacts"]) for t in touches)
+        touches = {"new": _touches(runs_new[i], n), "old": _touches(runs_old[i], n)}
+        for name, log in touches.items():
+            counts[name][0] += sum(t["action"]["kind"] == "poke" for t in log)
+            counts[name][1] += sum(len(t["observation"]["contacts"]) for t in log)
+        same += first_difference(touches["new"], touches["old"]) is None
     total = sum(int(a["touches"]) for a, _ in results.values())
     lines += ["", f"Over the same {total} touches: pokes {counts['old'][0]} (old) → "
-              f"{counts['new'][0]} (new), contacts {counts['old'][1]} → {counts['new'][1]}."]
+              f"{counts['new'][0]} (new), contacts {counts['old'][1]} → {counts['new'][1]}; "
+              f"the same touches in {same} of {len(ids)} runs."]
     return lines
 
 
@@ -62,7 +83,7 @@ def main() -> None:
     parser.add_argument("old", type=Path)
     parser.add_argument("--budgets", default="5,10,20")
     args = parser.parse_args()
-    budgets = [int(k) for k in args.budgets.split(",")]
+    budgets = [int(k) for k in args.budgets.split(",") if k]  # "": no history needed
     print("\n".join(compare(args.new, args.old, budgets)))
 
 

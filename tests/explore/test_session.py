@@ -378,6 +378,22 @@ def test_a_log_from_before_slide_on_replays_as_it_ran(tmp_path):
                                   explorer.model_.value(queries()))
 
 
+def test_atlas_parameters_added_since_a_log_take_the_values_of_before():
+    from gpatlas.explore.loop import with_added_defaults
+
+    logged = {"atlas": AtlasParams().to_dict()}
+    del logged["atlas"]["roots"]["slide_on_m"], logged["atlas"]["roots"]["slide_on_min_m"]
+    roots = AtlasParams.from_dict(with_added_defaults(logged)["atlas"]).roots
+    assert (roots.slide_on_m, roots.slide_on_min_m) == (0.0, 0.01)
+    # a log of the slide on from before its minimum distance was a parameter (1 cm then)
+    logged = {"atlas": AtlasParams().to_dict()}
+    del logged["atlas"]["roots"]["slide_on_min_m"]
+    roots = AtlasParams.from_dict(with_added_defaults(logged)["atlas"]).roots
+    assert (roots.slide_on_m, roots.slide_on_min_m) == (0.05, 0.01)
+    assert with_added_defaults({"atlas": AtlasParams().to_dict()}) == {
+        "atlas": AtlasParams().to_dict()}
+
+
 def test_resume_refuses_different_parameters(tmp_path, uninterrupted):
     path = uninterrupted[0]
     with pytest.raises(ValueError, match=r"stop\.max_touches: log 6, now 9.*"

@@ -58,6 +58,24 @@ def test_slide_on_walks_on_the_predicted_surface_away_from_the_data(cap_model):
     assert np.all(np.diff(points[:, 2]) < 0)
 
 
+def test_a_root_millimetres_from_the_data_slides_on_too(cap_model):
+    # most roots that atlas-slide poked with a minimum of 1 cm lay 5-10 mm from a datum
+    target = target_below(cap_model, z=0.25)
+    datum = nearest_datum(cap_model, target)
+    minimum = AtlasParams().roots.slide_on_min_m
+    assert minimum < np.linalg.norm(target - datum) < 0.01
+    points, _ = slide_on(cap_model, target, 0.05, PROJECTION, min_distance_m=minimum)
+    assert len(points) >= 2
+    assert np.all(np.diff(np.linalg.norm(points - datum, axis=1)) > 0)
+    assert np.all(np.diff(points[:, 2]) < 0)
+    # atlas-slide slides there by default, and pokes with the minimum of before
+    normal = (target - CENTRE) / np.linalg.norm(target - CENTRE)
+    root_plan = SimpleNamespace(path_points=target[None], path_normals=normal[None])
+    assert isinstance(AtlasSlide(AtlasParams())._action(root_plan, cap_model), Slide)
+    before = AtlasParams().with_(**{"roots.slide_on_min_m": 0.01})
+    assert isinstance(AtlasSlide(before)._action(root_plan, cap_model), Poke)
+
+
 def test_nothing_to_slide_on_to(cap_model):
     assert slide_on(cap_model, target_below(cap_model), 0.0, PROJECTION) is None
     # the nearest datum at the target: no direction away from it

@@ -193,6 +193,12 @@ class Roots(Params):
         original, and the ``paper`` preset). Default 5 cm: after 50 touches a lower mean
         error in 27 of 36 runs (atlas-slide, both object sets, two seeds; sliding in from
         the known side instead was worse, issue #12, docs/BENCHMARKS.md).
+    slide_on_min_m : float
+        A root nearer than this (metres) to its nearest training surface point gives no
+        direction to slide on in (the data's noise is about a millimetre): it is poked.
+        Default 2 mm; with 1 cm (before) a fifth of atlas-slide's touches were such pokes,
+        most of them at roots 5–10 mm from a datum, and sliding on from those too lowered
+        the error after 50 touches in 34 of 54 runs (issue #12, docs/BENCHMARKS.md).
     """
 
     rule: str = param("random_surface_point", Options("random_surface_point"))
@@ -201,6 +207,7 @@ class Roots(Params):
     focus: float = param(0.5, Real(0, 1, closed="left"))
     focus_vertices: int = param(500, Integer(low=1))
     slide_on_m: float = param(0.05, Real(0, None))
+    slide_on_min_m: float = param(0.002, Real(0, None))
 
 
 @dataclass(frozen=True)
@@ -250,5 +257,6 @@ class AtlasParams(Params):
                                   min_gradient_norm=1e-3),
             limits=Limits(max_charts=300, max_iterations=3000, max_trees=1),
             roots=Roots(rule="random_surface_point", attempts=10, coverage_resolution=32,
-                        focus=0.0, focus_vertices=500, slide_on_m=0.0),
+                        focus=0.0, focus_vertices=500, slide_on_m=0.0,
+                        slide_on_min_m=0.002),
         )

@@ -336,7 +336,7 @@ def _params_of(strategy, gp_params, stop, params) -> dict:
 
 #: Parameters added to gpatlas with a default that changes what a run does, and the value
 #: that reproduces the runs logged before they existed.
-_VALUE_BEFORE_ADDED = {"atlas": {"roots": {"slide_on_m": 0.0}}}
+_VALUE_BEFORE_ADDED = {"atlas": {"roots": {"slide_on_m": 0.0, "slide_on_min_m": 0.01}}}
 
 
 def with_added_defaults(logged: dict) -> dict:

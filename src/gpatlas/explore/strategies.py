@@ -217,14 +217,16 @@ class AtlasSlide(_AtlasStrategy):
         points, normals = plan.path_points, plan.path_normals
         if len(points) == 1:
             params = self.atlas_params or AtlasParams()
-            on = slide_on(model, points[0], params.roots.slide_on_m, params.projection)
+            on = slide_on(model, points[0], params.roots.slide_on_m, params.projection,
+                          params.roots.slide_on_min_m)
             if on is None:
                 return Poke(points[0], -normals[0])
             points, normals = np.vstack([points, on[0]]), np.vstack([normals, on[1]])
         return Slide(points, -normals)
 
 
-def slide_on(model, target, length_m: float, projection: Projection):
+def slide_on(model, target, length_m: float, projection: Projection,
+             min_distance_m: float = 0.0):
     """Waypoints of a slide on from ``target`` (3,) metres, ``length_m`` away from the
     model's training surface point nearest to it: points every ``SLIDE_ON_SPACING_M`` on that
     point's chord through the target, continued (the target excluded), projected onto f = 0
@@ -239,18 +241,22 @@ def slide_on(model, target, length_m: float, projection: Projection):
         How far to slide on from it (metres).
     projection : Projection
         The planner's projection parameters (``AtlasParams.projection``).
+    min_distance_m : float
+        Nothing to slide on to when the nearest datum is nearer than this to the target
+        (``Roots.slide_on_min_m``): no direction away from it.
 
     Returns
     -------
     (points (k, 3), outward unit normals (k, 3)) in metres, or None when there is nothing to
-    slide to (``length_m`` 0, the nearest datum at the target, no projection converged).
+    slide to (``length_m`` 0, the nearest datum within ``min_distance_m`` of the target or
+    at it, no projection converged).
     """
     data = model.surface_points_
     if length_m <= 0 or len(data) == 0:
         return None
     away = target - data[np.argmin(np.linalg.norm(data - target, axis=1))]
     distance = float(np.linalg.norm(away))
-    if distance < SLIDE_ON_SPACING_M:
+    if distance == 0.0 or distance < min_distance_m:
         return None
     steps = int(np.ceil(length_m / SLIDE_ON_SPACING_M))
     chord = target + np.linspace(0.0, length_m, steps + 1)[1:, None] * (away / distance)
