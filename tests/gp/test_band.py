@@ -7,6 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp import band
 from gpatlas.gp.band import BandParams, band_check, surface_sigma
 from gpatlas.gp.shape import GPParams, ShapeModel
 
@@ -65,3 +66,38 @@ def test_band_of_a_half_seen_sphere_reaches_far_from_the_prediction_on_the_unsee
     norms = np.linalg.norm(check.approach, axis=1)
     assert np.allclose(norms[norms > 0], 1.0)
     assert check.within(np.inf) and not check.within(0.0)
+
+
+def _sd_everywhere(model, grid, rows):
+    """The reference twin's σ_f: exact at every grid point (a "bound" that is exact)."""
+    return np.sqrt(np.maximum(model.gp_.predict(grid)[1], 0.0))
+
+
+@pytest.mark.parametrize("half", [False, True])
+@pytest.mark.parametrize("rows", [20, 100, 10_000])  # 10,000 > n: the prior's bound
+def test_band_check_with_a_bounded_variance_gives_the_boundary_of_the_exact_one(
+        monkeypatch, half, rows):
+    pts = fibonacci_sphere(400)
+    model = ShapeModel().fit(CENTRE + RADIUS * (pts[pts[:, 0] > 0.2] if half else pts))
+    params = BandParams(resolution=24, bound_rows=rows)
+    fast = band_check(model, params)
+    monkeypatch.setattr(band, "_sd_bound", _sd_everywhere)
+    exact = band_check(model, params)
+    assert len(exact.boundary) > 100
+    np.testing.assert_allclose(fast.boundary, exact.boundary, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.distance_m, exact.distance_m, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fast.surface, exact.surface)
+
+
+def test_the_variance_bound_is_a_bound_and_leaves_little_to_evaluate():
+    pts = fibonacci_sphere(600)
+    model = ShapeModel().fit(CENTRE + RADIUS * pts[pts[:, 0] > -0.5])
+    axis = np.linspace(-1.5, 1.5, 20)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    exact = _sd_everywhere(model, grid, None)
+    bound = band._sd_bound(model, grid, 50)
+    assert np.all(bound >= exact * (1 - 1e-9))
+    mu = model.gp_.predict(grid, return_variance=False)
+    z = band.Z95
+    prior = np.sqrt(model.prior_variance_)
+    assert np.mean(np.abs(mu) <= z * bound) < 0.5 * np.mean(np.abs(mu) <= z * prior)

@@ -359,3 +359,22 @@ def test_fit_writes_only_about_half_of_the_factor_buffer():
                          check=True, env={"OPENBLAS_NUM_THREADS": "1", "PATH": ""})
     bytes_per_entry = float(out.stdout)
     assert 3.5 < bytes_per_entry < 6.5
+
+
+def test_conditioned_on_fewer_rows_bounds_the_variance_from_above():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(120, 3)) * 0.5
+    y = np.sin(X[:, 0]) + X[:, 1] ** 2
+    gp = ExactGP(ThinPlate(R=4.0)).fit(X, y, noise=1e-4).set_amplitude(0.3)
+    queries = rng.uniform(-1.5, 1.5, size=(500, 3))
+    _, var = gp.predict(queries)
+    everything = gp.conditioned_on(np.arange(120))
+    np.testing.assert_allclose(everything.predict(queries)[1], var, rtol=1e-8, atol=1e-12)
+    for m in (5, 30, 100):
+        sub = gp.conditioned_on(rng.choice(120, m, replace=False))
+        assert sub.n_ == m and sub.amplitude_ == 0.3
+        assert np.all(sub.predict(queries)[1] >= var - 1e-12 * gp.prior_variance_)
+    with pytest.raises(ValueError, match="distinct indices in \\[0, 120\\)"):
+        gp.conditioned_on([0, 0, 1])
+    with pytest.raises(ValueError, match="distinct indices"):
+        gp.conditioned_on([120])

@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
 from gpatlas._params import Integer, Params, Real, param
+from gpatlas.gp.regression import NotPositiveDefiniteError
 
 __all__ = ["BandCheck", "BandParams", "band_check", "surface_sigma"]
 
@@ -73,11 +74,17 @@ class BandParams(Params):
         first view lies within 1 / frame_scale_factor of the origin; the prior sphere is at 2).
     z : float
         Half-width of the band in standard deviations (1.96: 95 %).
+    bound_rows : int
+        σ_f is first bounded from above by the GP given only this many of its training rows
+        (evenly spaced in arrival order), and evaluated exactly only where that bound leaves
+        the band possible: the same boundary, at a fraction of the cost once the model is
+        large (6–7× less at 2,000–2,900 points; docs/BENCHMARKS.md, "band check").
     """
 
     resolution: int = param(32, Integer(low=8, high=256))
     half_width: float = param(1.5, Real(low=0, closed="neither"))
     z: float = param(Z95, Real(low=0, closed="neither"))
+    bound_rows: int = param(256, Integer(low=1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,12 +130,43 @@ def _level_vertices(values: np.ndarray, axes) -> np.ndarray:
     return verts + np.array([a[0] for a in axes])
 
 
+def _sd_bound(model, grid: np.ndarray, rows: int) -> np.ndarray:
+    """σ_f at ``grid`` (normalised) bounded from above: the posterior's given ``rows`` of
+    the model's training rows, or the prior's when there are not more rows than that (or
+    those rows cannot be factorised)."""
+    gp = model.gp_
+    if gp.n_ > rows:
+        try:
+            sub = gp.conditioned_on(np.unique(np.linspace(0, gp.n_ - 1, rows).round()))
+            return np.sqrt(np.maximum(sub.predict(grid)[1], 0.0))
+        except NotPositiveDefiniteError:
+            pass
+    return np.full(len(grid), np.sqrt(model.prior_variance_))
+
+
+def _sign_changes(values: np.ndarray) -> np.ndarray:
+    """Grid points with a neighbour (along an axis) of the other sign (zero counts as +)."""
+    positive = values >= 0
+    out = np.zeros(values.shape, dtype=bool)
+    for axis in range(values.ndim):
+        change = np.diff(positive, axis=axis)
+        head = [slice(None)] * values.ndim
+        tail = [slice(None)] * values.ndim
+        head[axis], tail[axis] = slice(None, -1), slice(1, None)
+        out[tuple(head)] |= change
+        out[tuple(tail)] |= change
+    return out
+
+
 def band_check(model, params: BandParams | None = None) -> BandCheck:
     """Extract the band's boundary over the workspace and measure it (see the module notes).
 
-    The variance is evaluated only where the band can be: at grid points with
-    |μ| ≤ z · (prior standard deviation) and their grid neighbours (every cell that the
-    boundary crosses has its corners there); elsewhere the boundary cannot pass.
+    The variance is evaluated only where the boundary can pass: σ_f is bounded from above,
+    by the GP given ``bound_rows`` of its rows (else by the prior's), and evaluated exactly at
+    the grid points with |μ| ≤ z · bound, at their grid neighbours, and where μ changes sign
+    between neighbours. Every grid edge on which μ ∓ z σ_f changes sign has both ends there
+    (one end with |μ| ≤ z σ_f, or else μ changes sign along it); elsewhere the bound gives
+    μ ∓ z σ_f its sign. So the boundary is the one the exact σ_f everywhere gives.
 
     Parameters
     ----------
@@ -145,11 +183,10 @@ def band_check(model, params: BandParams | None = None) -> BandCheck:
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
     frame = model.frame_
     mu = model.value(frame.to_metres(grid))
-    prior_sd = float(np.sqrt(model.prior_variance_))
-    maybe = np.abs(mu) <= p.z * prior_sd
+    sd = _sd_bound(model, grid, p.bound_rows)
     shape = (p.resolution,) * 3
-    near = binary_dilation(maybe.reshape(shape), iterations=1).reshape(-1)
-    sd = np.full(len(grid), prior_sd)
+    maybe = binary_dilation((np.abs(mu) <= p.z * sd).reshape(shape), iterations=1)
+    near = (maybe | _sign_changes(mu.reshape(shape))).reshape(-1)
     if np.any(near):
         sd[near] = np.sqrt(np.maximum(model.variance(frame.to_metres(grid[near])), 0.0))
     surface = frame.to_metres(_level_vertices(mu.reshape(shape), axes))

@@ -408,6 +408,36 @@ class ExactGP:
         self.amplitude_ = positive(amplitude, "amplitude")
         return self
 
+    def conditioned_on(self, rows) -> ExactGP:
+        """This GP given only its training ``rows`` (indices): the same kernel, noises (the
+        jitter added so far included) and amplitude. Observing less never lowers the
+        posterior variance, so the result's variance bounds this GP's from above everywhere
+        (more jitter, if its own factorisation needs some, only loosens the bound).
+
+        Parameters
+        ----------
+        rows : (m,) int
+            Distinct indices of training rows.
+
+        Returns
+        -------
+        ExactGP
+            A new, fitted GP of m rows.
+        """
+        self._check_fitted()
+        rows = np.asarray(rows, dtype=np.intp).reshape(-1)
+        if rows.size == 0 or np.unique(rows).size != rows.size or rows.min() < 0 \
+                or rows.max() >= self._n:
+            raise ValueError(f"rows must be distinct indices in [0, {self._n}), got "
+                             f"{rows.size} of them in [{rows.min(initial=0)}, "
+                             f"{rows.max(initial=0)}]")
+        sub = ExactGP(self.kernel, self.jitter_start, self.jitter_max, self.chunk_bytes,
+                      self.block_bytes)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NumericalWarning)
+            sub.fit(self.X_[rows], self.y_[rows], self.noise_[rows], self.directions_[rows])
+        return sub.set_amplitude(self.amplitude_)
+
     def ml_amplitude(self) -> float:
         """The amplitude that maximises the marginal likelihood for this kernel and these
         relative noises: yᵀ (k + Σ)⁻¹ y / n (closed form)."""
