@@ -39,8 +39,8 @@ def first_difference(a: list, b: list) -> int | None:
     """The index of the first touch in which the logs ``a`` and ``b`` differ (the kind of
     action, the number of contacts, or a contact by more than ``SAME_M``); None if none."""
     for i, (x, y) in enumerate(zip(a, b, strict=False)):
-        ca = np.asarray(x["observation"]["contacts"] or np.zeros((0, 3)))
-        cb = np.asarray(y["observation"]["contacts"] or np.zeros((0, 3)))
+        ca, cb = (np.asarray(t["observation"]["contacts"], dtype=float).reshape(-1, 3)
+                  for t in (x, y))
         if (x["action"]["kind"] != y["action"]["kind"] or ca.shape != cb.shape
                 or (ca.size and np.max(np.abs(ca - cb)) > SAME_M)):
             return i
