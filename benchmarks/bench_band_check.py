@@ -8,8 +8,9 @@ Each run folder's final model is rebuilt from its session log (:func:`replay_ses
 :func:`gpatlas.gp.band.band_check` (the default grid, 32³) is timed on it three ways,
 alternating, best of ``--repeats``, BLAS on one thread: as it is (σ_f bounded by the GP given
 ``BandParams.bound_rows`` of its rows), with the prior's standard deviation as the bound (the
-code before), and with σ_f exact at every grid point. Each result's largest difference from
-the exact one in the boundary's distance to the predicted surface is reported too.
+code before), and with σ_f exact at every grid point (:func:`band_check_everywhere`, the
+reference twin). Each result's largest difference from the exact one in the boundary's
+distance to the predicted surface is reported too.
 """
 
 from __future__ import annotations
@@ -31,25 +32,27 @@ def _prior(model, grid, rows):
     return np.full(len(grid), np.sqrt(model.prior_variance_))
 
 
-def _exact(model, grid, rows):
-    return np.sqrt(np.maximum(model.gp_.predict(grid)[1], 0.0))
+def _with_prior_bound(model):
+    """The check as it was before: the prior's standard deviation as the bound."""
+    subset_bound = band._sd_bound
+    band._sd_bound = _prior
+    try:
+        return band.band_check(model)
+    finally:
+        band._sd_bound = subset_bound
 
 
-VARIANTS = {"subset bound": band._sd_bound, "prior bound (before)": _prior,
-            "exact everywhere": _exact}
+VARIANTS = {"subset bound": band.band_check, "prior bound (before)": _with_prior_bound,
+            "exact everywhere": band.band_check_everywhere}
 
 
 def measure(model, repeats: int) -> dict:
     best, checks = {}, {}
     for _ in range(repeats):
-        for name, bound in VARIANTS.items():
-            band._sd_bound = bound
-            try:
-                t = time.perf_counter()
-                checks[name] = band.band_check(model)
-                best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
-            finally:
-                band._sd_bound = VARIANTS["subset bound"]
+        for name, check in VARIANTS.items():
+            t = time.perf_counter()
+            checks[name] = check(model)
+            best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
     exact = checks["exact everywhere"]
     return {name: (best[name], _largest_difference(checks[name], exact)) for name in VARIANTS}
 

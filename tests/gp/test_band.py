@@ -68,21 +68,14 @@ def test_band_of_a_half_seen_sphere_reaches_far_from_the_prediction_on_the_unsee
     assert check.within(np.inf) and not check.within(0.0)
 
 
-def _sd_everywhere(model, grid, rows):
-    """The reference twin's σ_f: exact at every grid point (a "bound" that is exact)."""
-    return np.sqrt(np.maximum(model.gp_.predict(grid)[1], 0.0))
-
-
 @pytest.mark.parametrize("half", [False, True])
 @pytest.mark.parametrize("rows", [20, 100, 10_000])  # 10,000 > n: the prior's bound
-def test_band_check_with_a_bounded_variance_gives_the_boundary_of_the_exact_one(
-        monkeypatch, half, rows):
+def test_band_check_with_a_bounded_variance_gives_the_boundary_of_the_exact_one(half, rows):
     pts = fibonacci_sphere(400)
     model = ShapeModel().fit(CENTRE + RADIUS * (pts[pts[:, 0] > 0.2] if half else pts))
     params = BandParams(resolution=24, bound_rows=rows)
     fast = band_check(model, params)
-    monkeypatch.setattr(band, "_sd_bound", _sd_everywhere)
-    exact = band_check(model, params)
+    exact = band.band_check_everywhere(model, params)
     assert len(exact.boundary) > 100
     np.testing.assert_allclose(fast.boundary, exact.boundary, rtol=0, atol=1e-12)
     np.testing.assert_allclose(fast.distance_m, exact.distance_m, rtol=0, atol=1e-12)
@@ -94,7 +87,7 @@ def test_the_variance_bound_is_a_bound_and_leaves_little_to_evaluate():
     model = ShapeModel().fit(CENTRE + RADIUS * pts[pts[:, 0] > -0.5])
     axis = np.linspace(-1.5, 1.5, 20)
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
-    exact = _sd_everywhere(model, grid, None)
+    exact = np.sqrt(np.maximum(model.gp_.predict(grid)[1], 0.0))
     bound = band._sd_bound(model, grid, 50)
     assert np.all(bound >= exact * (1 - 1e-9))
     mu = model.gp_.predict(grid, return_variance=False)

@@ -32,7 +32,7 @@ from skimage.measure import marching_cubes
 from gpatlas._params import Integer, Params, Real, param
 from gpatlas.gp.regression import NotPositiveDefiniteError
 
-__all__ = ["BandCheck", "BandParams", "band_check", "surface_sigma"]
+__all__ = ["BandCheck", "BandParams", "band_check", "band_check_everywhere", "surface_sigma"]
 
 #: Normal quantile of a two-sided 95 % interval.
 Z95 = 1.959963984540054
@@ -78,7 +78,7 @@ class BandParams(Params):
         σ_f is first bounded from above by the GP given only this many of its training rows
         (evenly spaced in arrival order), and evaluated exactly only where that bound leaves
         the band possible: the same boundary, at a fraction of the cost once the model is
-        large (6–7× less at 2,000–2,900 points; docs/BENCHMARKS.md, "band check").
+        large (5–8× less at 1,900–2,900 points; docs/BENCHMARKS.md, "band check").
     """
 
     resolution: int = param(32, Integer(low=8, high=256))
@@ -178,17 +178,39 @@ def band_check(model, params: BandParams | None = None) -> BandCheck:
     BandCheck
     """
     p = params or BandParams()
-    axis = np.linspace(-p.half_width, p.half_width, p.resolution)
-    axes = [axis] * 3
-    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
-    frame = model.frame_
-    mu = model.value(frame.to_metres(grid))
+    grid, shape = _grid(p)
+    mu = model.value(model.frame_.to_metres(grid))
     sd = _sd_bound(model, grid, p.bound_rows)
-    shape = (p.resolution,) * 3
     maybe = binary_dilation((np.abs(mu) <= p.z * sd).reshape(shape), iterations=1)
     near = (maybe | _sign_changes(mu.reshape(shape))).reshape(-1)
     if np.any(near):
-        sd[near] = np.sqrt(np.maximum(model.variance(frame.to_metres(grid[near])), 0.0))
+        sd[near] = np.sqrt(np.maximum(model.variance(model.frame_.to_metres(grid[near])), 0.0))
+    return _measure(model, mu, sd, p)
+
+
+def band_check_everywhere(model, params: BandParams | None = None) -> BandCheck:
+    """The slow reference twin of :func:`band_check`: σ_f evaluated at every grid point."""
+    p = params or BandParams()
+    grid, _ = _grid(p)
+    mu, var = model.value_and_variance(model.frame_.to_metres(grid))
+    return _measure(model, mu, np.sqrt(np.maximum(var, 0.0)), p)
+
+
+def _axis(p: BandParams) -> np.ndarray:
+    return np.linspace(-p.half_width, p.half_width, p.resolution)
+
+
+def _grid(p: BandParams) -> tuple[np.ndarray, tuple]:
+    """The check's grid points (normalised, (r³, 3)) and its shape (r, r, r)."""
+    axis = _axis(p)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    return grid, (p.resolution,) * 3
+
+
+def _measure(model, mu: np.ndarray, sd: np.ndarray, p: BandParams) -> BandCheck:
+    """The band's boundary from μ and σ_f on the grid, and its distances."""
+    frame = model.frame_
+    axes, shape = [_axis(p)] * 3, (p.resolution,) * 3
     surface = frame.to_metres(_level_vertices(mu.reshape(shape), axes))
     boundary = np.vstack([_level_vertices((mu - p.z * sd).reshape(shape), axes),
                           _level_vertices((mu + p.z * sd).reshape(shape), axes)])
