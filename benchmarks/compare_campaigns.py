@@ -4,11 +4,11 @@ Usage: python benchmarks/compare_campaigns.py NEW OLD [--budgets 5,10,20] > tabl
 
 NEW and OLD are ``gpatlas benchmark --out`` folders with their ``runs/``, and with per-touch
 metrics (``--history-resolution`` > 0) unless ``--budgets ""``. Runs are paired by run id
-(the same object, strategy, preset and seed: the same camera view), so OLD may have a larger
-budget than NEW (its first touches are compared). For every object set (campaign pair) it
+(the same object, strategy, preset and seed: the same camera view), so either may have the
+larger budget (the touches both made are compared). For every object set (campaign pair) it
 prints, per budget k, the mean per-touch ``mean_nn_m`` after k touches in each, how many NEW
-runs are lower and how many are higher by more than 0.3 mm; and, over the first touches of
-NEW's budget, the number of poke actions and of contacts in each, and how many runs made the
+runs are lower and how many are higher by more than 0.3 mm; and, over the touches both made,
+the number of poke actions and of contacts in each, and how many runs made the
 same touches in both (the same kinds of action, contacts within ``SAME_M``; code that
 changes nothing reproduces every run so).
 """
@@ -63,14 +63,15 @@ def compare(new: Path, old: Path, budgets) -> list[str]:
                      f"{int(np.sum(w > o + 0.3))} |")
     counts = {"old": [0, 0], "new": [0, 0]}
     same = 0
-    for i, (a, _) in results.items():
-        n = int(a["touches"])
+    total = 0
+    for i, (a, b) in results.items():
+        n = min(int(a["touches"]), int(b["touches"]))  # a longer budget: the common touches
+        total += n
         touches = {"new": _touches(runs_new[i], n), "old": _touches(runs_old[i], n)}
         for name, log in touches.items():
             counts[name][0] += sum(t["action"]["kind"] == "poke" for t in log)
             counts[name][1] += sum(len(t["observation"]["contacts"]) for t in log)
         same += first_difference(touches["new"], touches["old"]) is None
-    total = sum(int(a["touches"]) for a, _ in results.values())
     lines += ["", f"Over the same {total} touches: pokes {counts['old'][0]} (old) → "
               f"{counts['new'][0]} (new), contacts {counts['old'][1]} → {counts['new'][1]}; "
               f"the same touches in {same} of {len(ids)} runs."]
