@@ -8,10 +8,11 @@ Each ``gpatlas benchmark --out`` folder's runs are replayed from their session l
 (:func:`replay_session`: the final model) and the maximum-likelihood amplitude a is read
 with the number of rows n. For fixed scale and noise ratios the likelihood's amplitude is
 ``yᵀ(K + diag ρ)⁻¹y / n``, and the surface rows, the most of n, all have the label 0: they
-add to n but not to the quadratic form. If that form stays put as touches arrive, a falls as
-1/n and σ_f everywhere as 1/√n, whatever the touches found. The table gives, per campaign,
-the medians of n, a and a·n over its runs, with the median ``z_rms`` and the mean
-``ci95_coverage`` from each run's result.json; per object (present in every campaign), a·n.
+add to n, and to the quadratic form only through K. If that form stays about put as touches
+arrive, a falls as 1/n and σ_f everywhere as 1/√n, whatever the touches found. The table
+gives, per campaign, the medians of n, a and a·n over its runs, with the median ``z_rms``
+and the mean ``ci95_coverage`` from each run's result.json; per object (present in every
+campaign), a·n.
 """
 
 from __future__ import annotations
@@ -29,12 +30,11 @@ from gpatlas.eval.session_run import replay_session
 RESULT = Path(__file__).parent / "results" / "bench_amplitude_drift.md"
 
 
-def measure_run(folder: Path) -> dict:
-    """n, a and the run's calibration (result.json) of one run folder."""
+def measure_run(folder: Path, result: dict) -> dict:
+    """n, a and the run's calibration (``result``, its result.json) of one run folder."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gp = replay_session(folder).explorer.model_.gp_
-    result = json.loads((folder / "result.json").read_text(encoding="utf-8"))
     return {"object": result["object"], "seed": result["seed"],
             "touches": result["touches"], "n": gp.n_,
             "a": gp.amplitude_, "z_rms": result["z_rms"],
@@ -43,8 +43,9 @@ def measure_run(folder: Path) -> dict:
 
 def measure_campaign(folder: Path, seeds: set[int] | None) -> list[dict]:
     runs = sorted(p for p in (folder / "runs").iterdir() if (p / "result.json").exists())
-    measured = (measure_run(run) for run in runs)
-    return [r for r in measured if seeds is None or r["seed"] in seeds]
+    results = {run: json.loads((run / "result.json").read_text(encoding="utf-8")) for run in runs}
+    return [measure_run(run, result) for run, result in results.items()
+            if seeds is None or result["seed"] in seeds]
 
 
 def report(campaigns: dict[str, list[dict]]) -> list[str]:
