@@ -42,8 +42,8 @@ def measure_run(folder: Path, result: dict) -> dict:
 
 
 def measure_campaign(folder: Path, seeds: set[int] | None) -> list[dict]:
-    runs = sorted(p for p in (folder / "runs").iterdir() if (p / "result.json").exists())
-    results = {run: json.loads((run / "result.json").read_text(encoding="utf-8")) for run in runs}
+    results = {path.parent: json.loads(path.read_text(encoding="utf-8"))
+               for path in sorted((folder / "runs").glob("*/result.json"))}
     return [measure_run(run, result) for run, result in results.items()
             if seeds is None or result["seed"] in seeds]
 

@@ -85,8 +85,7 @@ def test_band_check_with_a_bounded_variance_gives_the_boundary_of_the_exact_one(
 def test_the_variance_bound_is_a_bound_and_leaves_little_to_evaluate():
     pts = fibonacci_sphere(600)
     model = ShapeModel().fit(CENTRE + RADIUS * pts[pts[:, 0] > -0.5])
-    axis = np.linspace(-1.5, 1.5, 20)
-    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid, _ = band._grid(BandParams(resolution=20))
     exact = np.sqrt(np.maximum(model.gp_.predict(grid)[1], 0.0))
     bound = band._sd_bound(model, grid, 50)
     assert np.all(bound >= exact * (1 - 1e-9))
