@@ -97,6 +97,17 @@ def test_report_and_surface_commands_on_a_log_only_folder(robot_folder, tmp_path
     assert out.exit_code == 2 and "no session.sqlite" in out.output
 
 
+def test_a_replay_calls_back_with_the_model_after_each_touch(robot_folder):
+    folder, explorer = robot_folder
+    seen = []
+    session = replay_session(folder, callback=lambda e, record: seen.append(
+        (record.index, e.model_.gp_.n_, e.model_.value(np.zeros((1, 3)))[0])))
+    assert [s[0] for s in seen] == [r.index for r in explorer.records_]
+    assert [s[1] for s in seen] == [r.n_points for r in explorer.records_]
+    assert seen[-1][1] == session.explorer.model_.gp_.n_
+    assert seen[-1][2] == pytest.approx(explorer.model_.value(np.zeros((1, 3)))[0], rel=1e-9)
+
+
 def test_a_replay_with_another_gp_builds_another_model_and_leaves_the_log(robot_folder):
     folder, explorer = robot_folder
     before = _digest(folder / FILENAME)

@@ -68,7 +68,7 @@ def _log_path(folder) -> Path:
     return path
 
 
-def replay_session(folder, gp: dict | None = None) -> ReplayedSession:
+def replay_session(folder, gp: dict | None = None, callback=None) -> ReplayedSession:
     """``folder``'s session log with every accepted touch replayed.
 
     The log is copied first (SQLite's online backup: a consistent snapshot even while a robot
@@ -83,6 +83,10 @@ def replay_session(folder, gp: dict | None = None) -> ReplayedSession:
         (checked by its constraints; ``ValueError`` names a bad one): the same observations
         then build another model — the same touches, another GP. Only the copy's logged
         parameters change.
+    callback : callable, optional
+        ``callback(explorer, record)`` after each replayed touch (:meth:`Explorer.replay`):
+        the model a robot had after every touch, e.g. to ask what another stop rule would
+        have done.
     """
     path = _log_path(folder)
     with tempfile.TemporaryDirectory(prefix="gpatlas-replay-") as tmp:
@@ -106,7 +110,7 @@ def replay_session(folder, gp: dict | None = None) -> ReplayedSession:
                 log.set_meta("params", params)
         with warnings.catch_warnings():  # what the run warned about, it warned then
             warnings.simplefilter("ignore")
-            explorer = Explorer.resume(copy, _LoggedStrategy(params))
+            explorer = Explorer.resume(copy, _LoggedStrategy(params), callback=callback)
         log = explorer.session_
         replayed = ReplayedSession(explorer, log.initial_cloud(), log.refused(),
                                    log.last_plan(), meta.get("frame_id"))
