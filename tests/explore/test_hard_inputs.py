@@ -298,8 +298,9 @@ def test_non_converging_projection_is_a_planner_status():
     proposal = AtlasPoke(atlas_params=stuck).propose(model, np.random.default_rng(0), 0.1)
     assert proposal.action is None and proposal.status == "failed" and not proposal.converged
     # seeded as the solves above: unseeded, 1 of 40 seeds planned a "converged" atlas and
-    # the test failed at random (seed 26)
-    explorer = Explorer(AtlasPoke(atlas_params=stuck),
+    # the test failed at random (seed 26); no scheduled band check (the camera's band is
+    # within the default 5 mm on this cap: the run would stop before planning)
+    explorer = Explorer(AtlasPoke(atlas_params=stuck), stop=StopCriteria(band_every=0),
                         params=ExplorerParams(planner_retries=0), rng=0).start(cap())
     assert explorer.propose() is None and explorer.stop_reason_ == "planner_failed"
 

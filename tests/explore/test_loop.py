@@ -303,6 +303,51 @@ def test_consecutive_failures_stop_and_reset():
         ["no_contact"] * 3
 
 
+def test_the_band_is_checked_every_band_every_touches_and_stops_the_run(monkeypatch):
+    """StopCriteria.band_every: before every k-th proposal the band is checked whatever the
+    strategy still finds; the first check that finds it within τ ends the run, converged."""
+    import gpatlas.explore.loop as loop
+
+    class Check:
+        def __init__(self, within):
+            self._within = within
+
+        def within(self, tolerance_m):
+            assert tolerance_m == 0.005
+            return self._within
+
+    checked_at = []
+
+    def band_check(model):
+        checked_at.append(len(explorer.records_))
+        return Check(len(checked_at) == 3)
+
+    monkeypatch.setattr(loop, "band_check", band_check)
+    for every, expected, touches in ((5, [0, 5, 10], 10), (0, [], 12)):
+        checked_at.clear()
+        explorer = Explorer(ScriptedStrategy([poke_at_top] * 12),
+                            stop=StopCriteria(tolerance_m=0.005, band_every=every,
+                                              max_touches=12), rng=0).start(cap_cloud())
+        res = explorer.run(SphereProbe())
+        assert checked_at == expected
+        assert res.touches == touches
+        assert res.converged == (every > 0)
+        assert res.stop_reason == ("converged" if every else "max_touches")
+
+
+def test_a_band_within_the_tolerance_stops_a_strategy_that_still_has_targets():
+    """The real check: the camera's cap of a 5 cm sphere leaves the whole band within 1 cm
+    (7.5 mm), so a strategy that always pokes is stopped at once; without the scheduled
+    check it runs to its budget."""
+    stop = {"tolerance_m": 0.01, "max_touches": 3}
+    for every, touches in ((1, 0), (0, 3)):
+        explorer = Explorer(ScriptedStrategy([poke_at_top] * 3),
+                            stop=StopCriteria(band_every=every, **stop), rng=0).start(
+            cap_cloud())
+        res = explorer.run(SphereProbe())
+        assert (res.touches, res.converged) == (touches, every > 0)
+
+
 # ------------------------------------------------------------------ naive probes
 def test_naive_probes_from_an_empty_cloud():
     params = ExplorerParams(naive_probe_directions=10, min_initial_contacts=3)

@@ -43,7 +43,7 @@ from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.geometry import fibonacci_sphere, spread_indices
-from gpatlas.gp.band import Z95
+from gpatlas.gp.band import Z95, band_check
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.perception.normals import estimate_normals
 
@@ -63,12 +63,20 @@ class StopCriteria(Params):
     Parameters
     ----------
     tolerance_m : float or None
-        A goal in metres: stop when the surface can move at most this much anywhere — every
-        point of the predicted surface within it (1.96 σ_s ≤ τ) and the whole 95 % band within
-        it of the predicted surface (:mod:`gpatlas.atlas.goal`). Default 5 mm (the default
-        preset's goal, issue #12; measured, it rarely stops within 50 touches: the run then
-        ends at ``max_touches``, not converged, with the band's reach in ``band_max_m``).
-        None (the ``paper`` preset): the goal is ``variance_target``.
+        A goal in metres: stop when the whole 95 % band lies within it of the predicted
+        surface (:mod:`gpatlas.atlas.goal`; issue #12's definition of "converged"), checked
+        whenever the strategy finds every point of the predicted surface within it (1.96 σ_s
+        ≤ τ) and every ``band_every`` touches. Default 5 mm (the default preset's goal;
+        measured, it rarely stops within 100 touches: the run then ends at ``max_touches``,
+        not converged, with the band's reach in ``band_max_m``). None (the ``paper``
+        preset): the goal is ``variance_target``.
+    band_every : int
+        With a tolerance, check the band before every ``band_every``-th proposal (after 0,
+        k, 2k, … touches) even while the strategy still finds points of the predicted surface
+        above the tolerance: first-order σ_s overstates how far the surface can move where
+        ‖∇μ‖ is small, so the band can be within τ while the planner still has targets
+        (docs/BENCHMARKS.md, "band stop"). A check costs about one plan on a large model.
+        0: only when the strategy finds nothing.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -87,6 +95,7 @@ class StopCriteria(Params):
     """
 
     tolerance_m: float | None = param(0.005, maybe(POSITIVE))
+    band_every: int = param(5, Integer(low=0))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -646,6 +655,8 @@ class Explorer:
             return self._propose_naive()
         if self.model_.n_points_ + 1 > self.model_.params_.max_points:
             return self._finish("max_points")
+        if self._band_within_tolerance():
+            return self._finish("converged")
         t0 = time.perf_counter()
         retries = 0
         while True:
@@ -665,6 +676,13 @@ class Explorer:
                          self.rng_.bit_generator.state, self._target_index, time.time(),
                          retries)
         return proposal.action
+
+    def _band_within_tolerance(self) -> bool:
+        """The scheduled band check (``StopCriteria.band_every``): True when it is due and
+        the whole band lies within the tolerance."""
+        goal, every = self.goal_, self.stop_.band_every
+        return (goal.is_tolerance and every > 0 and len(self.records_) % every == 0
+                and band_check(self.model_).within(goal.tolerance_m))
 
     def _propose_naive(self):
         if not self._naive:
