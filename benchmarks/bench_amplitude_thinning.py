@@ -31,18 +31,15 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import trimesh
-from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
-from gpatlas.eval.metrics import Z95, sample_surface
-from gpatlas.eval.run import N_GROUND_TRUTH
+from bench_calibration_by_distance import truth_samples
+from bench_loo_amplitude import SURFACE_CODES, loo_terms
+from gpatlas.eval.metrics import Z95
 from gpatlas.eval.session_run import replay_session
-from gpatlas.gp.shape import _SOURCE_CODE
+from gpatlas.explore.session import FILENAME as SESSION
 
 RESULT = Path(__file__).parent / "results" / "bench_amplitude_thinning.md"
-SESSION = "session.sqlite"
-SURFACE_CODES = (_SOURCE_CODE["camera"], _SOURCE_CODE["touch"])
 
 
 def cut_session(run: Path, touches: int, into: Path) -> Path:
@@ -64,26 +61,16 @@ def thinned_rows(model, voxel: float) -> np.ndarray:
                                    np.flatnonzero(surface)[first]]))
 
 
-def loo_amplitude(gp) -> float:
-    """The leave-one-out cross-validation amplitude ``mean_i α_i² / (C⁻¹)_ii``: the mean
-    squared LOO residual over the unit-amplitude LOO variance (closed forms from C⁻¹)."""
-    n = gp.n_
-    inverse_factor = solve_triangular(np.tril(gp._L[:n, :n]), np.eye(n), lower=True)
-    diag = np.einsum("ij,ij->j", inverse_factor, inverse_factor)
-    return float(np.mean(gp.alpha_ ** 2 / diag))
-
-
 def measure(run: Path, touches: int, voxels, tmp: Path) -> dict:
     """z per ground-truth point under ML, and the amplitudes of each voxel size."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = replay_session(cut_session(run, touches, tmp)).explorer.model_
-    gt = sample_surface(trimesh.load(run / "ground_truth.ply"), N_GROUND_TRUTH,
-                        np.random.default_rng(0))
-    mean, var = model.value_and_variance(gt)
+    mean, var = model.value_and_variance(truth_samples(run))
     keep = var > 0
     gp = model.gp_
-    amplitudes = {"ML": gp.amplitude_, "LOO": loo_amplitude(gp)}
+    residuals, variances = loo_terms(gp)  # part 11's closed form, checked there by refits
+    amplitudes = {"ML": gp.amplitude_, "LOO": float(np.mean(residuals**2 / variances))}
     for v in voxels:
         rows = thinned_rows(model, v)
         amplitudes[f"thinned {v:g}"] = gp.conditioned_on(rows).ml_amplitude()

@@ -28,12 +28,11 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import trimesh
 from threadpoolctl import threadpool_limits
 
 from bench_amplitude_thinning import cut_session
-from gpatlas.eval.metrics import sample_surface
-from gpatlas.eval.run import N_GROUND_TRUTH, evaluate_model
+from bench_calibration_by_distance import truth_samples
+from gpatlas.eval.run import evaluate_model
 from gpatlas.eval.session_run import replay_session
 from gpatlas.gp.band import band_check
 from gpatlas.gp.surface import SurfaceParams
@@ -71,8 +70,7 @@ class _FirstBandStop:
 
 def measure(run: Path, result: dict, budget: int, every: int, tmp: Path) -> dict:
     tolerance = result["tolerance_m"]
-    gt = sample_surface(trimesh.load(run / "ground_truth.ply"), N_GROUND_TRUTH,
-                        np.random.default_rng(0))
+    gt = truth_samples(run)
 
     def score(model):
         m = evaluate_model(model, gt, np.random.default_rng(0), SURFACE,
