@@ -384,8 +384,60 @@ def test_touches_that_contradict_the_camera_are_not_explained_away_as_noise():
 
 def test_fixed_hyperparameters_are_the_original():
     m = ShapeModel(GPParams.paper()).fit(sphere(100))
-    assert m.gp_.amplitude_ == 1.0 and m.hyperparameters_ == {"mode": "fixed", "estimates": 0,
-                                                               "amplitude": 1.0}
+    assert m.gp_.amplitude_ == 1.0 and m.hyperparameters_ == {
+        "mode": "fixed", "estimates": 0, "amplitude": 1.0, "amplitude_source": "fixed"}
+
+
+def _touch_residual(model, point) -> float:
+    """a μ²/σ_f² at one new contact, computed from the public queries (the amplitude that
+    would make its z = μ/σ_f standard normal)."""
+    mean, var = model.value_and_variance(point[None])
+    return float(model.gp_.amplitude_ * mean[0] ** 2 / var[0])
+
+
+def test_the_touches_amplitude_is_the_mean_of_their_residuals_before_each_touch():
+    # Seen from above; touches on a sphere 10 % larger below: each is a surprise the
+    # likelihood's amplitude does not answer for.
+    d = fibonacci_sphere(300)
+    cap = CENTRE + RADIUS * d[d[:, 2] > 0.2]
+    below = fibonacci_sphere(40)
+    touches = CENTRE + 1.1 * RADIUS * below[below[:, 2] < -0.2][:6]
+    p = GPParams(amplitude="touches", amplitude_min_touches=3, hyper_every=100)
+    m = ShapeModel(p).fit(cap)
+    ml = ShapeModel(p.with_(amplitude="likelihood")).fit(cap)
+    expected = []
+    for i, t in enumerate(touches):
+        expected.append(_touch_residual(m, t))
+        m.add_surface(t[None])
+        ml.add_surface(t[None])
+        if i + 1 < 3:  # too few touches yet: the likelihood's
+            assert m.hyperparameters_["amplitude_source"] == "likelihood"
+            assert m.gp_.amplitude_ == pytest.approx(ml.gp_.amplitude_, rel=1e-9)
+        else:
+            assert m.hyperparameters_["amplitude_source"] == "touches"
+            assert m.gp_.amplitude_ == pytest.approx(np.mean(expected), rel=1e-9)
+    # only σ changes: the mean is the likelihood model's
+    q = CENTRE + RADIUS * fibonacci_sphere(20)
+    np.testing.assert_allclose(m.value(q), ml.value(q), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(m.variance(q) / ml.variance(q),
+                               m.gp_.amplitude_ / ml.gp_.amplitude_, rtol=1e-9)
+    # the surprises widen σ beyond the likelihood's
+    assert m.gp_.amplitude_ > ml.gp_.amplitude_
+
+
+def test_the_touches_amplitude_survives_renormalise_and_ignores_camera_points():
+    d = fibonacci_sphere(300)
+    m = ShapeModel(GPParams(amplitude="touches", amplitude_min_touches=2,
+                            hyper_every=100)).fit(CENTRE + RADIUS * d[d[:, 2] > 0.2])
+    m.add_surface(CENTRE + RADIUS * d[d[:, 2] < -0.9][:5], source="camera")
+    assert m.hyperparameters_["amplitude_source"] == "likelihood"  # no touch yet
+    for t in CENTRE + 1.1 * RADIUS * d[d[:, 2] < -0.5][:3]:
+        m.add_surface(t[None])
+    before = m.gp_.amplitude_
+    assert m.hyperparameters_["amplitude_source"] == "touches"
+    m.renormalise()
+    assert m.hyperparameters_["amplitude_source"] == "touches"
+    assert m.gp_.amplitude_ == pytest.approx(before, rel=1e-12)
 
 
 @pytest.mark.xfail(strict=True, reason="known issue (docs/BENCHMARKS.md, calibration): on an "

@@ -168,6 +168,20 @@ class GPParams(Params):
         most this many points in all (each step costs O(n³)).
     hyper_max_iterations : int
         L-BFGS-B iterations per estimate.
+    amplitude : str
+        With ``hyperparameters="ml"``, where the amplitude comes from: ``"likelihood"`` (the
+        closed-form maximum, the default) or ``"touches"``: from each touch's contacts before
+        they are added, a μ²/σ_f² (the amplitude that would have made their z = μ/σ standard
+        normal, with the sensor's noise when ``noise_touch_m`` gives it, else none), averaged
+        over the touches; the likelihood's until ``amplitude_min_touches`` touches have
+        added contacts. A prequential estimate (Dawid 1984): it asks how far from the
+        prediction the next touch finds the surface, which the likelihood's does not (its
+        amplitude falls as 1/n as dense slide rows arrive). Measured offline, it brings the
+        ground truth's calibration into the issue's range where the touches aim at the
+        uncertainty and narrows σ too much after random pokes (docs/BENCHMARKS.md, issue
+        #12, part 20).
+    amplitude_min_touches : int
+        Touches with contacts before ``amplitude="touches"`` takes over.
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
@@ -253,6 +267,8 @@ class GPParams(Params):
     hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
+    amplitude: str = param("likelihood", Options("likelihood", "touches"))
+    amplitude_min_touches: int = param(5, Integer(low=1))
     normal_noise: float = param(0.1, POSITIVE)
     camera_normal_noise: float = param(0.5, POSITIVE)
     normal_min_gradient: float = param(0.01, POSITIVE)
@@ -454,6 +470,7 @@ class ShapeModel:
                         if name not in ("normal", "inside")}
         self._scale = None
         self._updates = 0
+        self._touch_residuals = []  # a μ²/σ_f² of each touch before it (``amplitude``)
         self.hyperparameters_ = {"mode": p.hyperparameters, "estimates": 0}
         y = np.concatenate(y)
         kernel = p.make_kernel(_span(X))
@@ -478,7 +495,20 @@ class ShapeModel:
         pts = as_points(points, "points")
         u = self._drop_duplicates(self.frame_.to_normalised(pts), self.gp_.X_)
         row_noise = None if self._noise_m(source) is None else self._metres_ratios(u, source)
+        if source == "touch" and len(u) and self.params_.amplitude == "touches":
+            self._record_touch_residual(u, row_noise)
         return self._append(u, np.zeros(len(u)), source, row_noise=row_noise)
+
+    def _record_touch_residual(self, u: np.ndarray, row_noise: np.ndarray | None) -> None:
+        """Remember a μ² / (σ_f² + a ρ) over a touch's contacts ``u`` (normalised) before
+        they are added: a divided by their z_rms², amplitude-free (``amplitude="touches"``).
+        """
+        a = self.gp_.amplitude_
+        mean, var = self.gp_.predict(u)
+        var = var + (0.0 if row_noise is None else a * row_noise)
+        keep = var > 0
+        if np.any(keep):
+            self._touch_residuals.append(float(np.mean(a * mean[keep] ** 2 / var[keep])))
 
     def add_free_space(self, points, clearance) -> int:
         """Append free-space points the probe passed through.
@@ -662,10 +692,20 @@ class ShapeModel:
         return np.where(np.isnan(self._row_noise), by_source, self._row_noise)
 
     def _update_amplitude(self) -> None:
-        """The closed-form maximum-likelihood amplitude (``"ml"``) or 1 (``"fixed"``)."""
-        ml = self.params_.hyperparameters == "ml"
-        self.gp_.set_amplitude(self.gp_.ml_amplitude() if ml else 1.0)
-        self.hyperparameters_["amplitude"] = self.gp_.amplitude_
+        """The closed-form maximum-likelihood amplitude (``"ml"``), the touches' (``"ml"``
+        with ``amplitude="touches"`` after ``amplitude_min_touches`` touches) or 1
+        (``"fixed"``)."""
+        p = self.params_
+        touches = self._touch_residuals
+        if p.hyperparameters != "ml":
+            amplitude, source = 1.0, "fixed"
+        elif p.amplitude == "touches" and len(touches) >= p.amplitude_min_touches \
+                and np.mean(touches) > 0:
+            amplitude, source = float(np.mean(touches)), "touches"
+        else:
+            amplitude, source = self.gp_.ml_amplitude(), "likelihood"
+        self.gp_.set_amplitude(amplitude)
+        self.hyperparameters_.update(amplitude=amplitude, amplitude_source=source)
 
     def _estimation_subset(self) -> np.ndarray:
         """Every prior and free-space point and evenly spaced surface points, at most
@@ -806,6 +846,7 @@ class ShapeModel:
                         self.gp_.directions_[normal], self._row_noise[normal] * ratio**2)
         self.frame_, self.gp_, self.sources_ = new.frame_, new.gp_, new.sources_
         self._row_noise = new._row_noise
+        self._update_amplitude()  # the touches' record is this model's, not the refit's
         return self
 
     # ---------------------------------------------------------------- queries
