@@ -176,10 +176,10 @@ class GPParams(Params):
         over the touches; the likelihood's until ``amplitude_min_touches`` touches have
         added contacts. A prequential estimate (Dawid 1984): it asks how far from the
         prediction the next touch finds the surface, which the likelihood's does not (its
-        amplitude falls as 1/n as dense slide rows arrive). Measured offline, it brings the
-        ground truth's calibration into the issue's range where the touches aim at the
-        uncertainty and narrows σ too much after random pokes (docs/BENCHMARKS.md, issue
-        #12, part 20).
+        amplitude falls as 1/n as dense slide rows arrive). Measured, it brings the ground
+        truth's calibration into the issue's range where the touches aim at the uncertainty
+        (atlas strategies) and narrows σ too much after random pokes, once 16-fold after
+        five, and that run stopped falsely (docs/BENCHMARKS.md, issue #12, part 20).
     amplitude_min_touches : int
         Touches with contacts before ``amplitude="touches"`` takes over.
     free_space_label : str
