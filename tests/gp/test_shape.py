@@ -402,7 +402,8 @@ def test_the_touches_amplitude_is_the_mean_of_their_residuals_before_each_touch(
     cap = CENTRE + RADIUS * d[d[:, 2] > 0.2]
     below = fibonacci_sphere(40)
     touches = CENTRE + 1.1 * RADIUS * below[below[:, 2] < -0.2][:6]
-    p = GPParams(amplitude="touches", amplitude_min_touches=3, hyper_every=100)
+    p = GPParams(amplitude="touches", amplitude_min_touches=3, amplitude_prior_touches=0,
+                 hyper_every=100)
     m = ShapeModel(p).fit(cap)
     ml = ShapeModel(p.with_(amplitude="likelihood")).fit(cap)
     expected = []
@@ -425,10 +426,34 @@ def test_the_touches_amplitude_is_the_mean_of_their_residuals_before_each_touch(
     assert m.gp_.amplitude_ > ml.gp_.amplitude_
 
 
+def test_the_touches_amplitude_is_shrunk_toward_the_likelihoods_by_its_prior_touches():
+    d = fibonacci_sphere(300)
+    cap = CENTRE + RADIUS * d[d[:, 2] > 0.2]
+    # touches on the seen cap: each lands near the prediction, a residual far below a_L
+    other = fibonacci_sphere(37)
+    touches = CENTRE + RADIUS * other[other[:, 2] > 0.5][:4]
+    p = GPParams(amplitude="touches", amplitude_prior_touches=3, hyper_every=100)
+    m = ShapeModel(p).fit(cap)
+    ml = ShapeModel(p.with_(amplitude="likelihood")).fit(cap)
+    residuals = []
+    for t in touches:
+        residuals.append(_touch_residual(m, t))
+        m.add_surface(t[None])
+        ml.add_surface(t[None])
+        n, a_l = len(residuals), ml.gp_.amplitude_
+        assert m.gp_.amplitude_ == pytest.approx((3 * a_l + sum(residuals)) / (3 + n),
+                                                 rel=1e-9)
+    # the touches' mean alone would narrow σ's variance 10-fold; with the prior's 3 touches
+    # 4 touches narrow it at most 7/3-fold
+    assert np.mean(residuals) < 0.1 * ml.gp_.amplitude_
+    assert 3 / 7 * ml.gp_.amplitude_ <= m.gp_.amplitude_ < ml.gp_.amplitude_
+
+
 def test_the_touches_amplitude_survives_renormalise_and_ignores_camera_points():
     d = fibonacci_sphere(300)
     m = ShapeModel(GPParams(amplitude="touches", amplitude_min_touches=2,
-                            hyper_every=100)).fit(CENTRE + RADIUS * d[d[:, 2] > 0.2])
+                            amplitude_prior_touches=0, hyper_every=100)
+                   ).fit(CENTRE + RADIUS * d[d[:, 2] > 0.2])
     m.add_surface(CENTRE + RADIUS * d[d[:, 2] < -0.9][:5], source="camera")
     assert m.hyperparameters_["amplitude_source"] == "likelihood"  # no touch yet
     for t in CENTRE + 1.1 * RADIUS * d[d[:, 2] < -0.5][:3]:

@@ -173,8 +173,9 @@ class GPParams(Params):
         closed-form maximum, the default) or ``"touches"``: from each touch's contacts before
         they are added, a μ²/σ_f² (the amplitude that would have made their z = μ/σ standard
         normal, with the sensor's noise when ``noise_touch_m`` gives it, else none), averaged
-        over the touches; the likelihood's until ``amplitude_min_touches`` touches have
-        added contacts. A prequential estimate (Dawid 1984): it asks how far from the
+        over the touches with the likelihood's counted as ``amplitude_prior_touches`` more;
+        the likelihood's alone until ``amplitude_min_touches`` touches have added contacts.
+        A prequential estimate (Dawid 1984): it asks how far from the
         prediction the next touch finds the surface, which the likelihood's does not (its
         amplitude falls as 1/n as dense slide rows arrive). Measured, it brings the ground
         truth's calibration into the issue's range where the touches aim at the uncertainty
@@ -182,6 +183,12 @@ class GPParams(Params):
         five, and that run stopped falsely (docs/BENCHMARKS.md, issue #12, part 20).
     amplitude_min_touches : int
         Touches with contacts before ``amplitude="touches"`` takes over.
+    amplitude_prior_touches : int
+        With ``amplitude="touches"``, how many touches the likelihood's amplitude a_L counts
+        as: after n touches with residuals r_t the amplitude is
+        (n₀ a_L + Σ r_t) / (n₀ + n), the posterior mean of a conjugate prior centred on a_L,
+        so that a few touches that land near the prediction cannot narrow σ many-fold
+        (0: the touches' mean alone).
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
@@ -268,7 +275,8 @@ class GPParams(Params):
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
     amplitude: str = param("likelihood", Options("likelihood", "touches"))
-    amplitude_min_touches: int = param(5, Integer(low=1))
+    amplitude_min_touches: int = param(1, Integer(low=1))
+    amplitude_prior_touches: int = param(5, Integer(low=0))
     normal_noise: float = param(0.1, POSITIVE)
     camera_normal_noise: float = param(0.5, POSITIVE)
     normal_min_gradient: float = param(0.01, POSITIVE)
@@ -693,17 +701,22 @@ class ShapeModel:
 
     def _update_amplitude(self) -> None:
         """The closed-form maximum-likelihood amplitude (``"ml"``), the touches' (``"ml"``
-        with ``amplitude="touches"`` after ``amplitude_min_touches`` touches) or 1
-        (``"fixed"``)."""
+        with ``amplitude="touches"`` after ``amplitude_min_touches`` touches, shrunk toward
+        the likelihood's by ``amplitude_prior_touches``) or 1 (``"fixed"``)."""
         p = self.params_
         touches = self._touch_residuals
         if p.hyperparameters != "ml":
-            amplitude, source = 1.0, "fixed"
-        elif p.amplitude == "touches" and len(touches) >= p.amplitude_min_touches \
-                and np.mean(touches) > 0:
-            amplitude, source = float(np.mean(touches)), "touches"
+            self._set_amplitude(1.0, "fixed")
+            return
+        likelihood = self.gp_.ml_amplitude()
+        n, n0 = len(touches), p.amplitude_prior_touches
+        shrunk = (n0 * likelihood + sum(touches)) / (n0 + n) if n0 + n else 0.0
+        if p.amplitude == "touches" and n >= p.amplitude_min_touches and shrunk > 0:
+            self._set_amplitude(float(shrunk), "touches")
         else:
-            amplitude, source = self.gp_.ml_amplitude(), "likelihood"
+            self._set_amplitude(likelihood, "likelihood")
+
+    def _set_amplitude(self, amplitude: float, source: str) -> None:
         self.gp_.set_amplitude(amplitude)
         self.hyperparameters_.update(amplitude=amplitude, amplitude_source=source)
 
