@@ -306,7 +306,8 @@ class GPParams(Params):
                    R_max_span_factor=3.0, length_scale_bounds=(0.05, 5.0),
                    noise_ratio_max=1.0, noise_touch_max=0.05, hyper_every=5, hyper_max_points=1500,
                    hyper_max_iterations=30, normal_noise=0.1, camera_normal_noise=0.5,
-                   normal_min_gradient=0.01, camera_normals=0)
+                   normal_min_gradient=0.01, camera_normals=0, amplitude="likelihood",
+                   amplitude_min_touches=1, amplitude_prior_touches=5)
 
     def make_kernel(self, span: float = 0.0, scale: float | None = None) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points, ``scale``
