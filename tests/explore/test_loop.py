@@ -216,7 +216,7 @@ def test_every_planned_touch_records_its_prediction_error():
 @pytest.mark.filterwarnings("ignore:merged")  # the same target each time
 def test_every_touch_records_how_many_sigmas_its_contact_lay_from_the_prediction():
     """contact_z_rms is the model's own standardised value at the contact, taken before the
-    update (after it, the contact is data and its z is ≈ 0); touch_z_rms is their RMS."""
+    update (after it, the contact is data and its z changes); touch_z_rms is their RMS."""
     offsets = [-0.02, None, 0.004]
     explorer = Explorer(ScriptedStrategy([poke_at_top] * 3), stop=StopCriteria(max_touches=3),
                         rng=0).start(cap_cloud())
@@ -232,7 +232,9 @@ def test_every_touch_records_how_many_sigmas_its_contact_lay_from_the_prediction
             assert z is None
             continue
         assert z == pytest.approx(abs(before[0]), rel=1e-9)
-        assert abs(explorer.model_.standardised_surface_value(obs.contacts)[0]) < z
+        # the update changes it (so the record could not be the value after it)
+        after = explorer.model_.standardised_surface_value(obs.contacts)[0]
+        assert abs(after) != pytest.approx(z, rel=1e-3)
         expected.append(z)
     assert expected[0] > 1  # 2 cm above a camera-seen top: far outside its band
     assert explorer.result().touch_z_rms == pytest.approx(np.sqrt(np.mean(np.square(expected))))

@@ -350,7 +350,7 @@ def test_ml_hyperparameters_maximise_the_likelihood_within_their_bounds():
 
 
 def test_ml_re_estimates_every_few_updates_and_the_amplitude_after_each():
-    p = GPParams(hyper_every=2)
+    p = GPParams(hyper_every=2, amplitude="likelihood")
     m = ShapeModel(p).fit(sphere(200))
     a0 = m.gp_.amplitude_
     m.add_surface(CENTRE + RADIUS * np.array([[0.0, 0.0, -1.0]]))
