@@ -2,7 +2,6 @@
 
 import json
 from dataclasses import replace
-from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -51,15 +50,16 @@ def test_result_has_every_design_field_and_the_run_files(jug_run):
 
 
 def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):
-    # The max-variance strategy touches where the predicted surface is least certain, and
-    # posterior variance at a point never grows with more data (fixed kernel): on a closed
-    # object the surface's max variance drops touch after touch. (On open, thin-walled
+    # The max-variance strategy touches where the predicted surface is least certain: on a
+    # closed object the surface's max variance drops below the camera view's. Not touch after
+    # touch: the amplitude comes from the touches (GPParams.amplitude), and a touch that finds
+    # the surface farther from the prediction than σ said widens σ. (On open, thin-walled
     # objects a touch can move the surface into unknown space first: docs/BENCHMARKS.md.)
     _, result = jug_run
     after = [h["max_variance"] for h in result["history"]]  # same grid as the initial value
+    assert max(after) < result["initial_max_variance"], (result["initial_max_variance"], after)
     assert after[-1] < 0.75 * result["initial_max_variance"], (result["initial_max_variance"],
                                                                 after)
-    assert all(b <= a + 1e-9 for a, b in pairwise(after)), after
     assert result["paper_rmse_m"] < result["initial_paper_rmse_m"]
     assert result["contacts"] > 0
 

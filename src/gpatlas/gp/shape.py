@@ -170,17 +170,17 @@ class GPParams(Params):
         L-BFGS-B iterations per estimate.
     amplitude : str
         With ``hyperparameters="ml"``, where the amplitude comes from: ``"likelihood"`` (the
-        closed-form maximum, the default) or ``"touches"``: from each touch's contacts before
-        they are added, a μ²/σ_f² (the amplitude that would have made their z = μ/σ standard
-        normal, with the sensor's noise when ``noise_touch_m`` gives it, else none), averaged
-        over the touches with the likelihood's counted as ``amplitude_prior_touches`` more;
-        the likelihood's alone until ``amplitude_min_touches`` touches have added contacts.
-        A prequential estimate (Dawid 1984): it asks how far from the
-        prediction the next touch finds the surface, which the likelihood's does not (its
-        amplitude falls as 1/n as dense slide rows arrive). Measured, it brings the ground
-        truth's calibration into the issue's range where the touches aim at the uncertainty
-        (atlas strategies) and narrows σ too much after random pokes, once 16-fold after
-        five, and that run stopped falsely (docs/BENCHMARKS.md, issue #12, part 20).
+        closed-form maximum) or ``"touches"`` (the default): from each touch's contacts
+        before they are added, r = a μ²/σ_f² (the amplitude that would have made their
+        z = μ/σ standard normal, with the sensor's noise when ``noise_touch_m`` gives it,
+        else none), averaged over the touches with the likelihood's amplitude counted as
+        ``amplitude_prior_touches`` more. A prequential estimate (Dawid 1984): it asks how
+        far from the prediction the next touch finds the surface, which the likelihood's
+        does not (its amplitude falls as 1/n as dense slide rows arrive). Measured on both
+        object sets and all four strategies after 50 touches, it puts the ground truth's
+        calibration in the issue's range in all four scanned cells (the likelihood's: one);
+        the touches' mean alone narrowed σ 16-fold after five random pokes and that run
+        stopped falsely (docs/BENCHMARKS.md, issue #12, part 20).
     amplitude_min_touches : int
         Touches with contacts before ``amplitude="touches"`` takes over.
     amplitude_prior_touches : int
@@ -188,7 +188,9 @@ class GPParams(Params):
         as: after n touches with residuals r_t the amplitude is
         (n₀ a_L + Σ r_t) / (n₀ + n), the posterior mean of a conjugate prior centred on a_L,
         so that a few touches that land near the prediction cannot narrow σ many-fold
-        (0: the touches' mean alone).
+        (0: the touches' mean alone). The touches find the surface near the prediction more
+        easily than the ground truth lies near it, so their mean alone is too low: with
+        n₀ = 5 max-variance's coverage fell to 0.82–0.84; 50 was chosen on the campaigns.
     free_space_label : str
         How a free-space point is labelled: ``clearance`` (the distance the probe travelled
         from it until it stopped, in normalised units, capped at ``free_space_cap``) or
@@ -274,9 +276,9 @@ class GPParams(Params):
     hyper_every: int = param(10, Integer(low=1))
     hyper_max_points: int = param(1500, Integer(low=_MIN_POINTS))
     hyper_max_iterations: int = param(30, Integer(low=1))
-    amplitude: str = param("likelihood", Options("likelihood", "touches"))
+    amplitude: str = param("touches", Options("likelihood", "touches"))
     amplitude_min_touches: int = param(1, Integer(low=1))
-    amplitude_prior_touches: int = param(5, Integer(low=0))
+    amplitude_prior_touches: int = param(50, Integer(low=0))
     normal_noise: float = param(0.1, POSITIVE)
     camera_normal_noise: float = param(0.5, POSITIVE)
     normal_min_gradient: float = param(0.01, POSITIVE)
@@ -307,7 +309,7 @@ class GPParams(Params):
                    noise_ratio_max=1.0, noise_touch_max=0.05, hyper_every=5, hyper_max_points=1500,
                    hyper_max_iterations=30, normal_noise=0.1, camera_normal_noise=0.5,
                    normal_min_gradient=0.01, camera_normals=0, amplitude="likelihood",
-                   amplitude_min_touches=1, amplitude_prior_touches=5)
+                   amplitude_min_touches=1, amplitude_prior_touches=50)
 
     def make_kernel(self, span: float = 0.0, scale: float | None = None) -> Kernel:
         """The kernel; ``span`` is the largest distance between training points, ``scale``
