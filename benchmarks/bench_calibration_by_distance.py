@@ -176,12 +176,18 @@ def write_report(args, text: str) -> None:
     (Path(__file__).parent / "results" / args.report).write_text(text, encoding="utf-8")
 
 
-def main() -> None:
-    parser = campaign_parser(__doc__.splitlines()[0], "bench_calibration_by_distance.md")
+def run_campaign_benchmark(script: str, doc: str, measure, report) -> None:
+    """The ``main`` of a benchmark over campaign folders: parse the command line, ``measure``
+    every run, write ``report(campaigns, command)`` to ``benchmarks/results/<script>.md``."""
+    name = Path(script).name
+    parser = campaign_parser(doc.splitlines()[0], Path(name).with_suffix(".md").name)
     args = parser.parse_args()
     campaigns = measure_campaigns(parser, args, measure)
-    command = campaign_command("bench_calibration_by_distance.py", args)
-    write_report(args, report(campaigns, command))
+    write_report(args, report(campaigns, campaign_command(name, args)))
+
+
+def main() -> None:
+    run_campaign_benchmark(__file__, __doc__, measure, report)
 
 
 if __name__ == "__main__":

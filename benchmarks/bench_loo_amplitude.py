@@ -31,13 +31,10 @@ from bench_calibration_by_distance import (
     BINS,
     bin_label,
     bin_z_rms,
-    campaign_command,
-    campaign_parser,
     cells,
-    measure_campaigns,
+    run_campaign_benchmark,
     table_head,
     truth_samples,
-    write_report,
     z_by_distance,
 )
 from gpatlas.eval.session_run import replay_session
@@ -127,10 +124,7 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
 
 
 def main() -> None:
-    parser = campaign_parser(__doc__.splitlines()[0], "bench_loo_amplitude.md")
-    args = parser.parse_args()
-    campaigns = measure_campaigns(parser, args, measure)
-    write_report(args, report(campaigns, campaign_command("bench_loo_amplitude.py", args)))
+    run_campaign_benchmark(__file__, __doc__, measure, report)
 
 
 if __name__ == "__main__":

@@ -41,13 +41,10 @@ from bench_calibration_by_distance import (
     BINS,
     bin_label,
     bin_z_rms,
-    campaign_command,
-    campaign_parser,
     cells,
-    measure_campaigns,
+    run_campaign_benchmark,
     table_head,
     truth_samples,
-    write_report,
     z_by_distance,
 )
 from gpatlas.actions import Observation
@@ -249,10 +246,7 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
 
 
 def main() -> None:
-    parser = campaign_parser(__doc__.splitlines()[0], "bench_touch_calibration.md")
-    args = parser.parse_args()
-    campaigns = measure_campaigns(parser, args, measure)
-    write_report(args, report(campaigns, campaign_command("bench_touch_calibration.py", args)))
+    run_campaign_benchmark(__file__, __doc__, measure, report)
 
 
 if __name__ == "__main__":
