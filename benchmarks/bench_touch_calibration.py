@@ -141,7 +141,7 @@ def corrections(c: dict[str, np.ndarray], near: np.ndarray, amplitude: float) ->
             "by distance": None if factors is None else factors[near]}
 
 
-#: The corrections of σ compared (:func:`corrections`), after the estimated σ ("ML").
+#: The corrections of σ compared (:func:`corrections`), after the model's own σ ("model").
 CORRECTIONS = ("amplitude, per contact", "amplitude, per touch",
                "per touch, without the touch noise", "per touch, widening only", "by distance")
 #: Touches after which the ground truth is scored, besides the run's last model.
@@ -168,11 +168,12 @@ def measure(folder: Path) -> dict:
            "contact_bin_z_rms": bin_z_rms(every["z"], cnear),
            "contact_bin_z_f_rms": bin_z_rms(every["z_f"], cnear),
            "share": [float(np.mean(near == b)) for b in range(N_BINS)],
-           "bin_z_rms": bin_z_rms(z, near), "scores": {}}
+           "bin_z_rms": bin_z_rms(z, near), "scores": {},
+           "amplitude_rule": explorer.model_.params_.amplitude}
     for budget, (z, near, amplitude) in probe.snapshots.items():
         label = "last" if budget == touches else budget
         ones = np.ones_like(z)
-        scores = {"ML": (z_rms(z, ones), ci95_coverage(z, ones), bin_z_rms(z, near))}
+        scores = {"model": (z_rms(z, ones), ci95_coverage(z, ones), bin_z_rms(z, near))}
         for name, std in corrections(probe.contacts_before(budget), near, amplitude).items():
             scores[name] = (z_rms(z, std), ci95_coverage(z, std), bin_z_rms(z / std, near)) \
                 if std is not None else None
@@ -193,6 +194,12 @@ def _score(sel, label, name) -> str:
         return "–"
     return (f"{np.median([g[0] for g in got]):.2f} / {np.mean([g[1] for g in got]):.3f}"
             + ("" if len(got) == len(sel) else f" ({len(got)})"))
+
+
+def _rules(campaigns: dict[str, list[dict]]) -> str:
+    """The amplitude rules of the replayed models: "likelihood" for campaigns logged before
+    the touches' amplitude was the default (``GPParams.amplitude``)."""
+    return " / ".join(sorted({r["amplitude_rule"] for runs in campaigns.values() for r in runs}))
 
 
 def report(campaigns: dict[str, list[dict]], command: str) -> str:
@@ -219,17 +226,18 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "## σ corrected by the contacts", "",
               "Ground-truth z_rms (median over runs) / ci95 coverage (mean) after 10 and 25 "
-              "touches and of the last model, σ as estimated (ML) and multiplied by each "
-              "correction, computed from the contacts of the touches before (a count in "
-              "brackets: the runs that had contacts for it).", ""]
-    lines += table_head(["campaign", "strategy", "touches", "ML", *CORRECTIONS])
+              "touches and of the last model, σ as the replayed model has it ('model': its "
+              f"amplitude rule {_rules(campaigns)}) and multiplied by each correction, "
+              "computed from the contacts of the touches before (a count in brackets: the "
+              "runs that had contacts for it).", ""]
+    lines += table_head(["campaign", "strategy", "touches", "model", *CORRECTIONS])
     for name, strategy, sel in cells(campaigns):
         for label in (*BUDGETS, "last"):
             lines.append("| " + " | ".join(
                 [name, strategy, str(label),
-                 *[_score(sel, label, c) for c in ("ML", *CORRECTIONS)]]) + " |")
+                 *[_score(sel, label, c) for c in ("model", *CORRECTIONS)]]) + " |")
     lines += ["", "## z_rms by distance from the data, last model", "",
-              "Median over runs, σ as estimated (ML) → multiplied by the per-touch "
+              "Median over runs, σ as the model has it → multiplied by the per-touch "
               "amplitude's correction with the touch noise → without it → by the correction "
               "by distance.", ""]
     lines += table_head(["campaign", "strategy", *[bin_label(b) for b in bins]])
@@ -239,7 +247,7 @@ def report(campaigns: dict[str, list[dict]], command: str) -> str:
             row.append(" → ".join(
                 _median([r["scores"]["last"][c][2][b] for r in sel
                          if r["scores"]["last"][c] is not None])
-                for c in ("ML", "amplitude, per touch", "per touch, without the touch noise",
+                for c in ("model", "amplitude, per touch", "per touch, without the touch noise",
                           "by distance")))
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"

@@ -394,6 +394,22 @@ def test_atlas_parameters_added_since_a_log_take_the_values_of_before():
         "atlas": AtlasParams().to_dict()}
 
 
+def test_logs_from_before_the_touches_amplitude_replay_with_the_likelihoods():
+    from gpatlas.explore.loop import with_added_defaults
+
+    logged = GPParams().to_dict()
+    for name in ("amplitude", "amplitude_min_touches", "amplitude_prior_touches"):
+        del logged[name]
+    assert GPParams(**with_added_defaults({"gp": logged})["gp"]).amplitude == "likelihood"
+    # a log of the touches' amplitude from before its prior: the touches' mean alone
+    logged = GPParams(amplitude="touches", amplitude_min_touches=5).to_dict()
+    del logged["amplitude_prior_touches"]
+    replayed = GPParams(**with_added_defaults({"gp": logged})["gp"])
+    assert (replayed.amplitude, replayed.amplitude_min_touches,
+            replayed.amplitude_prior_touches) == ("touches", 5, 0)
+    assert with_added_defaults({"gp": GPParams().to_dict()}) == {"gp": GPParams().to_dict()}
+
+
 def test_resume_refuses_different_parameters(tmp_path, uninterrupted):
     path = uninterrupted[0]
     with pytest.raises(ValueError, match=r"stop\.max_touches: log 6, now 9.*"

@@ -344,8 +344,10 @@ def _params_of(strategy, gp_params, stop, params) -> dict:
 
 
 #: Parameters added to gpatlas with a default that changes what a run does, and the value
-#: that reproduces the runs logged before they existed.
-_VALUE_BEFORE_ADDED = {"atlas": {"roots": {"slide_on_m": 0.0, "slide_on_min_m": 0.01}}}
+#: that reproduces the runs logged before they existed. (``amplitude`` came before its prior:
+#: the touches' amplitude of those logs is their mean alone.)
+_VALUE_BEFORE_ADDED = {"atlas": {"roots": {"slide_on_m": 0.0, "slide_on_min_m": 0.01}},
+                       "gp": {"amplitude": "likelihood", "amplitude_prior_touches": 0}}
 
 
 def with_added_defaults(logged: dict) -> dict:
