@@ -180,7 +180,7 @@ def run_campaign_benchmark(script: str, doc: str, measure, report) -> None:
     """The ``main`` of a benchmark over campaign folders: parse the command line, ``measure``
     every run, write ``report(campaigns, command)`` to ``benchmarks/results/<script>.md``."""
     name = Path(script).name
-    parser = campaign_parser(doc.splitlines()[0], Path(name).with_suffix(".md").name)
+    parser = campaign_parser(doc.splitlines()[0], Path(script).with_suffix(".md").name)
     args = parser.parse_args()
     campaigns = measure_campaigns(parser, args, measure)
     write_report(args, report(campaigns, campaign_command(name, args)))
