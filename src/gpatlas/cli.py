@@ -416,9 +416,11 @@ def benchmark(
     mesh_dir: Annotated[Path | None, typer.Option(
         help="Every NAME.stl|ply|obj in this folder is an object.")] = None,
     initial_dir: Annotated[Path | None, typer.Option(
-        help="Initial clouds NAME.pcd|ply|xyz paired with the meshes by name.")] = None,
+        help="Initial clouds NAME.pcd|ply|xyz paired with the meshes by name, cleaned as "
+        "explore cleans --cloud (invalid pixels, duplicates, outliers).")] = None,
     gt_dir: Annotated[Path | None, typer.Option(
-        help="Ground-truth clouds NAME.pcd|ply|xyz paired by name (else the mesh).")] = None,
+        help="Ground-truth clouds NAME.pcd|ply|xyz paired by name (else the mesh; NaN/inf "
+        "points dropped).")] = None,
     units: Annotated[str, typer.Option(help="Units of --mesh-dir meshes and clouds: m or mm.")
                      ] = "m",
     strategies: Annotated[str, typer.Option(help="Comma-separated strategies.")

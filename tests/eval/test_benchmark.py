@@ -294,7 +294,7 @@ def test_run_task_reads_clouds_in_the_object_units(mesh_dirs, tmp_path, monkeypa
     meshes, initial, gt = mesh_dirs
     seen = {}
 
-    def fake_run(spec, mesh, out_dir, initial_cloud=None, ground_truth=None):
+    def fake_run(spec, mesh, out_dir, initial_cloud=None, ground_truth=None, run_info=None):
         seen[spec.object_name] = (mesh, initial_cloud, ground_truth)
         return {"object": spec.object_name, "strategy": spec.strategy, "seed": spec.seed,
                 "touches": 0, "history": [], "params": {}}
@@ -311,6 +311,57 @@ def test_run_task_reads_clouds_in_the_object_units(mesh_dirs, tmp_path, monkeypa
     assert seen["b"][1].shape == (50, 3)
     assert seen["c"][1] is None
     assert np.allclose(seen["c"][2], read_cloud(gt / "c.ply") * 1e-3)
+
+
+def _organised_view(path, view_mm: np.ndarray) -> None:
+    """``view_mm`` as a real camera writes it: invalid pixels (NaN rows) and a flying pixel."""
+    rows = np.vstack([view_mm, np.full((5, 3), np.nan), [[500.0, 500.0, 500.0]]])
+    np.savetxt(path, rows)  # write_cloud refuses NaN, a camera driver does not
+
+
+def test_a_real_views_invalid_pixels_and_outliers_are_cleaned_as_explore_cleans_them(
+        mesh_dirs, tmp_path):
+    meshes, initial, gt = mesh_dirs
+    from gpatlas.perception.io import read_cloud
+
+    view = read_cloud(initial / "a.pcd")
+    (initial / "a.pcd").unlink()
+    _organised_view(initial / "a.xyz", view)
+    gt_rows = np.vstack([read_cloud(gt / "c.ply"), [[np.nan, 0.0, 0.0]]])
+    (gt / "c.ply").unlink()
+    np.savetxt(gt / "c.xyz", gt_rows)
+    for name in ("b.ply", "c.obj"):
+        (meshes / name).unlink()
+    trimesh.creation.icosphere(subdivisions=2, radius=40.0).export(meshes / "c.stl")
+    spec = tiny_spec(discover_objects(meshes, initial, gt, units="mm"), strategies=("random",))
+    with pytest.warns(UserWarning) as said:
+        rows = run_campaign(spec, tmp_path / "out")
+    assert [r["status"] for r in rows] == ["ok", "ok"], rows
+    messages = " ".join(str(w.message) for w in said)
+    assert "a.xyz: kept" in messages and "NaN/inf" in messages  # each said once, up front
+    assert sum("a.xyz: kept" in str(w.message) for w in said) == 1
+    from gpatlas.eval.run import logged_run
+    from gpatlas.explore.session import FILENAME, SessionLog
+
+    run_a = tmp_path / "out" / "runs" / "a__random__default__s0"
+    with SessionLog.open(run_a / FILENAME) as log:
+        np.testing.assert_allclose(log.initial_cloud(), view * 1e-3)
+    cleaning = logged_run(run_a)["initial_cloud_cleaning"]
+    assert (cleaning["n_in"], cleaning["n_out"]) == (len(view) + 6, len(view))
+    assert rows[0]["n_initial_points"] == len(view)
+
+
+def test_a_view_with_too_few_points_left_stops_the_campaign_before_any_run(mesh_dirs,
+                                                                           tmp_path):
+    meshes, initial, _ = mesh_dirs
+    (initial / "a.pcd").unlink()
+    rows = np.full((40, 3), np.nan)
+    rows[:4] = np.eye(4, 3) * 40.0  # four valid pixels
+    np.savetxt(initial / "a.xyz", rows)
+    spec = tiny_spec(discover_objects(meshes, initial, units="mm"), strategies=("random",))
+    with pytest.raises(ValueError, match=r"a\.xyz: 4 of 40 points remain after cleaning"):
+        run_campaign(spec, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
 
 
 # ----------------------------------------------------------------------------- outputs

@@ -39,6 +39,7 @@ from gpatlas.folders import campaign as campaign_folder
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.campaign import result_row, run_id, write_results_csv
 from gpatlas.perception.io import UNIT_SCALE, read_cloud
+from gpatlas.perception.sensor import read_sensor_cloud
 from gpatlas.presets import Preset, get_preset
 
 __all__ = [
@@ -322,10 +323,35 @@ def _error_row(task: RunTask, err: BaseException) -> dict:
             "preset": task.preset.name, "probe": task.probe, "seed": task.seed}
 
 
-def _read_scaled(path: str | None, units: str) -> np.ndarray | None:
-    if path is None:
-        return None
-    return read_cloud(path) * UNIT_SCALE[units]
+def _read_object_clouds(obj: CampaignObject) -> tuple[np.ndarray | None, np.ndarray | None,
+                                                      dict]:
+    """An object's initial view and ground-truth cloud in metres (None where it has none).
+
+    The view is cleaned as ``gpatlas explore --cloud`` cleans it
+    (:func:`gpatlas.perception.sensor.read_sensor_cloud`: invalid pixels, duplicates and
+    outliers dropped, a warning saying what was); the ground truth loses only its NaN/inf
+    points (a warning says how many). The dict is the run's ``run_info``: the view's
+    ``initial_cloud_cleaning`` report, as ``gpatlas explore`` logs it.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file: unreadable, or too few points left after cleaning.
+    """
+    initial, run_info = None, {}
+    if obj.initial_cloud is not None:
+        sensor = read_sensor_cloud(obj.initial_cloud, obj.units, warn=True)
+        initial, run_info = sensor.points, {"initial_cloud_cleaning": sensor.cleaning.to_dict()}
+    gt = None if obj.ground_truth is None \
+        else read_cloud(obj.ground_truth, drop_invalid=True) * UNIT_SCALE[obj.units]
+    return initial, gt, run_info
+
+
+def _check_object_clouds(objects: Sequence[CampaignObject]) -> None:
+    """Read every object's clouds once (:func:`_read_object_clouds`), so that a bad file stops
+    the campaign before any run and each warning is said once, not once per run."""
+    for obj in objects:
+        _read_object_clouds(obj)
 
 
 def _mesh_arrays(obj: CampaignObject) -> tuple | None:
@@ -386,11 +412,12 @@ def run_task(task: RunTask, out_root, blas_threads: int | None = None,
             obj = task.object
             mesh = _mesh_from_arrays(mesh) if mesh is not None \
                 else load_object(obj.mesh, units=obj.units)
-            initial = _read_scaled(obj.initial_cloud, obj.units)
-            gt = _read_scaled(obj.ground_truth, obj.units)
+            with warnings.catch_warnings():  # said once, by _check_object_clouds
+                warnings.simplefilter("ignore", UserWarning)
+                initial, gt, run_info = _read_object_clouds(obj)
             spec = RunSpec(obj.name, task.strategy, task.preset, task.seed, task.probe)
             result = run_simulated(spec, mesh, run_dir, initial_cloud=initial,
-                                   ground_truth=gt)
+                                   ground_truth=gt, run_info=run_info)
         return result_row(task.run_id, result)
     except Exception as err:  # a failed run is a row, not the end of the campaign
         with contextlib.suppress(OSError):
@@ -541,6 +568,7 @@ def run_campaign(spec: CampaignSpec, out_dir, workers: int = 1, dask_scheduler=N
     threads = blas_threads
     out_root = Path(out_dir).resolve()
     tasks = plan_runs(spec)
+    _check_object_clouds(spec.objects)
     expected = jsonable(spec.resolved_preset.to_dict())  # as result.json holds it
     rows, pending = [], []
     for task in tasks:
