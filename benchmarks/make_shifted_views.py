@@ -1,0 +1,71 @@
+"""Camera views with a registration error: each run's initial view moved by a fixed distance
+in a random direction, for ``gpatlas benchmark --initial-dir`` (issue #12).
+
+Run ``python benchmarks/make_shifted_views.py CAMPAIGN --seed K --shift-mm D --out DIR``:
+for every object of ``CAMPAIGN`` (a folder made by ``gpatlas benchmark`` with its ``runs/``)
+the initial view of its seed-K runs (``runs/NAME__*__sK/initial_cloud.ply``, metres) is
+translated by D mm along a unit direction drawn for that object and seed, and written to
+``DIR/NAME.ply`` in millimetres (the unit of the scanned meshes; ``--units mm``), with the
+directions in ``DIR/shifts.json``. ``--shift-mm 0`` writes the views unchanged, to check that
+the ``--initial-dir`` path reproduces the campaign.
+
+A real camera's cloud reaches the robot through a camera-to-robot calibration, and a view
+registered to a laser-scanned mesh through a registration, each good to a few millimetres.
+The simulated views are exact in that respect (only ``CameraParams.depth_noise_std`` of
+independent noise): a common offset of every point is the error they lack. The views are
+derived from the meshes: write them outside the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gpatlas.perception.io import read_cloud, write_cloud
+
+MM = 1000.0
+
+
+def shift_direction(seed: int, index: int) -> np.ndarray:
+    """A unit vector, uniform on the sphere, fixed by the seed and the object's index."""
+    v = np.random.default_rng([seed, index]).normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def seed_views(campaign: Path, seed: int) -> dict[str, Path]:
+    """Each object's initial view of its seed-``seed`` runs (all its strategies share it)."""
+    views = {}
+    for run in sorted((campaign / "runs").glob(f"*__s{seed}")):
+        cloud = run / "initial_cloud.ply"
+        if cloud.is_file():
+            views.setdefault(run.name.split("__")[0], cloud)
+    if not views:
+        raise SystemExit(f"{campaign}/runs holds no seed-{seed} run with an initial_cloud.ply")
+    return views
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("campaign", type=Path)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shift-mm", type=float, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args(argv)
+    if not np.isfinite(args.shift_mm) or args.shift_mm < 0:
+        raise SystemExit(f"--shift-mm must be a finite length >= 0, got {args.shift_mm}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    shifts = {}
+    for index, (name, path) in enumerate(seed_views(args.campaign, args.seed).items()):
+        offset_mm = args.shift_mm * shift_direction(args.seed, index)
+        write_cloud(args.out / f"{name}.ply", read_cloud(path) * MM + offset_mm)
+        shifts[name] = [round(float(c), 4) for c in offset_mm]
+    (args.out / "shifts.json").write_text(json.dumps(
+        {"seed": args.seed, "shift_mm": args.shift_mm, "offsets_mm": shifts}, indent=1) + "\n")
+    print(f"{len(shifts)} views -> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
