@@ -364,6 +364,23 @@ def test_a_view_with_too_few_points_left_stops_the_campaign_before_any_run(mesh_
     assert not (tmp_path / "out").exists()
 
 
+def test_a_view_in_another_frame_is_warned_about_once_before_the_runs(mesh_dirs, tmp_path):
+    meshes, initial, _ = mesh_dirs
+    from gpatlas.perception.io import read_cloud
+
+    view = read_cloud(initial / "a.pcd")
+    write_cloud(initial / "a.pcd", view + np.array([0.0, 0.0, 300.0]))  # the camera's frame
+    for name in ("b.ply", "c.obj"):
+        (meshes / name).unlink()
+    spec = tiny_spec(discover_objects(meshes, initial, units="mm"), strategies=("random",),
+                     max_touches=0)
+    with pytest.warns(UserWarning) as said:
+        rows = run_campaign(spec, tmp_path / "out")
+    off = [str(w.message) for w in said if "lies a median" in str(w.message)]
+    assert len(off) == 1 and off[0].startswith("object 'a': the initial view lies a median ")
+    assert [r["status"] for r in rows] == ["ok"]  # said, not refused: the user may mean it
+
+
 # ----------------------------------------------------------------------------- outputs
 
 

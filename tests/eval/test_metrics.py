@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -26,6 +27,8 @@ from gpatlas.eval.metrics import (
     sample_surface,
     spatial_order,
     surface_metrics,
+    view_distance_to_mesh,
+    warn_if_view_off_mesh,
     z_rms,
 )
 from gpatlas.geometry import fibonacci_sphere
@@ -339,3 +342,27 @@ def test_spatial_order_keeps_consecutive_points_close():
     steps = np.linalg.norm(np.diff(points[spatial_order(points)], axis=0), axis=1)
     random_steps = np.linalg.norm(np.diff(points, axis=0), axis=1)  # golden-angle order
     assert np.median(steps) < 0.2 * np.median(random_steps)
+
+
+# ----------------------------------------------------------------------------- a given view
+
+
+def test_a_views_distance_to_the_mesh_is_its_offset_from_the_surface():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    d = np.random.default_rng(0).normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for offset in (0.0, 0.004, 0.02):
+        distance = view_distance_to_mesh((0.05 + offset) * d, sphere)
+        # the samples' spacing (~0.6 mm here) adds at most about half of it
+        assert offset <= distance + 1e-4 <= offset + 0.0008, (offset, distance)
+
+
+def test_a_view_off_the_mesh_is_warned_about_and_a_registered_one_is_not():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    view = sphere.vertices[sphere.vertices[:, 2] > 0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert warn_if_view_off_mesh(view + np.array([0.0, 0.0, 0.003]), sphere, "v") < 0.004
+    with pytest.warns(UserWarning, match=r"v: the initial view lies a median \d+\.\d mm from "
+                                         r"the object's surface .*frame and units"):
+        warn_if_view_off_mesh(view + np.array([0.1, 0.0, 0.0]), sphere, "v")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -176,6 +177,7 @@ def test_a_log_of_another_writer_cannot_be_resumed_as_options(tmp_path):
         ExploreOptions.resumed(tmp_path)
 
 
+@pytest.mark.filterwarnings("ignore:.*the initial view lies a median")  # a sphere, not a bowl
 def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
     rng = np.random.default_rng(0)
     d = rng.normal(size=(400, 3))
@@ -190,6 +192,22 @@ def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(run.initial_cloud, axis=1), 0.04)
     assert run.run_info["cli"] == options.to_dict() and run.run_info["mesh_sha256"] is None
     assert run.run_info["initial_cloud_cleaning"]["n_in"] == 400
+
+
+def test_explore_warns_when_the_initial_cloud_is_not_on_the_object(tmp_path):
+    from gpatlas.sim.objects import make_object
+
+    view = trimesh.sample.sample_surface(make_object("bowl"), 400, seed=0)[0]
+    for name, points, warned in (("on.xyz", view, False),
+                                 ("off.xyz", view + np.array([0.0, 0.0, 0.5]), True)):
+        write_cloud(tmp_path / name, points)
+        options = ExploreOptions(object_name="bowl", initial_cloud=tmp_path / name)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            prepare_run(options, tmp_path / name.replace(".xyz", ""))
+        off = [str(w.message) for w in said if "lies a median" in str(w.message)]
+        assert len(off) == warned, (name, off)
+    assert off[0].startswith(f"{tmp_path / 'off.xyz'}: the initial view lies a median 4")
 
 
 @pytest.mark.parametrize(("text", "metres"), [("3mm", 0.003), ("3 mm", 0.003), ("0.3cm", 0.003),

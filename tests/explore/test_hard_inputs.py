@@ -145,8 +145,10 @@ def test_cli_explore_cleans_the_initial_cloud(tmp_path):
          "--max-touches", "0", "--history-resolution", "0", "--resolution", "16",
          "--no-report"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    # one line, as gpatlas fit and plan say it (the same cleaning step)
-    (line,) = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    # one line, as gpatlas fit and plan say it (the same cleaning step); and one more: the
+    # sphere's cap is not a view of the bowl
+    line, elsewhere = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert "view.xyz: the initial view lies a median" in elsewhere
     assert "kept 300 of 307 points" in line and "dropped 1 of 307 points with NaN/inf" in line
     assert json.loads((out / "result.json").read_text())["n_initial_points"] == 300
     with SessionLog.open(out / FILENAME) as log:

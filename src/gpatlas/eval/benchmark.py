@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from gpatlas._files import jsonable
+from gpatlas.eval.metrics import warn_if_view_off_mesh
 from gpatlas.eval.options import stop_with
 from gpatlas.eval.run import PROBES, RunSpec, run_simulated
 from gpatlas.explore.session import differences, refuse_resume
@@ -349,9 +350,21 @@ def _read_object_clouds(obj: CampaignObject) -> tuple[np.ndarray | None, np.ndar
 
 def _check_object_clouds(objects: Sequence[CampaignObject]) -> None:
     """Read every object's clouds once (:func:`_read_object_clouds`), so that a bad file stops
-    the campaign before any run and each warning is said once, not once per run."""
+    the campaign before any run and each warning is said once, not once per run; a view far
+    from its mesh is warned about (:func:`gpatlas.eval.metrics.warn_if_view_off_mesh`)."""
+    from gpatlas.sim.objects import load_object
+
     for obj in objects:
-        _read_object_clouds(obj)
+        initial, _, _ = _read_object_clouds(obj)
+        if initial is None:
+            continue
+        try:
+            with warnings.catch_warnings():  # the mesh's own warnings come with its runs
+                warnings.simplefilter("ignore", UserWarning)
+                mesh = load_object(obj.mesh, units=obj.units)
+        except Exception:  # each run then fails with the error, as before
+            continue
+        warn_if_view_off_mesh(initial, mesh, f"object {obj.name!r}")
 
 
 def _mesh_arrays(obj: CampaignObject) -> tuple | None:

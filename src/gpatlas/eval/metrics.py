@@ -38,6 +38,8 @@ __all__ = [
     "sample_surface",
     "spatial_order",
     "surface_metrics",
+    "view_distance_to_mesh",
+    "warn_if_view_off_mesh",
     "z_rms",
 ]
 
@@ -46,6 +48,12 @@ FSCORE_1MM_M = 0.001
 FSCORE_5MM_M = 0.005
 #: Tolerance of ``within_tolerance`` when the goal gives none (an implicit V_max): 3 mm.
 DEFAULT_TOLERANCE_M = 0.003
+#: A given initial view whose points lie a median farther than this from the object's mesh
+#: is in another frame or unit (a registration error is millimetres): warned about.
+VIEW_OFF_MESH_M = 0.01
+#: Mesh samples of :func:`view_distance_to_mesh` (their spacing adds ~1 mm to the distance on
+#: a 20 cm object).
+VIEW_DISTANCE_SAMPLES = 20000
 
 
 def _count(n, name: str) -> int:
@@ -83,6 +91,33 @@ def sample_surface(mesh: trimesh.Trimesh, n: int, rng: np.random.Generator) -> n
     seed = int(rng.integers(np.iinfo(np.int64).max))
     points, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
     return np.asarray(points, dtype=float)
+
+
+def view_distance_to_mesh(points, mesh: trimesh.Trimesh) -> float:
+    """Median distance (metres) from a camera view's points to the mesh's surface, measured to
+    :data:`VIEW_DISTANCE_SAMPLES` seeded area-weighted samples of it (an upper bound, by
+    about half their spacing).
+
+    Parameters
+    ----------
+    points : (n, 3) float, metres
+    mesh : trimesh.Trimesh, metres
+    """
+    pts = as_points(points, "points", allow_empty=False)
+    samples = sample_surface(mesh, VIEW_DISTANCE_SAMPLES, np.random.default_rng(0))
+    return float(np.median(cKDTree(samples).query(pts)[0]))
+
+
+def warn_if_view_off_mesh(points, mesh: trimesh.Trimesh, name: str) -> float:
+    """:func:`view_distance_to_mesh`, with a ``UserWarning`` naming ``name`` when it exceeds
+    :data:`VIEW_OFF_MESH_M` (the view is then not of this object in this frame and unit, and
+    every metric of the run would measure that). Returns the distance."""
+    distance = view_distance_to_mesh(points, mesh)
+    if distance > VIEW_OFF_MESH_M:
+        warnings.warn(f"{name}: the initial view lies a median {distance * 1e3:.1f} mm from "
+                      f"the object's surface (more than {VIEW_OFF_MESH_M * 1e3:.0f} mm): is it "
+                      "in the mesh's frame and units?", UserWarning, stacklevel=2)
+    return distance
 
 
 def ground_truth_points(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpatlas.eval.metrics import warn_if_view_off_mesh
 from gpatlas.eval.run import RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import refuse_resume
 from gpatlas.folders import run as run_folder
@@ -327,6 +328,7 @@ def prepare_run(options: ExploreOptions, folder, *, resume: bool = False) -> Pre
                              "began")
     elif options.initial_cloud is not None:
         cloud, cleaning, frame_id = _read_initial_cloud(options.initial_cloud, options.units)
+        warn_if_view_off_mesh(cloud, mesh, str(options.initial_cloud))
         run_info["initial_cloud_cleaning"] = cleaning.to_dict()
         if frame_id is not None:
             run_info["frame_id"] = frame_id
