@@ -51,8 +51,8 @@ DEFAULT_TOLERANCE_M = 0.003
 #: A given initial view whose points lie a median farther than this from the object's mesh
 #: is in another frame or unit (a registration error is millimetres): warned about.
 VIEW_OFF_MESH_M = 0.01
-#: Mesh samples of :func:`view_distance_to_mesh` (their spacing adds ~1 mm to the distance on
-#: a 20 cm object).
+#: Mesh samples of :func:`view_distance_to_mesh` (about half their spacing adds to the
+#: distance: 0.6 mm on a 10 cm sphere, 1-1.5 mm on a 20 cm object).
 VIEW_DISTANCE_SAMPLES = 20000
 
 
