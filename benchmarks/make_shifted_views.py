@@ -7,7 +7,10 @@ the initial view of its seed-K runs (``runs/NAME__*__sK/initial_cloud.ply``, met
 translated by D mm along a unit direction drawn for that object and seed, and written to
 ``DIR/NAME.ply`` in millimetres (the unit of the scanned meshes; ``--units mm``), with the
 directions in ``DIR/shifts.json``. ``--shift-mm 0`` writes the views unchanged, to check that
-the ``--initial-dir`` path reproduces the campaign.
+the ``--initial-dir`` path reproduces the campaign. ``--builtin-meshes MESHDIR`` also writes
+the built-in objects there as ``NAME.stl`` in millimetres, for ``--mesh-dir MESHDIR --units mm``
+(``--initial-dir`` needs mesh files; the float32 STL makes runs differ from the built-in ones
+in the last bits, and so in their touches: run the exact views' campaign on them too).
 
 A real camera's cloud reaches the robot through a camera-to-robot calibration, and a view
 registered to a laser-scanned mesh through a registration, each good to a few millimetres.
@@ -47,13 +50,27 @@ def seed_views(campaign: Path, seed: int) -> dict[str, Path]:
     return views
 
 
+def write_builtin_meshes(folder: Path) -> None:
+    """Every built-in object as ``folder/NAME.stl``, millimetres."""
+    from gpatlas.sim.objects import builtin_objects, make_object
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in builtin_objects():
+        mesh = make_object(name).copy()
+        mesh.apply_scale(MM)
+        mesh.export(folder / f"{name}.stl")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("campaign", type=Path)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--shift-mm", type=float, required=True)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--builtin-meshes", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.builtin_meshes is not None:
+        write_builtin_meshes(args.builtin_meshes)
     if not np.isfinite(args.shift_mm) or args.shift_mm < 0:
         raise SystemExit(f"--shift-mm must be a finite length >= 0, got {args.shift_mm}")
     args.out.mkdir(parents=True, exist_ok=True)
