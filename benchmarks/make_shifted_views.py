@@ -69,10 +69,10 @@ def main(argv=None) -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--builtin-meshes", type=Path, default=None)
     args = ap.parse_args(argv)
-    if args.builtin_meshes is not None:
-        write_builtin_meshes(args.builtin_meshes)
     if not np.isfinite(args.shift_mm) or args.shift_mm < 0:
         raise SystemExit(f"--shift-mm must be a finite length >= 0, got {args.shift_mm}")
+    if args.builtin_meshes is not None:
+        write_builtin_meshes(args.builtin_meshes)
     args.out.mkdir(parents=True, exist_ok=True)
     shifts = {}
     for index, (name, path) in enumerate(seed_views(args.campaign, args.seed).items()):

@@ -353,7 +353,7 @@ def test_a_views_distance_to_the_mesh_is_its_offset_from_the_surface():
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     for offset in (0.0, 0.004, 0.02):
         distance = view_distance_to_mesh((0.05 + offset) * d, sphere)
-        # the samples' spacing (~0.6 mm here) adds at most about half of it
+        # samples ~1.25 mm apart on this sphere add about half of that (0.6 mm) to the median
         assert offset <= distance + 1e-4 <= offset + 0.0008, (offset, distance)
 
 
