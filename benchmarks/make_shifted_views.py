@@ -1,10 +1,12 @@
 """Camera views with a registration error: each run's initial view moved by a fixed distance
 in a random direction, for ``gpatlas benchmark --initial-dir`` (issue #12).
 
-Run ``python benchmarks/make_shifted_views.py CAMPAIGN --seed K --shift-mm D --out DIR``:
+Run ``python benchmarks/make_shifted_views.py CAMPAIGN --seed K --shift-mm D [--rotate-deg A]
+--out DIR``:
 for every object of ``CAMPAIGN`` (a folder made by ``gpatlas benchmark`` with its ``runs/``)
 the initial view of its seed-K runs (``runs/NAME__*__sK/initial_cloud.ply``, metres) is
-translated by D mm along a unit direction drawn for that object and seed, and written to
+translated by D mm along a unit direction drawn for that object and seed (and first turned by
+A degrees about its centroid, around another such direction), and written to
 ``DIR/NAME.ply`` in millimetres (the unit of the scanned meshes; ``--units mm``), with the
 directions in ``DIR/shifts.json``. ``--shift-mm 0`` writes the views unchanged, to check that
 the ``--initial-dir`` path reproduces the campaign. ``--builtin-meshes MESHDIR`` also writes
@@ -38,6 +40,13 @@ def shift_direction(seed: int, index: int) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def rotation(axis: np.ndarray, degrees: float) -> np.ndarray:
+    """The (3, 3) rotation by ``degrees`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    a = np.radians(degrees)
+    return np.eye(3) + np.sin(a) * k + (1.0 - np.cos(a)) * k @ k
+
+
 def seed_views(campaign: Path, seed: int) -> dict[str, Path]:
     """Each object's initial view of its seed-``seed`` runs (all its strategies share it)."""
     views = {}
@@ -66,21 +75,30 @@ def main(argv=None) -> None:
     ap.add_argument("campaign", type=Path)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--shift-mm", type=float, required=True)
+    ap.add_argument("--rotate-deg", type=float, default=0.0)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--builtin-meshes", type=Path, default=None)
     args = ap.parse_args(argv)
     if not np.isfinite(args.shift_mm) or args.shift_mm < 0:
         raise SystemExit(f"--shift-mm must be a finite length >= 0, got {args.shift_mm}")
+    if not np.isfinite(args.rotate_deg):
+        raise SystemExit(f"--rotate-deg must be finite, got {args.rotate_deg}")
     if args.builtin_meshes is not None:
         write_builtin_meshes(args.builtin_meshes)
     args.out.mkdir(parents=True, exist_ok=True)
     shifts = {}
     for index, (name, path) in enumerate(seed_views(args.campaign, args.seed).items()):
         offset_mm = args.shift_mm * shift_direction(args.seed, index)
-        write_cloud(args.out / f"{name}.ply", read_cloud(path) * MM + offset_mm)
+        view = read_cloud(path) * MM
+        if args.rotate_deg:  # (no round trip through the centroid otherwise: exact copies)
+            centre = view.mean(axis=0)
+            turn = rotation(shift_direction(args.seed + 1000, index), args.rotate_deg)
+            view = (view - centre) @ turn.T + centre
+        write_cloud(args.out / f"{name}.ply", view + offset_mm)
         shifts[name] = [round(float(c), 4) for c in offset_mm]
     (args.out / "shifts.json").write_text(json.dumps(
-        {"seed": args.seed, "shift_mm": args.shift_mm, "offsets_mm": shifts}, indent=1) + "\n")
+        {"seed": args.seed, "shift_mm": args.shift_mm, "rotate_deg": args.rotate_deg,
+         "offsets_mm": shifts}, indent=1) + "\n")
     print(f"{len(shifts)} views -> {args.out}")
 
 
