@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench_touch_calibration import logged_contacts
+from compare_results import STRATEGIES
 from gpatlas.explore.session import FILENAME, SessionLog
 
 BUDGETS = (10, 20, 50)
@@ -42,7 +43,6 @@ IRLS_ITERATIONS = 10
 #: The residuals' robust scale never falls below this (metres).
 MIN_SCALE_M = 2e-4
 MAD_TO_STD = 1.4826
-STRATEGIES = ("atlas-slide", "atlas-poke", "random", "max-variance")
 
 
 def plane_equations(view: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -65,12 +65,11 @@ def plane_equations(view: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray,
     return np.reshape(normals, (-1, 3)), np.asarray(rhs)
 
 
-def estimate_offset(view: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray | None, int]:
-    """The view's offset (3,) metres, or None with fewer than MIN_EQUATIONS equations; and
-    how many equations there were."""
+def estimate_offset(view: np.ndarray, contacts: np.ndarray) -> np.ndarray | None:
+    """The view's offset (3,) metres, or None with fewer than MIN_EQUATIONS equations."""
     N, b = plane_equations(view, contacts)
     if len(b) < MIN_EQUATIONS:
-        return None, len(b)
+        return None
     t = np.zeros(3)
     for _ in range(IRLS_ITERATIONS):
         r = N @ t - b
@@ -79,7 +78,7 @@ def estimate_offset(view: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray 
         w = np.minimum(1.0, k / np.maximum(np.abs(r), 1e-300))
         A = (N * w[:, None]).T @ N / scale**2 + np.eye(3) / PRIOR_M**2
         t = np.linalg.solve(A, (N * w[:, None]).T @ b / scale**2)
-    return t, len(b)
+    return t
 
 
 def run_rows(campaign: Path, shifts: dict | None) -> list[dict]:
@@ -95,7 +94,7 @@ def run_rows(campaign: Path, shifts: dict | None) -> list[dict]:
         touches = logged_contacts(run)
         for budget in BUDGETS:
             found = [c for c in touches[:budget] if len(c)]
-            t, _ = estimate_offset(view, np.concatenate(found) if found else np.zeros((0, 3)))
+            t = estimate_offset(view, np.concatenate(found) if found else np.zeros((0, 3)))
             rows.append({"strategy": strategy, "budget": budget, "estimable": t is not None,
                          "error_mm": np.nan if t is None else 1e3 * np.linalg.norm(t - truth),
                          "length_mm": np.nan if t is None else 1e3 * np.linalg.norm(t)})
