@@ -194,6 +194,43 @@ def test_raycast_depth_noise_is_along_the_ray(sphere):
     assert np.std(along) == pytest.approx(0.002, rel=0.15)
 
 
+def test_correlated_depth_error_is_added_after_the_independent_noise(sphere):
+    # The independent part draws first, so the views without the correlated error (every
+    # campaign before it existed) are reproduced; the rest of the offset is that error, along
+    # the ray, at each hit pixel.
+    eye = np.array([0.0, -0.6, 0.0])
+    params = CameraParams(depth_noise_std=0.001, depth_noise_correlated_std=0.003)
+    plain, face = DepthCamera(CameraParams(depth_noise_std=0.001)).raycast(
+        sphere, eye, [0, 0, 0], np.random.default_rng(4))
+    noisy, face2 = DepthCamera(params).raycast(sphere, eye, [0, 0, 0], np.random.default_rng(4))
+    np.testing.assert_array_equal(face, face2)
+    twin = np.random.default_rng(4)
+    twin.normal(size=len(face))  # the independent part
+    error = DepthCamera(params).correlated_depth_error(twin)
+    directions = DepthCamera(params).pixel_directions(eye, [0, 0, 0])
+    hit = RayCaster(sphere).first_hits(np.broadcast_to(eye, directions.shape), directions)[2] >= 0
+    assert hit.sum() == len(face)
+    np.testing.assert_allclose(noisy - plain, error[hit, None] * directions[hit], atol=1e-12)
+    assert np.std(error) > 0.001
+
+
+def test_correlated_depth_error_has_the_stated_std_and_correlation_everywhere():
+    # Statistical: 3000 draws; every pixel's std, the corners' included (no border inflation),
+    # and the correlation exp(-d^2 / (4 px^2)) between pixels d apart, within sampling error.
+    cam = DepthCamera(CameraParams(width=40, height=30, depth_noise_correlated_std=0.002,
+                                   depth_noise_correlation_px=5.0))
+    rng = np.random.default_rng(11)
+    draws = np.array([cam.correlated_depth_error(rng).reshape(30, 40) for _ in range(3000)])
+    std = draws.std(axis=0)
+    # the std of a std estimate from n normal draws is about std / sqrt(2 n): 1.3 % here
+    assert np.all(np.abs(std / 0.002 - 1) < 0.06), (std.min(), std.max())
+    for (r0, c0), (r1, c1) in (((15, 20), (15, 25)), ((0, 0), (0, 10)), ((29, 39), (22, 39))):
+        d2 = (r1 - r0) ** 2 + (c1 - c0) ** 2
+        rho = np.corrcoef(draws[:, r0, c0], draws[:, r1, c1])[0, 1]
+        assert rho == pytest.approx(np.exp(-d2 / (4 * 5.0 ** 2)), abs=0.06)
+    assert abs(draws.mean()) < 0.0002
+
+
 def test_raycast_occlusion_and_face_index(sphere):
     # A plate between the eye and the sphere hides it completely; face_index tells the parts.
     plate = trimesh.creation.box(extents=[0.5, 0.5, 0.01]).apply_translation([0, 0, 0.3])
@@ -278,6 +315,10 @@ def test_camera_params_validation():
         CameraParams(fov_deg=180)
     with pytest.raises(ValueError, match="depth_noise_std"):
         CameraParams(depth_noise_std=-1)
+    with pytest.raises(ValueError, match="depth_noise_correlated_std"):
+        CameraParams(depth_noise_correlated_std=-0.001)
+    with pytest.raises(ValueError, match="depth_noise_correlation_px"):
+        CameraParams(depth_noise_correlation_px=0)
     with pytest.raises(ValueError, match="width"):
         CameraParams(width=0)
     with pytest.raises(ValueError, match="voxel_size"):

@@ -143,6 +143,15 @@ def test_the_gripper_occludes_part_of_the_object(mug, mug_scene):
     assert hidden.sum() < 0.5 * sees_object.sum()
 
 
+def test_the_scene_camera_carries_the_correlated_depth_error(mug):
+    params = SceneParams(depth_noise_correlated_std=0.003, depth_noise_correlation_px=5.0)
+    camera = params.camera_params()
+    assert (camera.depth_noise_correlated_std, camera.depth_noise_correlation_px) == (0.003, 5.0)
+    assert SceneParams().camera_params().depth_noise_correlated_std == 0.0
+    with pytest.raises(ValueError, match="depth_noise_correlation_px"):
+        SceneParams(depth_noise_correlation_px=0)
+
+
 def test_scene_params_are_validated(mug):
     with pytest.raises(ValueError, match="grasp_height_fraction"):
         SceneParams(grasp_height_fraction=1.5)

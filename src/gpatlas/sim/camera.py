@@ -2,9 +2,12 @@
 
 A pinhole camera casts one ray through every pixel centre and keeps the first hit, so only the
 surface facing the camera (and not occluded by other parts) is ever seen. Depth noise is added
-along each ray. :meth:`DepthCamera.capture` then voxel-downsamples the cloud and, if needed,
-adapts the voxel size so that the number of points lands in the range of the paper's initial
-views (150-700 points).
+along each ray: independent per pixel, and optionally a smooth error shared by neighbouring
+pixels, as a real depth camera's (its residual calibration and multipath errors are correlated
+over many pixels; voxel downsampling averages the independent part away, not this one).
+:meth:`DepthCamera.capture` then voxel-downsamples the cloud and, if needed, adapts the voxel
+size so that the number of points lands in the range of the paper's initial views (150-700
+points).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from gpatlas._params import Integer, Ordered, Params, Real, param
 from gpatlas._validate import as_points
@@ -23,6 +27,8 @@ __all__ = ["CameraParams", "DepthCamera", "look_at"]
 
 #: When the viewing direction is this close to +-z (|cos|), the up vector becomes +y.
 _UP_PARALLEL_COS = 0.999
+#: The correlated depth error's Gaussian kernel is cut at this many standard deviations.
+_KERNEL_TRUNCATE = 4.0
 
 
 @dataclass(frozen=True)
@@ -36,7 +42,16 @@ class CameraParams(Params):
     fov_deg : float
         Horizontal field of view, degrees (the vertical one follows from the aspect ratio).
     depth_noise_std : float
-        Standard deviation of the Gaussian depth noise along each ray, metres.
+        Standard deviation of the Gaussian depth noise along each ray, independent per pixel,
+        metres.
+    depth_noise_correlated_std : float
+        Standard deviation of a second, spatially correlated depth error along each ray, metres
+        (0: none): white noise on the image smoothed by a Gaussian of
+        ``depth_noise_correlation_px`` pixels, scaled to this standard deviation at a pixel
+        of the image's interior.
+    depth_noise_correlation_px : float
+        Standard deviation, in pixels, of the Gaussian that smooths the correlated error (its
+        correlation between two pixels ``d`` apart is ``exp(-d**2 / (4 * px**2))``).
     voxel_size : float
         Initial voxel edge for downsampling, metres.
     distance : float
@@ -55,6 +70,8 @@ class CameraParams(Params):
     height: int = param(72, Integer(low=1))
     fov_deg: float = param(30.0, Real(0, 180, closed="neither"))
     depth_noise_std: float = param(0.001, Real(low=0))
+    depth_noise_correlated_std: float = param(0.0, Real(low=0))
+    depth_noise_correlation_px: float = param(8.0, Real(low=0, closed="neither"))
     voxel_size: float = param(0.005, Real(low=0, closed="neither"))
     distance: float = param(0.6, Real(low=0, closed="neither"))
     min_points: int = param(150, Integer(low=1))
@@ -140,7 +157,8 @@ class DepthCamera:
         eye, target : (3,) float
             Camera position and the point it looks at, metres.
         rng : numpy.random.Generator
-            Draws the depth noise.
+            Draws the depth noise (the independent part first, then the correlated one, so a
+            camera without the correlated error draws the same numbers as before it existed).
 
         Returns
         -------
@@ -158,8 +176,35 @@ class DepthCamera:
         depth = t[hit]
         if self.params.depth_noise_std > 0:
             depth = depth + rng.normal(0.0, self.params.depth_noise_std, depth.shape[0])
+        if self.params.depth_noise_correlated_std > 0:
+            depth = depth + self.correlated_depth_error(rng)[hit]
         points = eye + depth[:, None] * directions[hit]
         return points, face[hit]
+
+    def correlated_depth_error(self, rng: np.random.Generator) -> np.ndarray:
+        """One draw of the smooth depth error of every pixel, row-major, metres.
+
+        White noise on the image, padded by the kernel's radius so that every pixel is an
+        interior one (a reflecting border would double the variance in the corners), smoothed
+        by :func:`scipy.ndimage.gaussian_filter` (``depth_noise_correlation_px``) and divided
+        by the smoothing's gain on white noise (the square root of the sum of its squared
+        weights), so that every pixel's error has standard deviation
+        ``depth_noise_correlated_std``.
+
+        Returns
+        -------
+        (height * width,) float
+        """
+        p = self.params
+        sigma = p.depth_noise_correlation_px
+        radius = int(_KERNEL_TRUNCATE * sigma + 0.5)  # as scipy.ndimage rounds it
+        white = rng.standard_normal((p.height + 2 * radius, p.width + 2 * radius))
+        smooth = ndimage.gaussian_filter(white, sigma, truncate=_KERNEL_TRUNCATE)
+        smooth = smooth[radius:radius + p.height, radius:radius + p.width]
+        weights = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+        weights /= weights.sum()
+        gain = float(np.sum(weights ** 2))  # the 2-D kernel's is the square of the 1-D one's
+        return (p.depth_noise_correlated_std / gain * smooth).ravel()
 
     def default_viewpoint(self, mesh, rng: np.random.Generator):
         """A random eye in the upper hemisphere around the bounding-box centre.

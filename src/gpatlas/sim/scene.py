@@ -121,6 +121,9 @@ class SceneParams(Params):
         Horizontal field of view.
     depth_noise_std : float
         Standard deviation of the depth noise along each ray.
+    depth_noise_correlated_std, depth_noise_correlation_px : float
+        The camera's spatially correlated depth error (see
+        :class:`~gpatlas.sim.camera.CameraParams`; 0: none).
     """
 
     grasp_azimuth_deg: float = param(90.0, Real())
@@ -149,6 +152,8 @@ class SceneParams(Params):
     image_height: int = param(120, Integer(low=1))
     fov_deg: float = param(40.0, Real(0, 180, closed="neither"))
     depth_noise_std: float = param(0.001, NON_NEGATIVE)
+    depth_noise_correlated_std: float = param(0.0, NON_NEGATIVE)
+    depth_noise_correlation_px: float = param(8.0, POSITIVE)
 
     _relations = (Ordered("finger_penetration", "finger_thickness", strict=True),
                   Ordered("clutter_size_min", "clutter_size_max"))
@@ -157,6 +162,8 @@ class SceneParams(Params):
         """The :class:`~gpatlas.sim.camera.CameraParams` of the scene camera."""
         return CameraParams(width=self.image_width, height=self.image_height,
                             fov_deg=self.fov_deg, depth_noise_std=self.depth_noise_std,
+                            depth_noise_correlated_std=self.depth_noise_correlated_std,
+                            depth_noise_correlation_px=self.depth_noise_correlation_px,
                             distance=self.camera_distance)
 
 
