@@ -95,8 +95,10 @@ def error_after(result: dict, k: int) -> float:
 
 def _group_results(folders: list[Path]):
     """``(folder, preset, strategy, results)`` per group of campaigns with per-touch metrics,
-    ``results`` the runs' result.json."""
+    ``results`` the runs' result.json (a copy of a campaign without its ``runs/`` has none)."""
     for folder in folders:
+        if not (folder / "runs").is_dir():
+            continue
         for (preset, strategy), runs in _groups(folder).items():
             results = [json.loads((folder / "runs" / r["run_id"] / "result.json").read_text())
                        for r in runs]
