@@ -143,7 +143,7 @@ def test_the_gripper_occludes_part_of_the_object(mug, mug_scene):
     assert hidden.sum() < 0.5 * sees_object.sum()
 
 
-def test_the_scene_camera_carries_the_correlated_depth_error(mug):
+def test_the_scene_camera_carries_the_correlated_depth_error():
     params = SceneParams(depth_noise_correlated_std=0.003, depth_noise_correlation_px=5.0)
     camera = params.camera_params()
     assert (camera.depth_noise_correlated_std, camera.depth_noise_correlation_px) == (0.003, 5.0)

@@ -47,8 +47,8 @@ class CameraParams(Params):
     depth_noise_correlated_std : float
         Standard deviation of a second, spatially correlated depth error along each ray, metres
         (0: none): white noise on the image smoothed by a Gaussian of
-        ``depth_noise_correlation_px`` pixels, scaled to this standard deviation at a pixel
-        of the image's interior.
+        ``depth_noise_correlation_px`` pixels, scaled to this standard deviation at every
+        pixel (:meth:`DepthCamera.correlated_depth_error`).
     depth_noise_correlation_px : float
         Standard deviation, in pixels, of the Gaussian that smooths the correlated error (its
         correlation between two pixels ``d`` apart is ``exp(-d**2 / (4 * px**2))``).
