@@ -187,9 +187,9 @@ class DepthCamera:
         White noise on the image, padded by the kernel's radius so that every pixel is an
         interior one (a reflecting border would double the variance in the corners), smoothed
         by :func:`scipy.ndimage.gaussian_filter` (``depth_noise_correlation_px``) and divided
-        by the smoothing's gain on white noise (the square root of the sum of its squared
-        weights), so that every pixel's error has standard deviation
-        ``depth_noise_correlated_std``.
+        by the smoothing's gain on white noise (the root sum of squares of its 2-D kernel, the
+        square of its 1-D kernel's, taken from the filter's response to an impulse), so that
+        every pixel's error has standard deviation ``depth_noise_correlated_std``.
 
         Returns
         -------
@@ -197,13 +197,14 @@ class DepthCamera:
         """
         p = self.params
         sigma = p.depth_noise_correlation_px
-        radius = int(_KERNEL_TRUNCATE * sigma + 0.5)  # as scipy.ndimage rounds it
+        radius = int(_KERNEL_TRUNCATE * sigma + 0.5)
         white = rng.standard_normal((p.height + 2 * radius, p.width + 2 * radius))
-        smooth = ndimage.gaussian_filter(white, sigma, truncate=_KERNEL_TRUNCATE)
+        smooth = ndimage.gaussian_filter(white, sigma, radius=radius)
         smooth = smooth[radius:radius + p.height, radius:radius + p.width]
-        weights = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
-        weights /= weights.sum()
-        gain = float(np.sum(weights ** 2))  # the 2-D kernel's is the square of the 1-D one's
+        impulse = np.zeros(2 * radius + 1)
+        impulse[radius] = 1.0
+        weights = ndimage.gaussian_filter1d(impulse, sigma, radius=radius)
+        gain = float(np.sum(weights ** 2))
         return (p.depth_noise_correlated_std / gain * smooth).ravel()
 
     def default_viewpoint(self, mesh, rng: np.random.Generator):
