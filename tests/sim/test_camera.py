@@ -231,6 +231,64 @@ def test_correlated_depth_error_has_the_stated_std_and_correlation_everywhere():
     assert abs(draws.mean()) < 0.0002
 
 
+def test_flying_pixels_lie_behind_the_edges_only():
+    # A step image: the left half at 0.50 m, the right at 0.58 m (a jump of 8 cm), the last
+    # column missing. Edges: the left column at the step (deeper neighbour) and the column
+    # beside the misses; every other pixel, and every miss, is left alone.
+    cam = DepthCamera(CameraParams(width=8, height=6, flying_pixel_fraction=1.0,
+                                   flying_pixel_spread_m=0.05, flying_pixel_jump_m=0.01))
+    depth = np.full((6, 8), 0.50)
+    depth[:, 4:] = 0.58
+    depth[:, 7] = np.inf
+    offsets = cam.flying_pixel_offsets(depth.ravel(), np.random.default_rng(2)).reshape(6, 8)
+    edge = np.zeros((6, 8), dtype=bool)
+    edge[:, 3] = edge[:, 6] = True
+    assert np.all(offsets[~edge] == 0)
+    # behind the step: up to the spread (5 cm < the 8 cm jump); beside the misses: the spread
+    assert np.all((offsets[edge] > 0) & (offsets[edge] <= 0.05))
+    small_jump = depth.copy()
+    small_jump[:, 4:7] = 0.505  # 5 mm: below the edge threshold
+    offsets = cam.flying_pixel_offsets(small_jump.ravel(), np.random.default_rng(2))
+    assert np.count_nonzero(offsets.reshape(6, 8)[:, :6]) == 0
+
+
+def test_flying_pixel_fraction_is_the_share_of_edge_pixels_mixed():
+    # Statistical: 6 x 400 edge pixels beside misses, fraction 0.3: the mixed share lies in
+    # the binomial 99.9 % band (± 3.3 sd), and the offsets are uniform up to the spread.
+    cam = DepthCamera(CameraParams(width=3, height=400, flying_pixel_fraction=0.3,
+                                   flying_pixel_spread_m=0.04))
+    depth = np.array([0.5, np.inf, 0.5])[None].repeat(400, axis=0)
+    offsets = np.concatenate([cam.flying_pixel_offsets(depth.ravel(), np.random.default_rng(s))
+                              for s in range(3)])
+    mixed = offsets[offsets > 0]
+    n = 3 * 2 * 400
+    assert abs(len(mixed) / n - 0.3) < 3.3 * np.sqrt(0.3 * 0.7 / n)
+    assert mixed.max() <= 0.04 and abs(np.mean(mixed) - 0.02) < 0.003
+
+
+def test_flying_pixels_are_drawn_last_and_move_points_along_their_rays(sphere):
+    # The views without flying pixels (every campaign before them) are reproduced: the same
+    # pixels, the same noise; the mixed ones, at the sphere's silhouette only, moved back
+    # along their rays by at most the spread.
+    eye = np.array([0.0, -0.6, 0.0])
+    base = CameraParams(depth_noise_std=0.001)
+    plain, face = DepthCamera(base).raycast(sphere, eye, [0, 0, 0], np.random.default_rng(4))
+    flying = DepthCamera(CameraParams(depth_noise_std=0.001, flying_pixel_fraction=0.5))
+    mixed, face2 = flying.raycast(sphere, eye, [0, 0, 0], np.random.default_rng(4))
+    np.testing.assert_array_equal(face, face2)
+    delta = mixed - plain
+    moved = np.linalg.norm(delta, axis=1) > 0
+    assert 0 < moved.sum() < 0.2 * len(face)
+    ray = (plain - eye) / np.linalg.norm(plain - eye, axis=1, keepdims=True)
+    along = np.einsum("ij,ij->i", delta, ray)
+    np.testing.assert_allclose(delta, along[:, None] * ray, atol=1e-12)
+    assert np.all(along[moved] > 0) and along.max() <= 0.05 + 1e-12
+    # the silhouette: the moved points' rays graze the sphere (normal nearly across the ray)
+    normals = plain / np.linalg.norm(plain, axis=1, keepdims=True)
+    grazing = np.abs(np.einsum("ij,ij->i", normals, ray))
+    assert np.median(grazing[moved]) < np.percentile(grazing, 25)
+
+
 def test_raycast_occlusion_and_face_index(sphere):
     # A plate between the eye and the sphere hides it completely; face_index tells the parts.
     plate = trimesh.creation.box(extents=[0.5, 0.5, 0.01]).apply_translation([0, 0, 0.3])
@@ -317,6 +375,10 @@ def test_camera_params_validation():
         CameraParams(depth_noise_std=-1)
     with pytest.raises(ValueError, match="depth_noise_correlated_std"):
         CameraParams(depth_noise_correlated_std=-0.001)
+    with pytest.raises(ValueError, match="flying_pixel_fraction"):
+        CameraParams(flying_pixel_fraction=1.5)
+    with pytest.raises(ValueError, match="flying_pixel_spread_m"):
+        CameraParams(flying_pixel_spread_m=0)
     with pytest.raises(ValueError, match="depth_noise_correlation_px"):
         CameraParams(depth_noise_correlation_px=0)
     with pytest.raises(ValueError, match="width"):

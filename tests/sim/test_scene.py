@@ -152,6 +152,17 @@ def test_the_scene_camera_carries_the_correlated_depth_error():
         SceneParams(depth_noise_correlation_px=0)
 
 
+def test_the_scene_camera_carries_the_flying_pixels():
+    params = SceneParams(flying_pixel_fraction=0.4, flying_pixel_spread_m=0.03,
+                         flying_pixel_jump_m=0.02)
+    camera = params.camera_params()
+    assert (camera.flying_pixel_fraction, camera.flying_pixel_spread_m,
+            camera.flying_pixel_jump_m) == (0.4, 0.03, 0.02)
+    assert SceneParams().camera_params().flying_pixel_fraction == 0.0
+    with pytest.raises(ValueError, match="flying_pixel_fraction"):
+        SceneParams(flying_pixel_fraction=-0.1)
+
+
 def test_scene_params_are_validated(mug):
     with pytest.raises(ValueError, match="grasp_height_fraction"):
         SceneParams(grasp_height_fraction=1.5)

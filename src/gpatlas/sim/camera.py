@@ -4,7 +4,10 @@ A pinhole camera casts one ray through every pixel centre and keeps the first hi
 surface facing the camera (and not occluded by other parts) is ever seen. Depth noise is added
 along each ray: independent per pixel, and optionally a smooth error shared by neighbouring
 pixels, as a real depth camera's (its residual calibration and multipath errors are correlated
-over many pixels; voxel downsampling averages the independent part away, not this one).
+over many pixels; voxel downsampling averages the independent part away, not this one), and
+optionally flying pixels: at a depth edge (a silhouette, or a part occluding another) a real
+time-of-flight or stereo pixel mixes the near and the far surface and returns a depth between
+them, a veil of points behind the edge that lies on no surface.
 :meth:`DepthCamera.capture` then voxel-downsamples the cloud and, if needed, adapts the voxel
 size so that the number of points lands in the range of the paper's initial views (150-700
 points).
@@ -52,6 +55,15 @@ class CameraParams(Params):
     depth_noise_correlation_px : float
         Standard deviation, in pixels, of the Gaussian that smooths the correlated error (its
         correlation between two pixels ``d`` apart is ``exp(-d**2 / (4 * px**2))``).
+    flying_pixel_fraction : float
+        Share of the edge pixels that return a mixed depth (0: none). An edge pixel is a hit
+        whose 4-neighbour misses, or lies deeper by more than ``flying_pixel_jump_m``
+        (:meth:`DepthCamera.flying_pixel_offsets`).
+    flying_pixel_spread_m : float
+        A mixed pixel lies behind its true depth by a uniform amount up to the edge's depth
+        jump, and at most this far (the only bound where the neighbour sees nothing), metres.
+    flying_pixel_jump_m : float
+        The smallest depth jump to a neighbour that makes an edge, metres.
     voxel_size : float
         Initial voxel edge for downsampling, metres.
     distance : float
@@ -72,6 +84,9 @@ class CameraParams(Params):
     depth_noise_std: float = param(0.001, Real(low=0))
     depth_noise_correlated_std: float = param(0.0, Real(low=0))
     depth_noise_correlation_px: float = param(8.0, Real(low=0, closed="neither"))
+    flying_pixel_fraction: float = param(0.0, Real(0, 1))
+    flying_pixel_spread_m: float = param(0.05, Real(low=0, closed="neither"))
+    flying_pixel_jump_m: float = param(0.01, Real(low=0, closed="neither"))
     voxel_size: float = param(0.005, Real(low=0, closed="neither"))
     distance: float = param(0.6, Real(low=0, closed="neither"))
     min_points: int = param(150, Integer(low=1))
@@ -157,8 +172,9 @@ class DepthCamera:
         eye, target : (3,) float
             Camera position and the point it looks at, metres.
         rng : numpy.random.Generator
-            Draws the depth noise (the independent part first, then the correlated one, so a
-            camera without the correlated error draws the same numbers as before it existed).
+            Draws the depth noise: the independent part, then the correlated one, then the
+            flying pixels, so that a camera without the later parts draws the same numbers as
+            before they existed.
 
         Returns
         -------
@@ -178,6 +194,8 @@ class DepthCamera:
             depth = depth + rng.normal(0.0, self.params.depth_noise_std, depth.shape[0])
         if self.params.depth_noise_correlated_std > 0:
             depth = depth + self.correlated_depth_error(rng)[hit]
+        if self.params.flying_pixel_fraction > 0:
+            depth = depth + self.flying_pixel_offsets(t, rng)[hit]
         points = eye + depth[:, None] * directions[hit]
         return points, face[hit]
 
@@ -206,6 +224,38 @@ class DepthCamera:
         weights = ndimage.gaussian_filter1d(impulse, sigma, radius=radius)
         gain = float(np.sum(weights ** 2))
         return (p.depth_noise_correlated_std / gain * smooth).ravel()
+
+    def flying_pixel_offsets(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """How far behind its true depth each pixel's return lies, row-major, metres.
+
+        Edge pixels (a hit with a 4-neighbour that misses, ``inf``, or lies deeper by more than
+        ``flying_pixel_jump_m``) are each mixed with probability ``flying_pixel_fraction``;
+        a mixed pixel lies behind by U(0, min(jump, ``flying_pixel_spread_m``)), the jump
+        being to its deepest neighbour. Every other offset is 0.
+
+        Parameters
+        ----------
+        depth : (height * width,) float
+            True first-hit depth of every pixel, ``inf`` where the ray misses.
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        (height * width,) float
+        """
+        p = self.params
+        image = np.asarray(depth, dtype=float).reshape(p.height, p.width)
+        padded = np.pad(image, 1, constant_values=-np.inf)  # the border has no neighbour
+        deepest = np.max([padded[:-2, 1:-1], padded[2:, 1:-1],
+                          padded[1:-1, :-2], padded[1:-1, 2:]], axis=0)
+        with np.errstate(invalid="ignore"):
+            jump = deepest - image  # inf where a neighbour misses, nan on a miss
+        edge = np.isfinite(image) & (jump > p.flying_pixel_jump_m)
+        mixed = edge & (rng.random(image.shape) < p.flying_pixel_fraction)
+        offsets = np.zeros(image.shape)
+        reach = np.minimum(jump[mixed], p.flying_pixel_spread_m)
+        offsets[mixed] = rng.uniform(0.0, 1.0, int(mixed.sum())) * reach
+        return offsets.ravel()
 
     def default_viewpoint(self, mesh, rng: np.random.Generator):
         """A random eye in the upper hemisphere around the bounding-box centre.

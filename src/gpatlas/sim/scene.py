@@ -124,6 +124,9 @@ class SceneParams(Params):
     depth_noise_correlated_std, depth_noise_correlation_px : float
         The camera's spatially correlated depth error (see
         :class:`~gpatlas.sim.camera.CameraParams`; 0: none).
+    flying_pixel_fraction, flying_pixel_spread_m, flying_pixel_jump_m : float
+        The camera's flying pixels at depth edges (see
+        :class:`~gpatlas.sim.camera.CameraParams`; fraction 0: none).
     """
 
     grasp_azimuth_deg: float = param(90.0, Real())
@@ -154,6 +157,9 @@ class SceneParams(Params):
     depth_noise_std: float = param(0.001, NON_NEGATIVE)
     depth_noise_correlated_std: float = param(0.0, NON_NEGATIVE)
     depth_noise_correlation_px: float = param(8.0, POSITIVE)
+    flying_pixel_fraction: float = param(0.0, FRACTION)
+    flying_pixel_spread_m: float = param(0.05, POSITIVE)
+    flying_pixel_jump_m: float = param(0.01, POSITIVE)
 
     _relations = (Ordered("finger_penetration", "finger_thickness", strict=True),
                   Ordered("clutter_size_min", "clutter_size_max"))
@@ -164,6 +170,9 @@ class SceneParams(Params):
                             fov_deg=self.fov_deg, depth_noise_std=self.depth_noise_std,
                             depth_noise_correlated_std=self.depth_noise_correlated_std,
                             depth_noise_correlation_px=self.depth_noise_correlation_px,
+                            flying_pixel_fraction=self.flying_pixel_fraction,
+                            flying_pixel_spread_m=self.flying_pixel_spread_m,
+                            flying_pixel_jump_m=self.flying_pixel_jump_m,
                             distance=self.camera_distance)
 
 
