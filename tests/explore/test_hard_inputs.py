@@ -29,8 +29,13 @@ from gpatlas.explore.session import FILENAME, SessionLog
 from gpatlas.explore.strategies import AtlasPoke, MaxVariance
 from gpatlas.gp.shape import GPParams, ShapeModel
 from gpatlas.perception import io
-from gpatlas.perception.clean import CleanParams, clean_cloud
-from gpatlas.sim.camera import DepthCamera
+from gpatlas.perception.clean import (
+    CleanParams,
+    _depth_excess,
+    clean_cloud,
+    depth_excess_reference,
+)
+from gpatlas.sim.camera import CameraParams, DepthCamera
 from gpatlas.sim.objects import builtin_objects, make_object
 
 RADIUS = 0.05
@@ -121,6 +126,51 @@ def test_too_many_outliers_are_kept_with_a_warning():
     with pytest.warns(UserWarning, match="kept them all"):
         out, report = clean_cloud(cloud)
     assert len(out) == len(cloud) and report.outliers_kept >= 30
+
+
+# ------------------------------------------------------------------ flying pixels
+def _flying_view(name: str, seed: int, fraction: float):
+    """A camera view of a built-in object with flying pixels, its eye, and each point's
+    distance from the object's surface."""
+    mesh = make_object(name)
+    camera = DepthCamera(CameraParams(flying_pixel_fraction=fraction))
+    rng = np.random.default_rng(seed)
+    eye, target = camera.default_viewpoint(mesh, rng)
+    view = camera.capture(mesh, rng, eye=eye, target=target)
+    return view, eye, mesh.nearest.on_surface(view)[1]
+
+
+def test_flying_pixels_are_rejected_with_the_viewpoint():
+    # The veil behind the edges (points > 3 mm off the surface) goes; the surface's own
+    # points stay, but for the last pixels of grazing surfaces.
+    params = CleanParams(flying_jump_m=0.01)
+    removed_bad, removed_good = [], []
+    for name in ("mug", "container", "kettle"):
+        view, eye, off = _flying_view(name, 0, 0.3)
+        out, report = clean_cloud(view, params, viewpoint=eye)
+        kept = (view[:, None, :] == out[None]).all(axis=2).any(axis=1)
+        assert report.flying == len(view) - len(out) > 0 and "flying" in report.messages[-1]
+        bad = off > 0.003
+        removed_bad.append(np.mean(~kept[bad]))
+        removed_good.append(np.mean(~kept[~bad]))
+    assert min(removed_bad) > 0.6 and max(removed_good) < 0.12, (removed_bad, removed_good)
+
+
+def test_the_flying_pixel_rule_matches_its_slow_twin():
+    view, eye, _ = _flying_view("mug", 1, 0.5)
+    fast = _depth_excess(view, eye, 8)
+    np.testing.assert_allclose(fast, depth_excess_reference(view, eye, 8), atol=1e-12)
+
+
+def test_the_flying_pixel_rule_needs_the_viewpoint_and_is_off_by_default():
+    view, eye, _ = _flying_view("mug", 0, 0.3)
+    with pytest.raises(ValueError, match="needs the camera's position: pass viewpoint"):
+        clean_cloud(view, CleanParams(flying_jump_m=0.01))
+    with pytest.raises(ValueError, match="viewpoint must be 3 finite coordinates"):
+        clean_cloud(view, CleanParams(flying_jump_m=0.01), viewpoint=[0.0, np.nan, 1.0])
+    out, report = clean_cloud(view, viewpoint=eye)  # off: the viewpoint changes nothing
+    assert report.flying == 0
+    np.testing.assert_array_equal(out, clean_cloud(view)[0])
 
 
 # ------------------------------------------------------------------ units

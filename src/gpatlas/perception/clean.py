@@ -6,7 +6,15 @@
    ``ValueError`` with ``CleanParams.drop_nonfinite = False``;
 2. **duplicates**: points in the same cell of a grid of edge ``duplicate_distance_m`` are
    merged (the first is kept); exact duplicates make an exact GP's matrix singular;
-3. **outliers**, two robust rules on the median and the median absolute deviation (MAD,
+3. **flying pixels** (off by default; ``flying_jump_m``, with the camera's position
+   ``viewpoint``): points farther from the camera than the median of their
+   ``flying_neighbours`` nearest neighbours *in viewing direction* (their neighbours in the
+   image) by more than ``flying_jump_m`` (slow twin: :func:`depth_excess_reference`). At a
+   depth edge a real camera's pixel mixes the near and the far surface and returns a depth
+   between them: a veil behind the edge, too dense for the isolated-point rule. This is the
+   depth-image edge filter of camera drivers, done on the cloud. It also takes the last
+   pixels of a surface seen at a grazing angle (their neighbours in the image lie nearer);
+4. **outliers**, two robust rules on the median and the median absolute deviation (MAD,
    scaled by 1.4826 to estimate a standard deviation):
 
    * *isolated* points: the distance d_k to the ``outlier_k``-th nearest neighbour exceeds
@@ -20,9 +28,9 @@
 
    if more than ``max_outlier_fraction`` of the cloud would be rejected, nothing is rejected
    and a warning says so (the cloud is then not an object with a few outliers);
-4. **units**: a largest extent above ``max_extent_m`` (5 m, as ``perception.io``) looks like
+5. **units**: a largest extent above ``max_extent_m`` (5 m, as ``perception.io``) looks like
    millimetres given as metres: a warning, no rescaling (only the user knows the unit);
-5. **size**: more than ``max_points`` points are voxel-downsampled (the voxel bisected to land
+6. **size**: more than ``max_points`` points are voxel-downsampled (the voxel bisected to land
    within 1 % below the cap) with a warning, which bounds the memory of the exact GP (O(n²)).
 
 Every step is counted in the returned :class:`CleanReport`. Fallbacks warn (``UserWarning``).
@@ -41,7 +49,7 @@ from scipy.spatial import cKDTree
 from gpatlas._params import FRACTION, NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, param
 from gpatlas.geometry import voxel_downsample_to
 
-__all__ = ["CleanParams", "CleanReport", "clean_cloud"]
+__all__ = ["CleanParams", "CleanReport", "clean_cloud", "depth_excess_reference"]
 
 #: MAD → standard deviation of a normal distribution.
 _MAD_TO_STD = 1.4826
@@ -76,6 +84,11 @@ class CleanParams(Params):
         Largest plausible object extent; above it a units warning is issued.
     max_points : int
         Larger clouds are voxel-downsampled to at most this many points.
+    flying_jump_m : float
+        Flying-pixel rule: the depth (distance from ``viewpoint``) by which a point may exceed
+        the median of its neighbours in viewing direction (0: no flying-pixel rule).
+    flying_neighbours : int
+        How many neighbours in viewing direction the flying-pixel rule compares with.
     """
 
     drop_nonfinite: bool = param(True, Boolean())
@@ -88,6 +101,8 @@ class CleanParams(Params):
     min_points_for_outliers: int = param(20, Integer(low=2))
     max_extent_m: float = param(5.0, POSITIVE)
     max_points: int = param(3000, Integer(low=3))
+    flying_jump_m: float = param(0.0, NON_NEGATIVE)
+    flying_neighbours: int = param(8, Integer(low=1))
 
 
 @dataclass(frozen=True)
@@ -99,6 +114,7 @@ class CleanReport:
     n_out: int
     nonfinite: int
     duplicates: int
+    flying: int
     isolated: int
     far: int
     downsampled: int
@@ -116,6 +132,36 @@ class CleanReport:
 def _mad(x: np.ndarray) -> tuple[float, float]:
     med = float(np.median(x))
     return med, _MAD_TO_STD * float(np.median(np.abs(x - med)))
+
+
+def _depth_excess(pts: np.ndarray, eye: np.ndarray, neighbours: int) -> np.ndarray:
+    """How much farther from ``eye`` each point lies than the median of its ``neighbours``
+    nearest points in viewing direction (chord distance of the unit rays, the angle to
+    second order), metres."""
+    rays = pts - eye
+    depth = np.linalg.norm(rays, axis=1)
+    k = min(neighbours, len(pts) - 1)
+    if k < 1:
+        return np.zeros(len(pts))
+    directions = rays / np.maximum(depth, np.finfo(float).tiny)[:, None]
+    _, idx = cKDTree(directions).query(directions, k + 1)  # column 0 is the point itself
+    return depth - np.median(depth[idx[:, 1:]], axis=1)
+
+
+def depth_excess_reference(points, viewpoint, neighbours: int) -> np.ndarray:
+    """Slow, obviously-correct twin of the flying-pixel rule's measure: for each point, the
+    angles between its ray from ``viewpoint`` and every other point's, the ``neighbours``
+    smallest, and its depth minus the median depth of those points."""
+    pts, eye = np.asarray(points, float), np.asarray(viewpoint, float)
+    depth = np.linalg.norm(pts - eye, axis=1)
+    unit = (pts - eye) / depth[:, None]
+    out = np.empty(len(pts))
+    for i in range(len(pts)):
+        angle = np.arccos(np.clip(unit @ unit[i], -1.0, 1.0))
+        angle[i] = np.inf
+        nearest = np.argsort(angle, kind="stable")[:neighbours]
+        out[i] = depth[i] - np.median(depth[nearest])
+    return out
 
 
 def _outliers(pts: np.ndarray, p: CleanParams) -> tuple[np.ndarray, np.ndarray]:
@@ -162,9 +208,10 @@ def _main_group(pts: np.ndarray, link: float, use: np.ndarray) -> np.ndarray:
     return in_main[inverse]
 
 
-def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
-                ) -> tuple[np.ndarray, CleanReport]:
-    """Drop invalid points, merge duplicates, reject outliers, check units, bound the size.
+def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud",
+                viewpoint=None) -> tuple[np.ndarray, CleanReport]:
+    """Drop invalid points, merge duplicates, reject flying pixels and outliers, check units,
+    bound the size.
 
     Parameters
     ----------
@@ -173,6 +220,9 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
     params : CleanParams, optional
     name : str
         Used in warnings (e.g. the file name).
+    viewpoint : (3,) float, metres, optional
+        The camera's position in the cloud's frame (the origin for a cloud in the camera's
+        own frame); needed by the flying-pixel rule (``CleanParams.flying_jump_m`` > 0).
 
     Returns
     -------
@@ -182,9 +232,11 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
     Raises
     ------
     ValueError
-        ``points`` is not (n, 3) numbers, or has NaN/inf with ``drop_nonfinite = False``.
+        ``points`` is not (n, 3) numbers, or has NaN/inf with ``drop_nonfinite = False``, or
+        the flying-pixel rule is on without a finite ``viewpoint`` (3,).
     """
     p = params or CleanParams()
+    eye = _viewpoint(viewpoint, p, name)
     try:
         pts = np.array(points, dtype=float)
     except (TypeError, ValueError):
@@ -221,6 +273,15 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
             messages.append(f"merged {n_dup} duplicate point(s)")
             pts = pts[keep]
 
+    n_flying = 0
+    if eye is not None and pts.shape[0] > 1:
+        flying = _depth_excess(pts, eye, p.flying_neighbours) > p.flying_jump_m
+        n_flying = int(flying.sum())
+        if n_flying:
+            messages.append(f"rejected {n_flying} flying pixel(s) (more than "
+                            f"{p.flying_jump_m:g} m behind their neighbours in the image)")
+            pts = pts[~flying]
+
     isolated, far = _outliers(pts, p)
     n_out = int(np.sum(isolated | far))
     kept = 0
@@ -255,7 +316,21 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud"
         warnings.warn(f"{name}: {msg}", UserWarning, stacklevel=2)
 
     report = CleanReport(n_in=n_in, n_out=int(pts.shape[0]), nonfinite=n_bad, duplicates=n_dup,
-                         isolated=int(isolated.sum()), far=int(far.sum()), downsampled=n_down,
+                         flying=n_flying, isolated=int(isolated.sum()), far=int(far.sum()),
+                         downsampled=n_down,
                          outliers_kept=kept, units_suspect=bool(suspect), extent_m=extent,
                          messages=tuple(messages))
     return pts, report
+
+
+def _viewpoint(viewpoint, p: CleanParams, name: str) -> np.ndarray | None:
+    """The camera position the flying-pixel rule needs, (3,), or None when the rule is off."""
+    if p.flying_jump_m == 0:
+        return None
+    if viewpoint is None:
+        raise ValueError(f"{name}: the flying-pixel rule (CleanParams.flying_jump_m = "
+                         f"{p.flying_jump_m:g}) needs the camera's position: pass viewpoint")
+    eye = np.asarray(viewpoint, dtype=float)
+    if eye.shape != (3,) or not np.all(np.isfinite(eye)):
+        raise ValueError(f"{name}: viewpoint must be 3 finite coordinates, got {viewpoint!r}")
+    return eye

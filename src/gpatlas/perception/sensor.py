@@ -83,7 +83,8 @@ def is_bag(path) -> bool:
 
 def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None, *,
                       topic: str | None = None, index: int | None = None,
-                      time: float | None = None, warn: bool = False) -> SensorCloud:
+                      time: float | None = None, viewpoint=None,
+                      warn: bool = False) -> SensorCloud:
     """Read, scale and clean a camera's cloud (see the module docstring).
 
     Parameters
@@ -98,6 +99,9 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
         such topic), and which message: the ``index``-th (0 = first, -1 = last) or the one
         whose header stamp is nearest ``time`` (seconds, the stamp's clock); default the
         first.
+    viewpoint : (3,) float, metres, optional
+        The camera's position in the cloud's frame (the origin for a cloud in the camera's
+        own frame), for the flying-pixel rule (``CleanParams.flying_jump_m``).
     warn : bool
         Say what the cleaning dropped in one ``UserWarning`` (:meth:`SensorCloud.summary`),
         if it dropped or noted anything.
@@ -129,7 +133,8 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
         raw = read_raw_cloud(path)
     with warnings.catch_warnings():  # said once, in the summary line
         warnings.simplefilter("ignore", UserWarning)
-        cleaned, report = clean_cloud(raw * UNIT_SCALE[units], params, name=name)
+        cleaned, report = clean_cloud(raw * UNIT_SCALE[units], params, name=name,
+                                     viewpoint=viewpoint)
     _check_extent(report, units, name)  # after the outliers are gone
     if report.n_out < MIN_POINTS:
         why = "; ".join(report.messages) or "too few points"
