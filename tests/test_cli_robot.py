@@ -171,6 +171,34 @@ def test_fit_and_plan_drop_the_nan_pixels_of_an_organised_cloud_in_one_line(tmp_
     assert data["cloud"]["cleaning"]["nonfinite"] == 2852 and data["frame_id"] is None
 
 
+def test_fit_and_plan_reject_flying_pixels_with_the_cameras_position(tmp_path):
+    import numpy as np
+
+    from gpatlas.perception.io import write_cloud
+    from gpatlas.sim.camera import CameraParams, DepthCamera
+    from gpatlas.sim.objects import make_object
+
+    camera = DepthCamera(CameraParams(flying_pixel_fraction=0.5))
+    rng = np.random.default_rng(0)
+    mesh = make_object("mug")
+    eye, target = camera.default_viewpoint(mesh, rng)
+    cloud = tmp_path / "view.xyz"
+    write_cloud(cloud, camera.capture(mesh, rng, eye=eye, target=target) * 1000.0)  # mm
+    camera_at = ",".join(f"{v * 1000.0:.6f}" for v in eye)  # in the cloud's units
+    args = ["plan", "--cloud", cloud, "--units", "mm", "--json", "--flying-jump", "10mm"]
+    warning, data = _lines(_ok([*args, "--camera-at", camera_at]))
+    assert "flying pixel(s)" in warning
+    flying = json.loads(data)["cloud"]["cleaning"]["flying"]
+    assert flying > 10
+    out = _ok(["fit", "--cloud", cloud, "--units", "mm", "--out", tmp_path / "s.ply",
+               "--resolution", "24", "--flying-jump", "0.01", "--camera-at", camera_at])
+    assert f"rejected {flying} flying pixel(s)" in _lines(out)[0]
+    assert "go together" in _bad(args)
+    assert "three finite numbers" in _bad([*args, "--camera-at", "1,2"])
+    plain = json.loads(_lines(_ok(args[:-2]))[-1])  # without the rule
+    assert plain["cloud"]["cleaning"]["flying"] == 0
+
+
 def test_too_few_points_after_cleaning_is_refused(tmp_path):
     cloud = _organised_pcd(tmp_path / "sparse.pcd", valid=6)
     line = _bad(["plan", "--cloud", cloud])

@@ -92,14 +92,50 @@ TimeOption = Annotated[float | None, typer.Option(
     "(seconds).")]
 
 
-def _sensor_cloud(cloud: Path, units: str, topic, index, time):
+FlyingJumpOption = Annotated[str | None, typer.Option(
+    "--flying-jump", help="Also reject flying pixels: points farther from the camera than "
+    "their neighbours in the image by more than this length (e.g. 10mm; needs --camera-at). "
+    "Default: off.")]
+CameraAtOption = Annotated[str | None, typer.Option(
+    "--camera-at", help="The camera's position X,Y,Z in the cloud's frame and --units "
+    "(0,0,0 for a cloud in the camera's own frame), for --flying-jump.")]
+
+
+def _sensor_cloud(cloud: Path, units: str, topic, index, time, flying_jump=None,
+                  camera_at=None):
     """The cloud of ``--cloud`` read, in metres and cleaned as explore cleans it
-    (``gpatlas.perception.sensor``); what was dropped is said in one warning line."""
+    (``gpatlas.perception.sensor``; with ``--flying-jump``, flying pixels too); what was
+    dropped is said in one warning line."""
+    from gpatlas.perception.clean import CleanParams
     from gpatlas.perception.sensor import read_sensor_cloud
 
     if index is not None and time is not None:
         raise ValueError("give --index N or --time T, not both")
-    return read_sensor_cloud(cloud, units, topic=topic, index=index, time=time, warn=True)
+    params, eye = None, None
+    if (flying_jump is None) != (camera_at is None):
+        raise ValueError("--flying-jump and --camera-at go together: the rule needs the "
+                         "camera's position")
+    if flying_jump is not None:
+        from gpatlas.eval.options import parse_length
+        from gpatlas.perception.io import UNIT_SCALE
+
+        params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
+        eye = _point(camera_at, "--camera-at") * UNIT_SCALE.get(units, 1.0)
+    return read_sensor_cloud(cloud, units, params, topic=topic, index=index, time=time,
+                             viewpoint=eye, warn=True)
+
+
+def _point(text: str, name: str):
+    """Three finite numbers ``X,Y,Z`` from the command line, (3,)."""
+    import numpy as np
+
+    try:
+        point = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        point = np.array([])
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"{name} must be three finite numbers X,Y,Z, got {text!r}")
+    return point
 
 
 def _fail(message: str) -> typer.Exit:
@@ -161,6 +197,8 @@ def fit(
     topic: TopicOption = None,
     index: IndexOption = None,
     time: TimeOption = None,
+    flying_jump: FlyingJumpOption = None,
+    camera_at: CameraAtOption = None,
     settings: SetOption = None,
 ) -> None:
     """Fit the GP shape model to a cloud and write the reconstructed surface (metres, in the
@@ -173,7 +211,7 @@ def fit(
 
     p = apply_settings(get_preset(preset), settings)
     surface_params = p.surface if resolution is None else p.surface.with_(resolution=resolution)
-    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    sensor = _sensor_cloud(cloud, units, topic, index, time, flying_jump, camera_at)
     model = ShapeModel(p.gp).fit(sensor.points)
     # Only PLY stores a vertex property; the variance costs O(N²) per vertex, so a sample.
     variance = _FIT_VARIANCE_VERTICES if out.suffix.lower() == ".ply" else False
@@ -327,6 +365,8 @@ def plan(
     out: Annotated[Path | None, typer.Option(
         help="Also write the whole plan (with its charts) as JSON to this file "
              "(plan.json).")] = None,
+    flying_jump: FlyingJumpOption = None,
+    camera_at: CameraAtOption = None,
     settings: SetOption = None,
 ) -> None:
     """Plan the next-best touch for a cloud (what a robot integrator calls).
@@ -345,7 +385,7 @@ def plan(
 
     p = apply_settings(get_preset(preset), settings)
     stop = stop_with(p.stop, variance_target, tolerance=tolerance)
-    sensor = _sensor_cloud(cloud, units, topic, index, time)
+    sensor = _sensor_cloud(cloud, units, topic, index, time, flying_jump, camera_at)
     model = ShapeModel(p.gp).fit(sensor.points)
     result = AtlasRRT(p.atlas).solve(model, np.random.default_rng(seed), stop.goal())
     data = {**result.to_dict(), "frame_id": sensor.frame_id, "cloud": sensor.to_dict()}
