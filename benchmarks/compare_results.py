@@ -4,11 +4,12 @@ Usage: python benchmarks/compare_results.py NEW OLD [NEW OLD ...] > table.md
 
 NEW and OLD are ``gpatlas benchmark --out`` folders, or any folders holding a campaign's
 ``results.csv`` (the copies under ``benchmarks/results/campaigns/`` will do: no run folders
-are needed). Runs are paired by run id (the same object, strategy, preset and seed: the same
-camera view). Per pair of campaigns and per strategy (and all together) it prints OLD → NEW:
-the mean ``mean_nn_m`` and in how many runs NEW's is lower, the median ``z_rms``, the mean
-``ci95_coverage``, the median ``band_max_m``, the mean ``within_tolerance`` and
-``paper_rmse_m``, and the median ``touch_z_rms``.
+are needed); ``A+B+C`` pools several folders into one campaign (one per seed, say). Runs are
+paired by run id (the same object, strategy, preset and seed: the same camera view). Per pair
+of campaigns and per strategy (and all together) it prints OLD → NEW: the mean ``mean_nn_m``
+and in how many runs NEW's is lower, the median ``z_rms``, the mean ``ci95_coverage``, the
+median ``band_max_m``, the mean ``within_tolerance`` and ``paper_rmse_m``, and the median
+``touch_z_rms``.
 """
 
 from __future__ import annotations
@@ -22,9 +23,13 @@ import numpy as np
 STRATEGIES = ("atlas-slide", "atlas-poke", "random", "max-variance")
 
 
-def _rows(folder: Path) -> dict[str, dict]:
-    with open(folder / "results.csv", newline="", encoding="utf-8") as f:
-        return {r["run_id"]: r for r in csv.DictReader(f) if r["status"] == "ok"}
+def _rows(folders: str) -> dict[str, dict]:
+    """The ok runs of ``folders`` (one folder, or several joined by ``+``), by run id."""
+    rows = {}
+    for folder in folders.split("+"):
+        with open(Path(folder) / "results.csv", newline="", encoding="utf-8") as f:
+            rows.update({r["run_id"]: r for r in csv.DictReader(f) if r["status"] == "ok"})
+    return rows
 
 
 def _column(rows: dict, ids: list, key: str, scale: float = 1.0) -> np.ndarray:
@@ -33,11 +38,15 @@ def _column(rows: dict, ids: list, key: str, scale: float = 1.0) -> np.ndarray:
     return np.array([float(rows[i][key]) * scale if rows[i].get(key) else np.nan for i in ids])
 
 
-def compare(new: Path, old: Path) -> list[str]:
-    """The markdown table of ``new`` against ``old``."""
+def _name(folders: str) -> str:
+    return " + ".join(Path(f).name for f in folders.split("+"))
+
+
+def compare(new: str, old: str) -> list[str]:
+    """The markdown table of ``new`` against ``old`` (folders, ``+``-joined to pool)."""
     rows_new, rows_old = _rows(new), _rows(old)
     ids = [i for i in rows_new if i in rows_old]
-    lines = [f"`{new.name}` against `{old.name}`: {len(ids)} paired runs (old → new).", "",
+    lines = [f"`{_name(new)}` against `{_name(old)}`: {len(ids)} paired runs (old → new).", "",
              "| strategy | runs | mean_nn mm | new lower | median z_rms | mean ci95 | "
              "median band_max mm | within tol. | paper_rmse mm | median touch_z_rms |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -60,7 +69,7 @@ def compare(new: Path, old: Path) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="NEW OLD [NEW OLD ...]")
+    parser.add_argument("folders", nargs="+", help="NEW OLD [NEW OLD ...] (A+B pools)")
     args = parser.parse_args()
     if len(args.folders) % 2:
         parser.error("give the folders in pairs: NEW OLD [NEW OLD ...]")

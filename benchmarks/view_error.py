@@ -12,7 +12,8 @@ over its views and their range, and what the views' cameras had (``campaign.json
 
 The simulated camera's independent depth noise is mostly averaged away by the voxel
 downsampling; a correlated error (``camera.depth_noise_correlated_std``) or a registration
-error (``make_shifted_views.py``) is not. This measures what reached the model.
+error (``make_shifted_views.py``) is not, nor flying pixels (``camera.flying_pixel_fraction``;
+cleaned away in part by ``make_cleaned_views.py``). This measures what reached the model.
 """
 
 from __future__ import annotations
@@ -45,6 +46,10 @@ def camera_setting(campaign: Path) -> str:
     if correlated:
         text += (f", {correlated * 1e3:g} mm correlated over "
                  f"{camera['depth_noise_correlation_px']:g} px")
+    flying = camera.get("flying_pixel_fraction", 0.0)
+    if flying:
+        text += (f", flying pixels at {flying:g} of the edges (up to "
+                 f"{camera['flying_pixel_spread_m'] * 1e3:g} mm behind)")
     return text
 
 
