@@ -15,11 +15,11 @@ is rebuilt from its session log, and with each g (d₀ = 15 mm) the benchmark me
 - z = μ / (σ_f · g) at 20,000 ground-truth samples (seeded as result.json's): z_rms and the
   95 % coverage.
 
-A stop is honest when result.json's ``within_tolerance`` ≥ 0.90. The distance is to the
-nearest camera point or contact (``at the data`` variants: the surface data) or to any
-training site but the prior's (``far`` variants: free-space and inside points too, so the
-travelled paths of the probe count as data). This replays the stopping model only: a run with
-another σ would have touched elsewhere.
+A stop is honest when result.json's ``within_tolerance`` ≥ 0.90. The variants: σ halved
+everywhere; halved at the data and back to 1× from 15 mm on (d to the nearest camera point
+or contact); halved at the data and up to 2× far from it (d to any training site but the
+prior's: free-space and inside points count, so the probe's travelled paths are data). This
+replays the stopping model only: a run with another σ would have touched elsewhere.
 """
 
 from __future__ import annotations
@@ -69,7 +69,8 @@ def measure(folder: Path) -> dict | None:
     mu, var = model.value_and_variance(grid)
     truth = truth_samples(folder)
     t_mu, t_var = model.value_and_variance(truth)
-    row = {"within": result["within_tolerance"], "tolerance_m": result["tolerance_m"]}
+    row = {"run": folder.name, "within": result["within_tolerance"],
+           "tolerance_m": result["tolerance_m"]}
     for name, variant in VARIANTS.items():
         far = bool(variant and variant[3])
         g_grid = scale(trees[far].query(grid)[0], variant)
@@ -105,6 +106,15 @@ def report(campaigns: dict[str, list], command: str) -> str:
                 f"{np.median([r[variant]['band_m'] for r in stops]) * 1e3:.1f}",
                 f"{stops_again(honest)} of {len(honest)}",
                 f"{len(false) - stops_again(false)} of {len(false)}"]) + " |")
+    lines += ["", "Each false stop: its band's reach (mm) with each σ (the tolerance in brackets).",
+              ""]
+    lines += table_head(["campaign", "run", "within tolerance", *VARIANTS])
+    for name, rows in campaigns.items():
+        for r in rows:
+            if r is not None and r["within"] < HONEST:
+                lines.append("| " + " | ".join(
+                    [name, r["run"], f"{r['within']:.3f} ({r['tolerance_m'] * 1e3:g} mm)",
+                     *(f"{r[v]['band_m'] * 1e3:.1f}" for v in VARIANTS)]) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -159,7 +159,7 @@ def depth_excess_reference(points, viewpoint, neighbours: int) -> np.ndarray:
     for i in range(len(pts)):
         angle = np.arccos(np.clip(unit @ unit[i], -1.0, 1.0))
         angle[i] = np.inf
-        nearest = np.argsort(angle, kind="stable")[:neighbours]
+        nearest = np.argsort(angle, kind="stable")[:min(neighbours, len(pts) - 1)]
         out[i] = depth[i] - np.median(depth[nearest])
     return out
 
@@ -317,9 +317,8 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud",
 
     report = CleanReport(n_in=n_in, n_out=int(pts.shape[0]), nonfinite=n_bad, duplicates=n_dup,
                          flying=n_flying, isolated=int(isolated.sum()), far=int(far.sum()),
-                         downsampled=n_down,
-                         outliers_kept=kept, units_suspect=bool(suspect), extent_m=extent,
-                         messages=tuple(messages))
+                         downsampled=n_down, outliers_kept=kept, units_suspect=bool(suspect),
+                         extent_m=extent, messages=tuple(messages))
     return pts, report
 
 
