@@ -253,8 +253,8 @@ def test_flying_pixels_lie_behind_the_edges_only():
 
 
 def test_flying_pixel_fraction_is_the_share_of_edge_pixels_mixed():
-    # Statistical: 3 draws of 2 x 400 edge pixels beside misses, fraction 0.3: the mixed share in
-    # the binomial 99.9 % band (± 3.3 sd), and the offsets are uniform up to the spread.
+    # Statistical: 3 draws of 2 x 400 edge pixels beside misses at fraction 0.3. The share
+    # mixed lies in the binomial 99.9 % band (± 3.3 sd); the offsets are uniform to the spread.
     cam = DepthCamera(CameraParams(width=3, height=400, flying_pixel_fraction=0.3,
                                    flying_pixel_spread_m=0.04))
     depth = np.array([0.5, np.inf, 0.5])[None].repeat(400, axis=0)
