@@ -184,17 +184,17 @@ def test_fit_and_plan_reject_flying_pixels_with_the_cameras_position(tmp_path):
     eye, target = camera.default_viewpoint(mesh, rng)
     cloud = tmp_path / "view.xyz"
     write_cloud(cloud, camera.capture(mesh, rng, eye=eye, target=target) * 1000.0)  # mm
-    camera_at = ",".join(f"{v * 1000.0:.6f}" for v in eye)  # in the cloud's units
+    camera_at = [f"{v * 1000.0:.6f}" for v in eye]  # in the cloud's units
     args = ["plan", "--cloud", cloud, "--units", "mm", "--json", "--flying-jump", "10mm"]
-    warning, data = _lines(_ok([*args, "--camera-at", camera_at]))
+    warning, data = _lines(_ok([*args, "--camera-at", *camera_at]))
     assert "flying pixel(s)" in warning
     flying = json.loads(data)["cloud"]["cleaning"]["flying"]
     assert flying > 10
     out = _ok(["fit", "--cloud", cloud, "--units", "mm", "--out", tmp_path / "s.ply",
-               "--resolution", "24", "--flying-jump", "0.01", "--camera-at", camera_at])
+               "--resolution", "24", "--flying-jump", "0.01", "--camera-at", *camera_at])
     assert f"rejected {flying} flying pixel(s)" in _lines(out)[0]
     assert "go together" in _bad(args)
-    assert "three finite numbers" in _bad([*args, "--camera-at", "1,2"])
+    assert "3 finite coordinates" in _bad([*args, "--camera-at", "0", "nan", "1"])
     plain = json.loads(_lines(_ok(args[:-2]))[-1])  # without the rule
     assert plain["cloud"]["cleaning"]["flying"] == 0
 

@@ -96,9 +96,9 @@ FlyingJumpOption = Annotated[str | None, typer.Option(
     "--flying-jump", help="Also reject flying pixels: points farther from the camera than "
     "their neighbours in the image by more than this length (e.g. 10mm; needs --camera-at). "
     "Default: off.")]
-CameraAtOption = Annotated[str | None, typer.Option(
-    "--camera-at", help="The camera's position X,Y,Z in the cloud's frame and --units "
-    "(0,0,0 for a cloud in the camera's own frame), for --flying-jump.")]
+CameraAtOption = Annotated[tuple[float, float, float] | None, typer.Option(
+    "--camera-at", help="The camera's position X Y Z in the cloud's frame and --units "
+    "(0 0 0 for a cloud in the camera's own frame), for --flying-jump.")]
 
 
 def _sensor_cloud(cloud: Path, units: str, topic, index, time, flying_jump=None,
@@ -120,22 +120,9 @@ def _sensor_cloud(cloud: Path, units: str, topic, index, time, flying_jump=None,
         from gpatlas.perception.io import UNIT_SCALE
 
         params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
-        eye = _point(camera_at, "--camera-at") * UNIT_SCALE.get(units, 1.0)
+        eye = [v * UNIT_SCALE.get(units, 1.0) for v in camera_at]
     return read_sensor_cloud(cloud, units, params, topic=topic, index=index, time=time,
                              viewpoint=eye, warn=True)
-
-
-def _point(text: str, name: str):
-    """Three finite numbers ``X,Y,Z`` from the command line, (3,)."""
-    import numpy as np
-
-    try:
-        point = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        point = np.array([])
-    if point.shape != (3,) or not np.all(np.isfinite(point)):
-        raise ValueError(f"{name} must be three finite numbers X,Y,Z, got {text!r}")
-    return point
 
 
 def _fail(message: str) -> typer.Exit:
