@@ -42,6 +42,8 @@ from gpatlas.actions import (
 from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
+from gpatlas.explore.strategies import Proposal
+from gpatlas.explore.verify import grazing_poke, verification_error_m
 from gpatlas.geometry import fibonacci_sphere, spread_indices
 from gpatlas.gp.band import Z95, band_check
 from gpatlas.gp.shape import GPParams, ShapeModel
@@ -54,6 +56,8 @@ __all__ = ["ExplorationResult", "Explorer", "ExplorerParams", "RefusedObservatio
 _MIN_GRADIENT_PER_M = 1e-9
 #: Fewest surface points the shape model is fitted from (``ShapeModel.fit``).
 _MIN_FIT_POINTS = 3
+#: ``plan_status`` of a verification touch (``StopCriteria.verify_touches``).
+VERIFY = "verify"
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,13 @@ class StopCriteria(Params):
         ‖∇μ‖ is small, so the band can be within τ while the planner still has targets
         (docs/BENCHMARKS.md, "band stop"). A check costs about one plan on a large model.
         0: only when the strategy finds nothing.
+    verify_touches : int
+        With a tolerance, when the band lies within it, first make this many verification
+        touches (:mod:`gpatlas.explore.verify`): pokes along lines tangent to the predicted
+        surface at the tolerance's distance outside it, one at a time, each drawn from the
+        model as it is then. The run stops as converged only when every one meets nothing
+        farther than the tolerance from the predicted surface; the first that does ends the
+        round (its contact is added like any touch's) and planning goes on. 0: stop at once.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -96,6 +107,7 @@ class StopCriteria(Params):
 
     tolerance_m: float | None = param(0.005, maybe(POSITIVE))
     band_every: int = param(5, Integer(low=0))
+    verify_touches: int = param(0, Integer(low=0))
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -467,6 +479,7 @@ class Explorer:
         self._target_index = 0
         self._failures = 0
         self._pending = None
+        self._check = None
         self._naive: list[Poke] = []
         self._initial_contacts = np.zeros((0, 3))
         self.model_ = ShapeModel(self.gp_params)
@@ -657,8 +670,11 @@ class Explorer:
             return self._propose_naive()
         if self.model_.n_points_ + 1 > self.model_.params_.max_points:
             return self._finish("max_points")
+        verified = self._verified_so_far()
+        if verified is not None:
+            return self._verify_or_stop(verified)
         if self._band_within_tolerance():
-            return self._finish("converged")
+            return self._verify_or_stop(0)
         t0 = time.perf_counter()
         retries = 0
         while True:
@@ -672,7 +688,7 @@ class Explorer:
                 retries += 1  # plan again: the strategy draws new random numbers
                 continue
             if self._target_index + 1 >= len(self._targets):
-                return self._finish("converged")
+                return self._verify_or_stop(0)
             self._target_index += 1  # the original's schedule: lower the target, re-plan
         self._pending = (proposal.action, proposal, time.perf_counter() - t0,
                          self.rng_.bit_generator.state, self._target_index, time.time(),
@@ -684,7 +700,37 @@ class Explorer:
         the whole band lies within the tolerance."""
         goal, every = self.goal_, self.stop_.band_every
         return (goal.is_tolerance and every > 0 and len(self.records_) % every == 0
-                and band_check(self.model_).within(goal.tolerance_m))
+                and self._band_check().within(goal.tolerance_m))
+
+    def _band_check(self):
+        """The band check of the model as it is now (computed once per model state)."""
+        if self._check is None or self._check[0] != len(self.records_):
+            self._check = (len(self.records_), band_check(self.model_))
+        return self._check[1]
+
+    def _verified_so_far(self) -> int | None:
+        """How many verification touches of the round in progress have passed (None: no
+        round is in progress). Read from the records, so a resumed run continues its round."""
+        last = self.records_[-1] if self.records_ else None
+        if last is None or last.plan_status != VERIFY or not last.extra["verification_passed"]:
+            return None
+        return int(last.extra["verification"])
+
+    def _verify_or_stop(self, verified: int):
+        """Stop as converged once ``StopCriteria.verify_touches`` verification touches have
+        passed (at once when it is 0 or the goal is a variance target), else propose the
+        next one."""
+        if verified >= self.stop_.verify_touches or not self.goal_.is_tolerance:
+            return self._finish("converged")
+        t0 = time.perf_counter()
+        action = grazing_poke(self.model_, self._band_check(), self.goal_.tolerance_m,
+                              self.rng_)
+        if action is None:  # no predicted surface to graze: nothing left to verify against
+            return self._finish("converged")
+        proposal = Proposal(action, converged=False, max_variance=float("nan"), status=VERIFY)
+        self._pending = (action, proposal, time.perf_counter() - t0,
+                         self.rng_.bit_generator.state, self._target_index, time.time(), 0)
+        return action
 
     def _propose_naive(self):
         if not self._naive:
@@ -839,8 +885,10 @@ class Explorer:
                t_plan: float, time_update_s: float | None = None) -> TouchRecord:
         """The one update code path (used by ``observe`` and ``replay``)."""
         extra = self._check_against_model(obs)
-        extra["prediction_error_m"] = None if plan_status == "naive" \
+        extra["prediction_error_m"] = None if plan_status in ("naive", VERIFY) \
             else prediction_error_m(action, obs)
+        if plan_status == VERIFY:
+            extra.update(self._verification(obs))
         t0 = time.perf_counter()
         renormalised = self._update(action, obs)
         t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
@@ -866,6 +914,17 @@ class Explorer:
         z = self.model_.standardised_surface_value(obs.contacts, "touch")
         return {"depth_inside_m": depth, "contradicts_model": bool(depth > limit),
                 "contact_z_rms": float(np.sqrt(np.mean(z**2)))}
+
+    def _verification(self, obs: Observation) -> dict:
+        """A verification touch judged against the model before its update: its round
+        index, its farthest contact's distance from the predicted surface, and whether that
+        lies within the tolerance."""
+        before = self._verified_so_far()
+        error = verification_error_m(self.model_, self._band_check(), obs.contacts)
+        return {"verification": 1 if before is None else before + 1,
+                "verification_error_m": error,
+                "verification_passed": bool(obs.status != "error"
+                                            and error <= self.goal_.tolerance_m)}
 
     def _update(self, action, obs: Observation) -> bool:
         if obs.status == "error":

@@ -1,0 +1,125 @@
+"""Verification touches (StopCriteria.verify_touches): grazing pokes that test the band's
+claim before a tolerance stop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from analytic_sphere import SpherePoke, sphere_cap
+
+from gpatlas.explore.loop import VERIFY, Explorer, StopCriteria
+from gpatlas.explore.strategies import MaxVariance
+from gpatlas.explore.verify import grazing_poke, verification_error_m
+from gpatlas.geometry import fibonacci_sphere
+from gpatlas.gp.band import band_check, surface_distance
+from gpatlas.gp.shape import ShapeModel
+
+CENTRE = np.array([0.3, -0.1, 0.2])
+RADIUS = 0.05
+TOLERANCE = 0.01
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """A well-seen 5 cm sphere's model and its band check."""
+    model = ShapeModel().fit(CENTRE + RADIUS * fibonacci_sphere(600))
+    return model, band_check(model)
+
+
+def test_surface_distance_is_the_distance_from_the_sphere(sphere):
+    """Within 1.5 mm up to 1.5 cm from the surface; farther out the first-order part reads
+    up to a tenth short (μ grows faster than the distance)."""
+    model, check = sphere
+    rng = np.random.default_rng(0)
+    dirs = fibonacci_sphere(60)
+    offsets = rng.uniform(-0.015, 0.03, len(dirs))
+    points = CENTRE + (RADIUS + offsets)[:, None] * dirs
+    distance = surface_distance(model, check.surface, points)
+    near = np.abs(offsets) <= 0.015
+    np.testing.assert_allclose(distance[near], np.abs(offsets[near]), atol=1.5e-3)
+    np.testing.assert_allclose(distance[~near], offsets[~near], rtol=0.12)
+
+
+def test_a_grazing_poke_runs_tangent_to_the_predicted_surface_a_tolerance_outside(sphere):
+    model, check = sphere
+    rng = np.random.default_rng(1)
+    pokes = [grazing_poke(model, check, TOLERANCE, rng) for _ in range(30)]
+    radial = np.array([p.target - CENTRE for p in pokes])
+    r = np.linalg.norm(radial, axis=1)
+    np.testing.assert_allclose(r, RADIUS + TOLERANCE, atol=1e-3)
+    cosines = np.abs(np.sum(radial / r[:, None] * [p.direction for p in pokes], axis=1))
+    assert np.max(cosines) < np.sin(np.radians(3))
+    # uniform over the surface and over the tangent directions: no preferred side or heading
+    assert np.abs(np.mean(radial / r[:, None], axis=0)).max() < 0.4
+    assert np.abs(np.mean([p.direction for p in pokes], axis=0)).max() < 0.4
+
+
+def test_the_verification_error_is_the_farthest_contact_from_the_prediction(sphere):
+    model, check = sphere
+    d = fibonacci_sphere(10)
+    on = CENTRE + RADIUS * d
+    off = CENTRE + (RADIUS + 0.015) * d[:3]
+    assert verification_error_m(model, check, on) < 1.5e-3
+    assert verification_error_m(model, check, np.vstack([on, off])) == pytest.approx(
+        0.015, abs=1.5e-3)
+    assert verification_error_m(model, check, np.zeros((0, 3))) == 0.0
+
+
+def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6):
+    """The camera's upper cap of the 5 cm sphere: at 1 cm its band is within the tolerance at
+    once (test_loop), so the first proposal is the first verification touch."""
+    stop = StopCriteria(tolerance_m=TOLERANCE, verify_touches=verify, max_touches=max_touches)
+    ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
+        sphere_cap(400, 0.0, CENTRE, RADIUS), log=log)
+    return ex, SpherePoke(CENTRE, probe_radius)
+
+
+def test_verification_touches_that_meet_nothing_let_the_run_stop():
+    ex, probe = explorer(verify=3)
+    res = ex.run(probe)
+    assert res.converged and res.touches == 3
+    assert [r.plan_status for r in res.records] == [VERIFY] * 3
+    assert [r.extra["verification"] for r in res.records] == [1, 2, 3]
+    assert all(r.extra["verification_passed"] for r in res.records)
+    assert all(r.observation.n_contacts == 0 for r in res.records)
+    # without them the same run stops at once
+    assert explorer(verify=0)[0].run(probe).touches == 0
+
+
+def test_a_verification_touch_that_meets_the_object_beyond_the_tolerance_goes_on_planning():
+    """The object is 2 cm larger than its view says: a grazing line 1 cm outside the
+    prediction meets it 2 cm out, the round ends and the contact is learnt."""
+    ex, probe = explorer(verify=3, probe_radius=RADIUS + 0.02, max_touches=4)
+    n0 = ex.model_.n_points_
+    res = ex.run(probe)
+    first = res.records[0]
+    assert first.plan_status == VERIFY and not first.extra["verification_passed"]
+    assert first.extra["verification_error_m"] == pytest.approx(0.02, abs=3e-3)
+    assert first.n_points > n0
+    assert not res.converged and res.stop_reason == "max_touches"
+    assert not any(r.extra.get("verification") == 3 for r in res.records)
+    assert any(r.plan_status != VERIFY for r in res.records)
+
+
+def test_a_resumed_run_continues_its_round_of_verification(tmp_path):
+    whole, probe = explorer(verify=3)
+    expected = whole.run(probe)
+    ex, _ = explorer(verify=3, log=tmp_path / "session.sqlite")
+    ex.observe(probe.execute(ex.propose()))
+    ex.close()
+    resumed = Explorer.resume(tmp_path / "session.sqlite", MaxVariance(resolution=24))
+    try:
+        res = resumed.run(probe)
+    finally:
+        resumed.close()
+    assert res.converged and res.touches == 3
+    assert [r.extra["verification"] for r in res.records] == [1, 2, 3]
+    assert [r.action for r in res.records] == [r.action for r in expected.records]
+
+
+def test_a_variance_target_goal_stops_without_verification():
+    stop = StopCriteria(tolerance_m=None, variance_target=10.0, verify_touches=3)
+    ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
+        sphere_cap(400, 0.0, CENTRE, RADIUS))
+    res = ex.run(SpherePoke(CENTRE, RADIUS))
+    assert res.converged and res.touches == 0
