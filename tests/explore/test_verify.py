@@ -67,8 +67,10 @@ def test_the_verification_error_is_the_farthest_contact_from_the_prediction(sphe
 
 def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6):
     """The camera's upper cap of the 5 cm sphere: at 1 cm its band is within the tolerance at
-    once (test_loop), so the first proposal is the first verification touch."""
-    stop = StopCriteria(tolerance_m=TOLERANCE, verify_touches=verify, max_touches=max_touches)
+    once (test_loop), so the first proposal is the first verification touch. Two touches in a
+    row without contact would stop a run, but verification touches do not count."""
+    stop = StopCriteria(tolerance_m=TOLERANCE, verify_touches=verify, max_touches=max_touches,
+                        max_consecutive_failures=2)
     ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
         sphere_cap(400, 0.0, CENTRE, RADIUS), log=log)
     return ex, SpherePoke(CENTRE, probe_radius)

@@ -97,7 +97,8 @@ class StopCriteria(Params):
     max_consecutive_failures : int
         Stop after this many touches in a row without contact (regions the probe cannot
         reach, e.g. occluded by a grasping hand; probe errors and infeasible actions count
-        too). 0: never stop for this reason.
+        too; verification touches, meant to meet nothing, do not). 0: never stop for this
+        reason.
     schedule_start : float or None
         The original's variance-target schedule: start at this target and lower it by
         ``schedule_step`` each time the strategy finds nothing, down to ``variance_target``.
@@ -774,7 +775,7 @@ class Explorer:
                 observation=observation.to_dict(), plan_status=plan_status,
                 plan=_plan_summary(proposal, retries), rng_state=rng_state,
                 target_index=target_index,
-                failures=self._failures + 1 if observation.n_contacts == 0 else 0,
+                failures=self._failures_after(observation, plan_status),
                 variance_target=self._targets[target_index], max_variance=max_variance,
                 time_plan_s=t_plan, t_proposed=t_proposed, t_observed=time.time()))
         try:
@@ -892,7 +893,7 @@ class Explorer:
         t0 = time.perf_counter()
         renormalised = self._update(action, obs)
         t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
-        self._failures = self._failures + 1 if obs.n_contacts == 0 else 0
+        self._failures = self._failures_after(obs, plan_status)
         record = TouchRecord(
             index=len(self.records_), action=action.to_dict(), observation=obs,
             plan_status=plan_status, variance_target=self.variance_target_,
@@ -901,6 +902,14 @@ class Explorer:
             extra=extra)
         self.records_.append(record)
         return record
+
+    def _failures_after(self, obs: Observation, plan_status: str) -> int:
+        """The consecutive failures once ``obs`` is applied: a contact resets them, a touch
+        without one adds one — except a verification touch's, which is meant to meet nothing
+        and says nothing about what the probe can reach."""
+        if obs.n_contacts:
+            return 0
+        return self._failures + (plan_status != VERIFY)
 
     def _check_against_model(self, obs: Observation) -> dict:
         """How deep the contacts lie inside the predicted object, and by how many standard
