@@ -9,7 +9,9 @@ paired by run id (the same object, strategy, preset and seed: the same camera vi
 of campaigns and per strategy (and all together) it prints OLD → NEW: the mean ``mean_nn_m``
 and in how many runs NEW's is lower, the median ``z_rms``, the mean ``ci95_coverage``, the
 median ``band_max_m``, the mean ``within_tolerance`` and ``paper_rmse_m``, and the median
-``touch_z_rms``.
+``touch_z_rms``. With ``--stops`` (campaigns with a tolerance goal) a second table: the runs
+that stopped (converged), how many of them honestly (``within_tolerance`` ≥ 0.90), and the
+mean touches (a run that did not stop counts its budget).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 STRATEGIES = ("atlas-slide", "atlas-poke", "random", "max-variance")
+#: A stop is honest when at least this share of the true surface is within the tolerance.
+HONEST = 0.90
 
 
 def _rows(folders: str) -> dict[str, dict]:
@@ -67,15 +71,40 @@ def compare(new: str, old: str) -> list[str]:
     return lines
 
 
+def compare_stops(new: str, old: str) -> list[str]:
+    """The stops of ``new`` against ``old``, per strategy (old → new)."""
+    rows_new, rows_old = _rows(new), _rows(old)
+    ids = [i for i in rows_new if i in rows_old]
+    lines = [f"Stops of `{_name(new)}` against `{_name(old)}` (old → new; honest: within "
+             f"the tolerance ≥ {HONEST}).", "",
+             "| strategy | runs | stops | honest | false | touches (mean) |",
+             "|---|---|---|---|---|---|"]
+    groups = [(s, [i for i in ids if rows_new[i]["strategy"] == s]) for s in STRATEGIES]
+    for name, sel in [g for g in groups if g[1]] + [("all", ids)]:
+        counts = []
+        for rows in (rows_old, rows_new):
+            stopped = [i for i in sel if rows[i]["converged"] == "True"]
+            honest = sum(float(rows[i]["within_tolerance"]) >= HONEST for i in stopped)
+            counts.append((len(stopped), honest, len(stopped) - honest,
+                           np.mean(_column(rows, sel, "touches"))))
+        (s0, h0, f0, t0), (s1, h1, f1, t1) = counts
+        lines.append(f"| {name} | {len(sel)} | {s0} → {s1} | {h0} → {h1} | {f0} → {f1} | "
+                     f"{t0:.1f} → {t1:.1f} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", help="NEW OLD [NEW OLD ...] (A+B pools)")
+    parser.add_argument("--stops", action="store_true", help="also tabulate the stops")
     args = parser.parse_args()
     if len(args.folders) % 2:
         parser.error("give the folders in pairs: NEW OLD [NEW OLD ...]")
     lines = []
     for new, old in zip(args.folders[::2], args.folders[1::2], strict=True):
         lines += [*compare(new, old), ""]
+        if args.stops:
+            lines += [*compare_stops(new, old), ""]
     print("\n".join(lines))
 
 

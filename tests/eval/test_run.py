@@ -47,6 +47,8 @@ def test_result_has_every_design_field_and_the_run_files(jug_run):
     touches = json.loads((out / "touches.json").read_text())
     z = [t["contact_z_rms"] for t in touches if t["contact_z_rms"] is not None]
     assert 0 < result["touch_z_rms"] == pytest.approx(np.sqrt(np.mean(np.square(z))))
+    # a variance-target goal makes no verification touches (StopCriteria.verify_touches)
+    assert result["verification_touches"] == result["verification_failures"] == 0
 
 
 def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):

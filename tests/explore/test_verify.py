@@ -84,6 +84,7 @@ def test_verification_touches_that_meet_nothing_let_the_run_stop():
     assert [r.extra["verification"] for r in res.records] == [1, 2, 3]
     assert all(r.extra["verification_passed"] for r in res.records)
     assert all(r.observation.n_contacts == 0 for r in res.records)
+    assert (res.verification_touches, res.verification_failures) == (3, 0)
     # without them the same run stops at once
     assert explorer(verify=0)[0].run(probe).touches == 0
 
@@ -100,6 +101,9 @@ def test_a_verification_touch_that_meets_the_object_beyond_the_tolerance_goes_on
     assert first.n_points > n0
     assert not res.converged and res.stop_reason == "max_touches"
     assert not any(r.extra.get("verification") == 3 for r in res.records)
+    failed = [r for r in res.records if r.plan_status == VERIFY
+              and not r.extra["verification_passed"]]
+    assert res.verification_failures == len(failed) >= 1
     assert any(r.plan_status != VERIFY for r in res.records)
 
 

@@ -142,6 +142,8 @@ def session_result(session: ReplayedSession, surface, name: str = "robot") -> di
         "max_variance": None if variance is None or not len(variance) else float(variance.max()),
         "planner_max_variance": result.max_variance,
         "touch_z_rms": result.touch_z_rms,
+        "verification_touches": result.verification_touches,
+        "verification_failures": result.verification_failures,
         "time_plan_s": result.time_plan_s, "time_update_s": result.time_update_s,
         "n_points": result.n_points,
         "n_initial_points": len(session.initial_cloud),

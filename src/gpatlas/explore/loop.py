@@ -281,6 +281,18 @@ class ExplorationResult:
              if r.extra.get("contact_z_rms") is not None]
         return float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")
 
+    @property
+    def verification_touches(self) -> int:
+        """Touches made to verify a stop (``StopCriteria.verify_touches``)."""
+        return sum(r.plan_status == VERIFY for r in self.records)
+
+    @property
+    def verification_failures(self) -> int:
+        """Verification touches that met the object beyond the tolerance (each ended a
+        round)."""
+        return sum(r.plan_status == VERIFY and not r.extra["verification_passed"]
+                   for r in self.records)
+
 
 class TimeoutProbe:
     """A probe wrapper that gives up on an ``execute`` call after ``timeout_s`` seconds.
