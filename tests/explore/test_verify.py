@@ -54,6 +54,18 @@ def test_a_grazing_poke_runs_tangent_to_the_predicted_surface_a_tolerance_outsid
     assert np.abs(np.mean([p.direction for p in pokes], axis=0)).max() < 0.4
 
 
+def test_far_fraction_draws_the_lines_beside_the_part_the_data_do_not_show():
+    """A sphere seen on its upper cap only: with a tenth of the surface farthest from the data
+    every line starts on the unseen lower side, without it about as often above as below."""
+    model = ShapeModel().fit(sphere_cap(400, 0.0, CENTRE, RADIUS))
+    check = band_check(model)
+    rng = np.random.default_rng(2)
+    far = np.array([grazing_poke(model, check, TOLERANCE, rng, 0.1).target for _ in range(20)])
+    anywhere = np.array([grazing_poke(model, check, TOLERANCE, rng).target for _ in range(40)])
+    assert np.all(far[:, 2] < CENTRE[2] - 0.5 * RADIUS)
+    assert 0.2 < np.mean(anywhere[:, 2] < CENTRE[2]) < 0.8
+
+
 def test_the_verification_error_is_the_farthest_contact_from_the_prediction(sphere):
     model, check = sphere
     d = fibonacci_sphere(10)

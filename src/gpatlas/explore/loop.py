@@ -29,7 +29,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import gpatlas
-from gpatlas._params import NON_NEGATIVE, POSITIVE, Boolean, Integer, Ordered, Params, maybe, param
+from gpatlas._params import (
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    Boolean,
+    Integer,
+    Ordered,
+    Params,
+    maybe,
+    param,
+)
 from gpatlas._validate import NumericalWarning, as_points, positive
 from gpatlas.actions import (
     Observation,
@@ -88,6 +98,9 @@ class StopCriteria(Params):
         model as it is then. The run stops as converged only when every one meets nothing
         farther than the tolerance from the predicted surface; the first that does ends the
         round (its contact is added like any touch's) and planning goes on. 0: stop at once.
+    verify_far_fraction : float in [0, 1]
+        The lines start from this share of the predicted surface farthest from the surface
+        data (camera and touch points); 1: from anywhere on it, 0: from its farthest point.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -109,6 +122,7 @@ class StopCriteria(Params):
     tolerance_m: float | None = param(0.005, maybe(POSITIVE))
     band_every: int = param(5, Integer(low=0))
     verify_touches: int = param(0, Integer(low=0))
+    verify_far_fraction: float = param(1.0, FRACTION)
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -737,7 +751,7 @@ class Explorer:
             return self._finish("converged")
         t0 = time.perf_counter()
         action = grazing_poke(self.model_, self._band_check(), self.goal_.tolerance_m,
-                              self.rng_)
+                              self.rng_, self.stop_.verify_far_fraction)
         if action is None:  # no predicted surface to graze: nothing left to verify against
             return self._finish("converged")
         proposal = Proposal(action, converged=False, max_variance=float("nan"), status=VERIFY)

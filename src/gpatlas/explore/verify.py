@@ -14,6 +14,7 @@ run before it stops as converged.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gpatlas.actions import Poke
 from gpatlas.gp.band import BandCheck, surface_distance
@@ -24,14 +25,15 @@ __all__ = ["grazing_poke", "verification_error_m"]
 _MIN_GRADIENT_PER_M = 1e-9
 
 
-def grazing_poke(model, check: BandCheck, tolerance_m: float,
-                 rng: np.random.Generator) -> Poke | None:
+def grazing_poke(model, check: BandCheck, tolerance_m: float, rng: np.random.Generator,
+                 far_fraction: float = 1.0) -> Poke | None:
     """A poke along a random line tangent to the predicted surface, ``tolerance_m`` outside.
 
     A vertex of the check's predicted surface is drawn uniformly (the marching-cubes vertices
-    are spread about evenly over the surface), projected onto μ = 0 by one Newton step, moved
-    ``tolerance_m`` along the outward normal ∇μ/‖∇μ‖; the poke aims at that point along a
-    uniformly random direction perpendicular to the normal.
+    are spread about evenly over the surface) from the ``far_fraction`` of them farthest from
+    the model's surface data (camera and touch points), projected onto μ = 0 by one Newton
+    step, moved ``tolerance_m`` along the outward normal ∇μ/‖∇μ‖; the poke aims at that point
+    along a uniformly random direction perpendicular to the normal.
 
     Parameters
     ----------
@@ -40,13 +42,17 @@ def grazing_poke(model, check: BandCheck, tolerance_m: float,
         The band check of ``model`` (its ``surface``).
     tolerance_m : float
     rng : numpy.random.Generator
+    far_fraction : float in [0, 1]
+        1: any vertex; 0: the farthest one. Smaller: lines beside where the model
+        extrapolates most, where the false stops' missed parts lie (docs/BENCHMARKS.md,
+        part 26).
 
     Returns
     -------
     Poke or None
         None when the predicted surface has no vertex with a usable normal.
     """
-    surface = check.surface
+    surface = _farthest_from_data(model, check.surface, far_fraction)
     if len(surface) == 0:
         return None
     vertex = surface[rng.integers(len(surface))][None, :]
@@ -63,6 +69,15 @@ def grazing_poke(model, check: BandCheck, tolerance_m: float,
         tangent = np.cross(normal, np.eye(3)[int(np.argmin(np.abs(normal)))])
         length = float(np.linalg.norm(tangent))
     return Poke(on_surface + tolerance_m * normal, tangent / length)
+
+
+def _farthest_from_data(model, vertices: np.ndarray, fraction: float) -> np.ndarray:
+    """The ``fraction`` of ``vertices`` (at least one) farthest from the surface data."""
+    if fraction >= 1.0 or len(vertices) == 0:
+        return vertices
+    distance = cKDTree(model.surface_points_).query(vertices)[0]
+    keep = max(1, int(np.ceil(fraction * len(vertices))))
+    return vertices[np.argsort(distance)[-keep:]]
 
 
 def verification_error_m(model, check: BandCheck, contacts) -> float:
