@@ -9,7 +9,7 @@ from analytic_sphere import SpherePoke, sphere_cap
 
 from gpatlas.explore.loop import VERIFY, Explorer, StopCriteria
 from gpatlas.explore.strategies import MaxVariance
-from gpatlas.explore.verify import grazing_poke, verification_error_m
+from gpatlas.explore.verify import grazing_poke, verification_error_m, verification_surface
 from gpatlas.geometry import fibonacci_sphere
 from gpatlas.gp.band import band_check, surface_distance
 from gpatlas.gp.shape import ShapeModel
@@ -21,15 +21,15 @@ TOLERANCE = 0.01
 
 @pytest.fixture(scope="module")
 def sphere():
-    """A well-seen 5 cm sphere's model and its band check."""
+    """A well-seen 5 cm sphere's model, its band check and its verification surface."""
     model = ShapeModel().fit(CENTRE + RADIUS * fibonacci_sphere(600))
-    return model, band_check(model)
+    return model, band_check(model), verification_surface(model)
 
 
 def test_surface_distance_is_the_distance_from_the_sphere(sphere):
     """Within 1.5 mm up to 1.5 cm from the surface; farther out the first-order part reads
     up to a tenth short (μ grows faster than the distance)."""
-    model, check = sphere
+    model, check, _ = sphere
     rng = np.random.default_rng(0)
     dirs = fibonacci_sphere(60)
     offsets = rng.uniform(-0.015, 0.03, len(dirs))
@@ -41,9 +41,9 @@ def test_surface_distance_is_the_distance_from_the_sphere(sphere):
 
 
 def test_a_grazing_poke_runs_tangent_to_the_predicted_surface_a_tolerance_outside(sphere):
-    model, check = sphere
+    model, _, surface = sphere
     rng = np.random.default_rng(1)
-    pokes = [grazing_poke(model, check, TOLERANCE, rng) for _ in range(30)]
+    pokes = [grazing_poke(model, surface, TOLERANCE, rng) for _ in range(30)]
     radial = np.array([p.target - CENTRE for p in pokes])
     r = np.linalg.norm(radial, axis=1)
     np.testing.assert_allclose(r, RADIUS + TOLERANCE, atol=1e-3)
@@ -58,23 +58,41 @@ def test_far_fraction_draws_the_lines_beside_the_part_the_data_do_not_show():
     """A sphere seen on its upper cap only: with a tenth of the surface farthest from the data
     every line starts on the unseen lower side, without it about as often above as below."""
     model = ShapeModel().fit(sphere_cap(400, 0.0, CENTRE, RADIUS))
-    check = band_check(model)
+    surface = verification_surface(model)
     rng = np.random.default_rng(2)
-    far = np.array([grazing_poke(model, check, TOLERANCE, rng, 0.1).target for _ in range(20)])
-    anywhere = np.array([grazing_poke(model, check, TOLERANCE, rng).target for _ in range(40)])
-    assert np.all(far[:, 2] < CENTRE[2] - 0.5 * RADIUS)
+    far = np.array([grazing_poke(model, surface, TOLERANCE, rng, 0.1).target
+                    for _ in range(20)])
+    anywhere = np.array([grazing_poke(model, surface, TOLERANCE, rng).target
+                         for _ in range(40)])
+    assert np.all(far[:, 2] < CENTRE[2] - 0.3 * RADIUS)
     assert 0.2 < np.mean(anywhere[:, 2] < CENTRE[2]) < 0.8
 
 
 def test_the_verification_error_is_the_farthest_contact_from_the_prediction(sphere):
-    model, check = sphere
+    _, _, surface = sphere
     d = fibonacci_sphere(10)
     on = CENTRE + RADIUS * d
     off = CENTRE + (RADIUS + 0.015) * d[:3]
-    assert verification_error_m(model, check, on) < 1.5e-3
-    assert verification_error_m(model, check, np.vstack([on, off])) == pytest.approx(
+    assert verification_error_m(surface, on) < 1.5e-3
+    assert verification_error_m(surface, np.vstack([on, off])) == pytest.approx(
         0.015, abs=1.5e-3)
-    assert verification_error_m(model, check, np.zeros((0, 3))) == 0.0
+    assert verification_error_m(surface, np.zeros((0, 3))) == 0.0
+
+
+def test_on_a_thin_plate_the_lines_cover_it_and_a_far_contact_reads_far():
+    """A 20 × 20 × 1 cm plate: the band check's grid (1.7 cm cells here) has no vertex on
+    it at all, and its first-order distance |μ| / ‖∇μ‖ reads 4 cm beyond the edge as 2 cm;
+    on the result surface the lines start all over the plate and that contact reads 4 cm."""
+    rng = np.random.default_rng(3)
+    top = np.column_stack([rng.uniform(-0.1, 0.1, (2, 800)).T, np.full(800, 0.005)])
+    plate = np.vstack([top, top * [1, 1, -1]])
+    model = ShapeModel().fit(plate)
+    surface = verification_surface(model)
+    starts = np.array([grazing_poke(model, surface, TOLERANCE, rng).target
+                       for _ in range(60)])
+    assert np.ptp(starts[:, 0]) > 0.15 and np.ptp(starts[:, 1]) > 0.15
+    beyond = np.array([[0.14, 0.0, 0.0]])
+    assert verification_error_m(surface, beyond) == pytest.approx(0.04, abs=4e-3)
 
 
 def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6):

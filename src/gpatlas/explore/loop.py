@@ -53,7 +53,7 @@ from gpatlas.atlas.goal import Goal
 from gpatlas.atlas.params import VARIANCE_TARGET, AtlasParams
 from gpatlas.explore.session import LogEntry, SessionLog, differences, refuse_resume
 from gpatlas.explore.strategies import Proposal
-from gpatlas.explore.verify import grazing_poke, verification_error_m
+from gpatlas.explore.verify import grazing_poke, verification_error_m, verification_surface
 from gpatlas.geometry import fibonacci_sphere, spread_indices
 from gpatlas.gp.band import Z95, band_check
 from gpatlas.gp.shape import GPParams, ShapeModel
@@ -507,6 +507,7 @@ class Explorer:
         self._failures = 0
         self._pending = None
         self._check = None
+        self._verification_surface = None
         self._naive: list[Poke] = []
         self._initial_contacts = np.zeros((0, 3))
         self.model_ = ShapeModel(self.gp_params)
@@ -735,6 +736,13 @@ class Explorer:
             self._check = (len(self.records_), band_check(self.model_))
         return self._check[1]
 
+    def _surface_to_verify(self):
+        """The predicted surface verification touches graze (once per model state)."""
+        cached = self._verification_surface
+        if cached is None or cached[0] != len(self.records_):
+            self._verification_surface = (len(self.records_), verification_surface(self.model_))
+        return self._verification_surface[1]
+
     def _verified_so_far(self) -> int | None:
         """How many verification touches of the round in progress have passed (None: no
         round is in progress). Read from the records, so a resumed run continues its round."""
@@ -750,7 +758,7 @@ class Explorer:
         if verified >= self.stop_.verify_touches or not self.goal_.is_tolerance:
             return self._finish("converged")
         t0 = time.perf_counter()
-        action = grazing_poke(self.model_, self._band_check(), self.goal_.tolerance_m,
+        action = grazing_poke(self.model_, self._surface_to_verify(), self.goal_.tolerance_m,
                               self.rng_, self.stop_.verify_far_fraction)
         if action is None:  # no predicted surface to graze: nothing left to verify against
             return self._finish("converged")
@@ -955,7 +963,7 @@ class Explorer:
         index, its farthest contact's distance from the predicted surface, and whether that
         lies within the tolerance."""
         before = self._verified_so_far()
-        error = verification_error_m(self.model_, self._band_check(), obs.contacts)
+        error = verification_error_m(self._surface_to_verify(), obs.contacts)
         return {"verification": 1 if before is None else before + 1,
                 "verification_error_m": error,
                 "verification_passed": bool(obs.status != "error"
