@@ -21,9 +21,9 @@ many honest stops (result.json's ``within_tolerance`` ≥ 0.90) pass all K, how 
 fail one.
 
 This judges each stop's model alone (a live run adds every line's contact to the model and
-goes on); ``StopCriteria.verify_touches`` does it live, with lines drawn from the model's band
-check (``gpatlas.explore.verify``). An independent implementation: meshes and the simulator
-only, no gpatlas model code.
+goes on); ``StopCriteria.verify_touches`` does it live, with lines drawn from the model's
+result surface (``gpatlas.explore.verify``). An independent implementation: meshes and the
+simulator only, no gpatlas model code.
 """
 
 from __future__ import annotations
