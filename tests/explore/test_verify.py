@@ -11,7 +11,6 @@ from gpatlas.explore.loop import VERIFY, Explorer, StopCriteria
 from gpatlas.explore.strategies import MaxVariance
 from gpatlas.explore.verify import grazing_poke, verification_error_m, verification_surface
 from gpatlas.geometry import fibonacci_sphere
-from gpatlas.gp.band import band_check, surface_distance
 from gpatlas.gp.shape import ShapeModel
 
 CENTRE = np.array([0.3, -0.1, 0.2])
@@ -21,27 +20,13 @@ TOLERANCE = 0.01
 
 @pytest.fixture(scope="module")
 def sphere():
-    """A well-seen 5 cm sphere's model, its band check and its verification surface."""
+    """A well-seen 5 cm sphere's model and its verification surface."""
     model = ShapeModel().fit(CENTRE + RADIUS * fibonacci_sphere(600))
-    return model, band_check(model), verification_surface(model)
-
-
-def test_surface_distance_is_the_distance_from_the_sphere(sphere):
-    """Within 1.5 mm up to 1.5 cm from the surface; farther out the first-order part reads
-    up to a tenth short (μ grows faster than the distance)."""
-    model, check, _ = sphere
-    rng = np.random.default_rng(0)
-    dirs = fibonacci_sphere(60)
-    offsets = rng.uniform(-0.015, 0.03, len(dirs))
-    points = CENTRE + (RADIUS + offsets)[:, None] * dirs
-    distance = surface_distance(model, check.surface, points)
-    near = np.abs(offsets) <= 0.015
-    np.testing.assert_allclose(distance[near], np.abs(offsets[near]), atol=1.5e-3)
-    np.testing.assert_allclose(distance[~near], offsets[~near], rtol=0.12)
+    return model, verification_surface(model)
 
 
 def test_a_grazing_poke_runs_tangent_to_the_predicted_surface_a_tolerance_outside(sphere):
-    model, _, surface = sphere
+    model, surface = sphere
     rng = np.random.default_rng(1)
     pokes = [grazing_poke(model, surface, TOLERANCE, rng) for _ in range(30)]
     radial = np.array([p.target - CENTRE for p in pokes])
@@ -69,7 +54,7 @@ def test_far_fraction_draws_the_lines_beside_the_part_the_data_do_not_show():
 
 
 def test_the_verification_error_is_the_farthest_contact_from_the_prediction(sphere):
-    _, _, surface = sphere
+    _, surface = sphere
     d = fibonacci_sphere(10)
     on = CENTRE + RADIUS * d
     off = CENTRE + (RADIUS + 0.015) * d[:3]

@@ -32,8 +32,7 @@ from skimage.measure import marching_cubes
 from gpatlas._params import Integer, Params, Real, param
 from gpatlas.gp.regression import NotPositiveDefiniteError
 
-__all__ = ["BandCheck", "BandParams", "band_check", "band_check_everywhere", "surface_distance",
-           "surface_sigma"]
+__all__ = ["BandCheck", "BandParams", "band_check", "band_check_everywhere", "surface_sigma"]
 
 #: Normal quantile of a two-sided 95 % interval.
 Z95 = 1.959963984540054
@@ -219,41 +218,12 @@ def _measure(model, mu: np.ndarray, sd: np.ndarray, p: BandParams) -> BandCheck:
     if len(boundary) == 0 or len(surface) == 0:
         return BandCheck(surface, boundary, np.full(len(boundary), np.inf),
                          np.zeros_like(boundary))
-    distance, grad = _distance_and_gradient(model, surface, boundary)
+    value = model.value(boundary)
+    grad = model.gradient(boundary)
     norm = np.linalg.norm(grad, axis=1)
+    flat = norm <= _FLAT_GRADIENT * frame.scale
     with np.errstate(divide="ignore", invalid="ignore"):
-        approach = np.where(norm[:, None] > _FLAT_GRADIENT * frame.scale, -grad / norm[:, None],
-                            0.0)
-    return BandCheck(surface, boundary, distance, approach)
-
-
-def surface_distance(model, surface: np.ndarray, points) -> np.ndarray:
-    """How far ``points`` lie from the predicted surface, as the band's boundary is measured:
-    the smaller of the distance to the nearest of the ``surface`` vertices (``BandCheck.
-    surface``) and the first-order distance |μ| / ‖∇μ‖.
-
-    Parameters
-    ----------
-    model : ShapeModel (fitted)
-    surface : (v, 3) float, metres
-    points : (n, 3) float, metres
-
-    Returns
-    -------
-    (n,) float
-        Metres; with an empty ``surface`` the first-order distance alone (inf where μ is
-        flat).
-    """
-    return _distance_and_gradient(model, surface, np.asarray(points, dtype=float))[0]
-
-
-def _distance_and_gradient(model, surface, points):
-    value = model.value(points)
-    grad = model.gradient(points)
-    norm = np.linalg.norm(grad, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        first_order = np.where(norm <= _FLAT_GRADIENT * model.frame_.scale, np.inf,
-                               np.abs(value) / norm)
-    if len(surface) == 0:
-        return first_order, grad
-    return np.minimum(cKDTree(surface).query(points)[0], first_order), grad
+        first_order = np.where(flat, np.inf, np.abs(value) / norm)
+        approach = np.where(flat[:, None], 0.0, -grad / norm[:, None])
+    nearest = cKDTree(surface).query(boundary)[0]
+    return BandCheck(surface, boundary, np.minimum(nearest, first_order), approach)
