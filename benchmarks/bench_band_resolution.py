@@ -19,6 +19,7 @@ import time
 import warnings
 from pathlib import Path
 
+from bench_grazing_lines import records_at_stop
 from gpatlas.eval.session_run import replay_session
 from gpatlas.gp.band import BandParams, band_check
 
@@ -31,10 +32,7 @@ def stop_model(folder: Path):
     result = json.loads((folder / "result.json").read_text())
     if not result["converged"]:
         return None
-    records = json.loads((folder / "touches.json").read_text())
-    n = len(records)
-    while n and records[n - 1].get("plan_status") == "verify":
-        n -= 1
+    n = len(records_at_stop(folder))
     if n == 0:
         return None
     kept = {}

@@ -63,12 +63,19 @@ COUNTS = (1, 2, 4, 8, 16, 32)
 HONEST = 0.90
 
 
-def data_points(folder: Path) -> np.ndarray:
-    """The camera points and contacts a run had when it stopped (metres)."""
+def records_at_stop(folder: Path) -> list[dict]:
+    """A run's touch records (``touches.json``) up to its stop, without a last round of
+    verification touches."""
     records = json.loads((folder / "touches.json").read_text())
     while records and records[-1].get("plan_status") == "verify":
         records.pop()
-    contacts = [np.reshape(r["observation"]["contacts"], (-1, 3)) for r in records]
+    return records
+
+
+def data_points(folder: Path) -> np.ndarray:
+    """The camera points and contacts a run had when it stopped (metres)."""
+    contacts = [np.reshape(r["observation"]["contacts"], (-1, 3))
+                for r in records_at_stop(folder)]
     cloud = trimesh.load(folder / "initial_cloud.ply").vertices
     return np.vstack([np.asarray(cloud), *contacts])
 
