@@ -173,15 +173,22 @@ def report(campaigns: dict[str, list], command: str) -> str:
                  for v in per_seed]
         lines.append(f"| {name} | {len(got)} ({len(h)}, {len(f)}) | " + " | ".join(cells) + " |")
     lines += ["", "Each false stop: the first of its lines (1 τ out) that fails, per seed "
-              "(– none of 32).", ""]
-    lines += table_head(["run", "within tolerance", "touches", *seeds])
+              "(– none of 32); and over the 96 lines of seeds 0–2 from anywhere, how many fail, "
+              "how many meet the object, and how many of those meet it within 0.2 τ of the "
+              "predicted surface (where the model has it).", ""]
+    lines += table_head(["run", "within tolerance", "touches", *seeds,
+                         "fail / meet / within 0.2 τ"])
     for r in false:
         firsts = []
         for v in per_seed:
             bad = [i + 1 for i, e in enumerate(r[v]) if e > r["tolerance_m"]]
             firsts.append(str(bad[0]) if bad else "–")
+        errors = np.concatenate([r[v] for v in list(VARIANTS)[:3]])
+        t = r["tolerance_m"]
+        counts = (f"{np.sum(errors > t)} / {np.sum(errors > 0)} / "
+                  f"{np.sum((errors > 0) & (errors <= 0.2 * t))}")
         lines.append(f"| {r['run']} | {r['within']:.3f} | {r['touches']} | "
-                     + " | ".join(firsts) + " |")
+                     + " | ".join(firsts) + f" | {counts} |")
     return "\n".join(lines) + "\n"
 
 

@@ -85,7 +85,9 @@ def _default() -> Preset:
     #   within 5 mm of the predicted surface. Measured, it rarely stops within 50 touches
     #   (the band stays centimetres wide where f is flat), so a run makes its budget and
     #   says how far the band reaches; V_max = 0.1, the default goal until 2026-12-21,
-    #   stopped after 1–3 touches on models about 5 mm off (docs/BENCHMARKS.md).
+    #   stopped after 1–3 touches on models about 5 mm off (docs/BENCHMARKS.md). A stop the
+    #   band allows is first tested by 16 verification touches (grazing pokes): without them
+    #   10–20 % of the 10 mm stops on scanned objects were false (parts 23, 26 and 27).
     return Preset(
         name="default",
         gp=GPParams(),

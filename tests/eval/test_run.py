@@ -69,9 +69,10 @@ def test_the_touched_model_is_more_certain_where_it_was_touched(jug_run):
 @pytest.mark.parametrize(("tolerance_m", "converged"), [(0.5, True), (0.001, False)])
 def test_band_max_m_is_what_a_tolerance_goal_stops_on(tolerance_m, converged):
     # The wide tolerance is met after a touch or so (its band within 0.5 m); the 1 mm one is
-    # not, and the band then reaches farther than it.
-    spec = RunSpec("mug", "max-variance", _preset(touches=3, history=0, tolerance_m=tolerance_m),
-                   seed=0)
+    # not, and the band then reaches farther than it. (No verification touches: the budget
+    # of 3 would not hold them.)
+    spec = RunSpec("mug", "max-variance", _preset(touches=3, history=0, tolerance_m=tolerance_m,
+                                                  verify_touches=0), seed=0)
     result = run_simulated(spec, make_object("mug"))
     assert result["converged"] is converged
     assert (result["band_max_m"] <= tolerance_m) is converged

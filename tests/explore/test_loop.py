@@ -329,7 +329,8 @@ def test_the_band_is_checked_every_band_every_touches_and_stops_the_run(monkeypa
         checked_at.clear()
         explorer = Explorer(ScriptedStrategy([poke_at_top] * 12),
                             stop=StopCriteria(tolerance_m=0.005, band_every=every,
-                                              max_touches=12), rng=0).start(cap_cloud())
+                                              verify_touches=0, max_touches=12),
+                            rng=0).start(cap_cloud())
         res = explorer.run(SphereProbe())
         assert checked_at == expected
         assert res.touches == touches
@@ -341,7 +342,7 @@ def test_a_band_within_the_tolerance_stops_a_strategy_that_still_has_targets():
     """The real check: the camera's cap of a 5 cm sphere leaves the whole band within 1 cm
     (7.5 mm), so a strategy that always pokes is stopped at once; without the scheduled
     check it runs to its budget."""
-    stop = {"tolerance_m": 0.01, "max_touches": 3}
+    stop = {"tolerance_m": 0.01, "max_touches": 3, "verify_touches": 0}
     for every, touches in ((1, 0), (0, 3)):
         explorer = Explorer(ScriptedStrategy([poke_at_top] * 3),
                             stop=StopCriteria(band_every=every, **stop), rng=0).start(

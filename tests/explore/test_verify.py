@@ -104,6 +104,15 @@ def test_verification_touches_that_meet_nothing_let_the_run_stop():
     assert explorer(verify=0)[0].run(probe).touches == 0
 
 
+def test_a_tolerance_stop_is_verified_by_default():
+    stop = StopCriteria(tolerance_m=TOLERANCE, max_touches=30, max_consecutive_failures=2)
+    ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
+        sphere_cap(400, 0.0, CENTRE, RADIUS))
+    res = ex.run(SpherePoke(CENTRE, RADIUS))
+    assert stop.verify_touches > 0
+    assert res.converged and res.touches == res.verification_touches == stop.verify_touches
+
+
 def test_a_verification_touch_that_meets_the_object_beyond_the_tolerance_goes_on_planning():
     """The object is 2 cm larger than its view says: a grazing line 1 cm outside the
     prediction meets it 2 cm out, the round ends and the contact is learnt."""

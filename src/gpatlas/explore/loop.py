@@ -98,6 +98,9 @@ class StopCriteria(Params):
         model as it is then. The run stops as converged only when every one meets nothing
         farther than the tolerance from the predicted surface; the first that does ends the
         round (its contact is added like any touch's) and planning goes on. 0: stop at once.
+        16 by default: of the counts measured (8, 16), the one that kept 90 % of the stops
+        honest both with exact camera views and with a depth error correlated between pixels
+        (8 did only with exact views; docs/BENCHMARKS.md, parts 26 and 27).
     verify_far_fraction : float in [0, 1]
         The lines start from this share of the predicted surface farthest from the surface
         data (camera and touch points); 1: from anywhere on it, 0: from its farthest point.
@@ -121,7 +124,7 @@ class StopCriteria(Params):
 
     tolerance_m: float | None = param(0.005, maybe(POSITIVE))
     band_every: int = param(5, Integer(low=0))
-    verify_touches: int = param(0, Integer(low=0))
+    verify_touches: int = param(16, Integer(low=0))
     verify_far_fraction: float = param(1.0, FRACTION)
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
