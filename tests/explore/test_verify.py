@@ -83,9 +83,11 @@ def test_on_a_thin_plate_the_lines_cover_it_and_a_far_contact_reads_far():
 def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6):
     """The camera's upper cap of the 5 cm sphere: at 1 cm its band is within the tolerance at
     once (test_loop), so the first proposal is the first verification touch. Two touches in a
-    row without contact would stop a run, but verification touches do not count."""
-    stop = StopCriteria(tolerance_m=TOLERANCE, verify_touches=verify, max_touches=max_touches,
-                        max_consecutive_failures=2)
+    row without contact would stop a run, but verification touches do not count. ``verify``
+    None: StopCriteria's default count."""
+    counts = {} if verify is None else {"verify_touches": verify}
+    stop = StopCriteria(tolerance_m=TOLERANCE, max_touches=max_touches,
+                        max_consecutive_failures=2, **counts)
     ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
         sphere_cap(400, 0.0, CENTRE, RADIUS), log=log)
     return ex, SpherePoke(CENTRE, probe_radius)
@@ -105,12 +107,10 @@ def test_verification_touches_that_meet_nothing_let_the_run_stop():
 
 
 def test_a_tolerance_stop_is_verified_by_default():
-    stop = StopCriteria(tolerance_m=TOLERANCE, max_touches=30, max_consecutive_failures=2)
-    ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
-        sphere_cap(400, 0.0, CENTRE, RADIUS))
-    res = ex.run(SpherePoke(CENTRE, RADIUS))
-    assert stop.verify_touches > 0
-    assert res.converged and res.touches == res.verification_touches == stop.verify_touches
+    ex, probe = explorer(verify=None, max_touches=30)
+    res = ex.run(probe)
+    assert ex.stop_.verify_touches > 0
+    assert res.converged and res.touches == res.verification_touches == ex.stop_.verify_touches
 
 
 def test_a_verification_touch_that_meets_the_object_beyond_the_tolerance_goes_on_planning():
