@@ -104,6 +104,11 @@ class StopCriteria(Params):
     verify_far_fraction : float in [0, 1]
         The lines start from this share of the predicted surface farthest from the surface
         data (camera and touch points); 1: from anywhere on it, 0: from its farthest point.
+    verify_free_space : bool
+        Whether a verification touch's travelled path adds free-space points (with
+        ``ExplorerParams.use_free_space``) as any touch's does; its contacts are added
+        either way. False: a line that passes leaves the model as it was, so the model
+        that stops is the one the lines verified.
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
@@ -126,6 +131,7 @@ class StopCriteria(Params):
     band_every: int = param(5, Integer(low=0))
     verify_touches: int = param(16, Integer(low=0))
     verify_far_fraction: float = param(1.0, FRACTION)
+    verify_free_space: bool = param(True, Boolean())
     variance_target: float = param(0.1, VARIANCE_TARGET)
     max_touches: int = param(100, Integer(low=0))
     max_consecutive_failures: int = param(8, Integer(low=0))
@@ -917,7 +923,8 @@ class Explorer:
             if len(cloud) >= _MIN_FIT_POINTS:
                 self.model_.fit(cloud, source=source, normals=normals)
             for record in self.records_:
-                self._update(action_from_dict(record.action), record.observation)
+                self._update(action_from_dict(record.action), record.observation,
+                             record.plan_status)
 
     def _apply(self, action, obs: Observation, plan_status: str, max_variance: float,
                t_plan: float, time_update_s: float | None = None) -> TouchRecord:
@@ -928,7 +935,7 @@ class Explorer:
         if plan_status == VERIFY:
             extra.update(self._verification(obs))
         t0 = time.perf_counter()
-        renormalised = self._update(action, obs)
+        renormalised = self._update(action, obs, plan_status)
         t_update = time.perf_counter() - t0 if time_update_s is None else float(time_update_s)
         self._failures = self._failures_after(obs, plan_status)
         record = TouchRecord(
@@ -972,7 +979,7 @@ class Explorer:
                 "verification_passed": bool(obs.status != "error"
                                             and error <= self.goal_.tolerance_m)}
 
-    def _update(self, action, obs: Observation) -> bool:
+    def _update(self, action, obs: Observation, plan_status: str) -> bool:
         if obs.status == "error":
             return False
         if not self.fitted:
@@ -988,7 +995,7 @@ class Explorer:
         rows = self._normal_rows(obs)
         if len(rows):
             self.model_.add_normals(obs.contacts[rows], obs.contact_normals[rows])
-        if self.params_.use_free_space and len(obs.free_space):
+        if self._adds_free_space(plan_status) and len(obs.free_space):
             keep = self._contradicted_free_space(obs)
             self.model_.add_free_space(obs.free_space[keep], obs.free_space_clearance[keep])
         inside = self._inside_rows(obs)
@@ -1005,6 +1012,11 @@ class Explorer:
                 self.model_.renormalise()
                 return True
         return False
+
+    def _adds_free_space(self, plan_status: str) -> bool:
+        """Whether a touch planned with ``plan_status`` adds its free-space points."""
+        return self.params_.use_free_space and (plan_status != VERIFY
+                                                or self.stop_.verify_free_space)
 
     def _contradicted_free_space(self, obs: Observation) -> np.ndarray:
         """Indices of the free-space points worth adding: where the probe passed but the model
