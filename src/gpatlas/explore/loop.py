@@ -108,7 +108,9 @@ class StopCriteria(Params):
         Whether a verification touch's travelled path adds free-space points (with
         ``ExplorerParams.use_free_space``) as any touch's does; its contacts are added
         either way. False: a line that passes leaves the model as it was, so the model
-        that stops is the one the lines verified.
+        that stops is the one the lines verified — measured no better (88.6 % of the stops
+        honest with exact views, 90.2 % with a correlated camera error, against 90.7 %
+        each; docs/BENCHMARKS.md, part 28).
     variance_target : float
         V_max, the original's goal: stop when the strategy finds no point of the predicted
         surface above it (variance relative to the GP's amplitude). Used when ``tolerance_m``
