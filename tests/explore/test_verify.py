@@ -81,14 +81,14 @@ def test_on_a_thin_plate_the_lines_cover_it_and_a_far_contact_reads_far():
     assert verification_error_m(surface, beyond) == pytest.approx(0.04, abs=4e-3)
 
 
-def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6, **stop):
+def explorer(verify, probe_radius=RADIUS, log=None, max_touches=6, **criteria):
     """The camera's upper cap of the 5 cm sphere: at 1 cm its band is within the tolerance at
     once (test_loop), so the first proposal is the first verification touch. Two touches in a
     row without contact would stop a run, but verification touches do not count. ``verify``
-    None: StopCriteria's default count."""
+    None: StopCriteria's default count; ``criteria``: other StopCriteria values."""
     counts = {} if verify is None else {"verify_touches": verify}
     stop = StopCriteria(tolerance_m=TOLERANCE, max_touches=max_touches,
-                        max_consecutive_failures=2, **counts, **stop)
+                        max_consecutive_failures=2, **counts, **criteria)
     ex = Explorer(MaxVariance(resolution=24), stop=stop, rng=0).start(
         sphere_cap(400, 0.0, CENTRE, RADIUS), log=log)
     return ex, SpherePoke(CENTRE, probe_radius)
@@ -123,15 +123,15 @@ def test_passing_lines_add_their_free_space_only_when_asked_to():
     below = below[below[:, 2] < CENTRE[2] - 0.5 * RADIUS]
     for adds in (True, False):
         ex, _ = explorer(verify=3, verify_free_space=adds)
-        f, var = ex.model_.value_and_variance(below)
-        assert np.all(np.abs(f) <= 1.96 * np.sqrt(var))  # within the band
-        before = ex.model_.n_points_, f
+        n_before = ex.model_.n_points_
+        f_before, var = ex.model_.value_and_variance(below)
+        assert np.all(np.abs(f_before) <= 1.96 * np.sqrt(var))  # within the band
         assert isinstance(ex.propose(), Poke)
         record = ex.observe(Observation(status="no_contact", free_space=below,
                                         free_space_clearance=np.zeros(len(below))))
         assert record.plan_status == VERIFY and record.extra["verification_passed"]
-        assert (record.n_points > before[0]) is adds
-        assert np.allclose(ex.model_.value(below), before[1]) is not adds
+        assert (record.n_points > n_before) is adds
+        assert np.allclose(ex.model_.value(below), f_before) is not adds
 
 
 def test_a_verification_touch_that_meets_the_object_beyond_the_tolerance_goes_on_planning():
