@@ -77,6 +77,15 @@ def test_explore_unknown_strategy(tmp_path):
     assert "psychic" in line and "atlas-slide" in line
 
 
+def test_explore_takes_the_flying_pixel_rule_with_the_camera_position(tmp_path):
+    cloud = _sphere_cloud(tmp_path / "view.xyz")
+    args = ["explore", "--object", "mug", "--initial-cloud", str(cloud), "--out",
+            str(tmp_path / "r"), "--flying-jump", "10mm"]
+    assert "--flying-jump and --camera-at go together" in _bad(args)
+    assert "--camera-at must be 3 finite" in _bad([*args, "--camera-at", "0", "nan", "1"])
+    assert not (tmp_path / "r").exists()
+
+
 def test_explore_needs_a_run_folder():
     line = _bad(["explore", "--object", "mug"])
     assert "--out DIR" in line and "--resume DIR" in line

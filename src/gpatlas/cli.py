@@ -106,21 +106,15 @@ def _sensor_cloud(cloud: Path, units: str, topic, index, time, flying_jump=None,
     """The cloud of ``--cloud`` read, in metres and cleaned as explore cleans it
     (``gpatlas.perception.sensor``; with ``--flying-jump``, flying pixels too); what was
     dropped is said in one warning line."""
-    from gpatlas.perception.clean import CleanParams
     from gpatlas.perception.sensor import read_sensor_cloud
 
     if index is not None and time is not None:
         raise ValueError("give --index N or --time T, not both")
     params, eye = None, None
-    if (flying_jump is None) != (camera_at is None):
-        raise ValueError("--flying-jump and --camera-at go together: the rule needs the "
-                         "camera's position")
-    if flying_jump is not None:
-        from gpatlas.eval.options import parse_length
-        from gpatlas.perception.io import UNIT_SCALE
+    if flying_jump is not None or camera_at is not None:  # eval.options only when needed
+        from gpatlas.eval.options import flying_pixel_rule
 
-        params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
-        eye = [v * UNIT_SCALE.get(units, 1.0) for v in camera_at]
+        params, eye = flying_pixel_rule(flying_jump, camera_at, units)
     return read_sensor_cloud(cloud, units, params, topic=topic, index=index, time=time,
                              viewpoint=eye, warn=True)
 
@@ -272,6 +266,8 @@ def explore(
     normals: Annotated[bool, typer.Option(
         help="Add the probe's contact normals to the model as derivative observations "
              "(the probe reports them; issue #15).")] = False,
+    flying_jump: FlyingJumpOption = None,
+    camera_at: CameraAtOption = None,
     settings: SetOption = None,
 ) -> None:
     """Explore one object in simulation and write result.json, surface.ply, the session log
@@ -288,7 +284,8 @@ def explore(
               "variance_target": variance_target, "tolerance": tolerance,
               "max_touches": max_touches, "probe": probe, "seed": seed,
               "history_resolution": history_resolution, "resolution": resolution,
-              "scene": scene, "normals": normals, "settings": tuple(settings or ())}
+              "scene": scene, "normals": normals, "settings": tuple(settings or ()),
+              "flying_jump": flying_jump, "camera_at": camera_at}
     folder = explore_folder(out, resume, overwrite)
     if resume is None:
         options = ExploreOptions(**values)

@@ -54,6 +54,12 @@ def logged_folder(tmp_path_factory, cup_mesh):
     ({"settings": ("gp.noise_camra=1e-5",)}, "--set: GPParams has no parameter 'noise_camra'"),
     ({"settings": ("gp.noise_camera=-1",)}, "--set: GPParams.noise_camera must be > 0, got -1"),
     ({"settings": ("gp.kernel=cubic",)}, "--set: GPParams.kernel must be one of .* 'cubic'"),
+    ({"flying_jump": "10mm", "initial_cloud": "view.xyz"},
+     "--flying-jump and --camera-at go together"),
+    ({"flying_jump": "10mm", "camera_at": (0.0, float("nan"), 1.0), "initial_cloud": "view.xyz"},
+     r"--camera-at must be 3 finite coordinates, got \(0.0, nan, 1.0\)"),
+    ({"flying_jump": "ten", "camera_at": (0, 0, 0), "initial_cloud": "view.xyz"}, "--flying-jump"),
+    ({"flying_jump": "10mm", "camera_at": (0, 0, 0)}, "--flying-jump cleans --initial-cloud"),
 ])
 def test_bad_options_are_refused_naming_the_flag(changes, message):
     with pytest.raises(ValueError, match=message):
@@ -192,6 +198,33 @@ def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(run.initial_cloud, axis=1), 0.04)
     assert run.run_info["cli"] == options.to_dict() and run.run_info["mesh_sha256"] is None
     assert run.run_info["initial_cloud_cleaning"]["n_in"] == 400
+
+
+def test_the_initial_cloud_loses_its_flying_pixels_and_a_resume_keeps_the_rule(tmp_path):
+    from gpatlas.sim.camera import CameraParams, DepthCamera
+    from gpatlas.sim.objects import make_object
+
+    camera = DepthCamera(CameraParams(flying_pixel_fraction=0.5))
+    rng = np.random.default_rng(0)
+    mesh = make_object("mug")
+    eye, target = camera.default_viewpoint(mesh, rng)
+    path = tmp_path / "view.xyz"
+    write_cloud(path, camera.capture(mesh, rng, eye=eye, target=target) * 1000.0)  # mm
+    rule = {"flying_jump": "10mm", "camera_at": tuple(eye * 1000.0)}
+    flying = {}
+    for name, extra in (("with", rule), ("without", {})):
+        options = ExploreOptions(object_name="mug", initial_cloud=path, units="mm", **extra,
+                                 **QUICK)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # what the cleaning dropped
+            run = prepare_run(options, tmp_path / name)
+            run.run()
+        flying[name] = run.run_info["initial_cloud_cleaning"]["flying"]
+    assert flying["with"] > 10 and flying["without"] == 0
+    resumed = ExploreOptions.resumed(tmp_path / "with", rule)
+    assert (resumed.flying_jump, resumed.camera_at) == (rule["flying_jump"], rule["camera_at"])
+    with pytest.raises(ValueError, match="--camera-at"):
+        ExploreOptions.resumed(tmp_path / "with", {"camera_at": (0.0, 0.0, 0.0)})
 
 
 def test_explore_warns_when_the_initial_cloud_is_not_on_the_object(tmp_path):

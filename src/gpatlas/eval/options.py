@@ -20,13 +20,14 @@ from gpatlas.eval.run import RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import refuse_resume
 from gpatlas.folders import run as run_folder
 from gpatlas.gp.surface import SurfaceParams
+from gpatlas.perception.clean import CleanParams
 from gpatlas.perception.io import MAX_PLAUSIBLE_EXTENT_M, UNIT_SCALE
 from gpatlas.perception.sensor import read_sensor_cloud
 from gpatlas.presets import apply_settings, get_preset, with_normals
 from gpatlas.sim.objects import load_object
 
-__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "load_target",
-           "prepare_run"]
+__all__ = ["FLAGS", "ExploreOptions", "PreparedRun", "explore_folder", "flying_pixel_rule",
+           "load_target", "prepare_run"]
 
 #: The command-line flag of each option (field of :class:`ExploreOptions`).
 FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
@@ -36,7 +37,7 @@ FLAGS = {"object_name": "--object", "mesh": "--mesh", "units": "--units",
          "probe": "--probe",
          "seed": "--seed", "history_resolution": "--history-resolution",
          "resolution": "--resolution", "scene": "--scene", "normals": "--normals",
-         "settings": "--set"}
+         "settings": "--set", "flying_jump": "--flying-jump", "camera_at": "--camera-at"}
 _FILE_OPTIONS = ("mesh", "initial_cloud")
 
 
@@ -75,6 +76,11 @@ class ExploreOptions:
     settings : tuple of str
         ``KEY=VALUE`` changes of the preset's parameters (``--set gp.noise_camera=1e-5``,
         :func:`gpatlas.presets.apply_settings`), applied before the options above.
+    flying_jump : str, optional
+        With ``camera_at`` and ``initial_cloud``: also reject the cloud's flying pixels
+        (:func:`flying_pixel_rule`).
+    camera_at : (3,) float, optional
+        The camera's position in the cloud's frame and ``units``.
     """
 
     object_name: str | None = None
@@ -93,11 +99,15 @@ class ExploreOptions:
     scene: str | None = None
     normals: bool = False
     settings: tuple[str, ...] = ()
+    flying_jump: str | None = None
+    camera_at: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         for key, value in _absolute_paths(asdict(self)).items():
             object.__setattr__(self, key, value)
         object.__setattr__(self, "settings", tuple(self.settings or ()))
+        if self.camera_at is not None:
+            object.__setattr__(self, "camera_at", tuple(self.camera_at))
         get_preset(self.preset)  # validates the name
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
@@ -111,6 +121,11 @@ class ExploreOptions:
             if self.history_resolution:
                 SurfaceParams(resolution=self.history_resolution)  # validates
         _check_one_target(self.object_name, self.mesh)
+        flying_pixel_rule(self.flying_jump, self.camera_at, self.units)  # validates
+        if self.flying_jump is not None and self.initial_cloud is None:
+            raise ValueError("--flying-jump cleans --initial-cloud: the simulated camera's "
+                             "view has no flying pixels unless its parameters ask for them "
+                             "(--set camera.flying_pixel_fraction=…)")
 
     @classmethod
     def resumed(cls, folder, given: dict | None = None) -> ExploreOptions:
@@ -133,8 +148,9 @@ class ExploreOptions:
             raise ValueError(f"{folder}: the session log was not written by `gpatlas explore` "
                              "(resume it with Explorer.resume)")
         given = _absolute_paths(given or {})
-        if "settings" in given:  # a list in the log (JSON)
-            given["settings"] = list(given["settings"] or ())
+        for key in ("settings", "camera_at"):  # lists in the log (JSON)
+            if given.get(key) is not None:
+                given[key] = list(given[key])
         refuse_resume(folder, [f"{FLAGS[k]} {v!r} (log: {logged.get(k)!r})"
                                for k, v in given.items() if v != logged.get(k)], what="options")
         values = {k: logged.get(k) for k in FLAGS}
@@ -144,7 +160,8 @@ class ExploreOptions:
 
     def to_dict(self) -> dict:
         """The options as JSON values (file paths absolute)."""
-        return {**asdict(self), "settings": list(self.settings)}
+        return {**asdict(self), "settings": list(self.settings),
+                "camera_at": None if self.camera_at is None else list(self.camera_at)}
 
     @property
     def object_label(self) -> str:
@@ -267,11 +284,51 @@ def load_target(object_name: str | None = None, mesh_file=None, units: str = "m"
     return mesh_file.stem, mesh
 
 
-def _read_initial_cloud(path, units: str):
+def flying_pixel_rule(flying_jump, camera_at, units: str):
+    """The cleaning ``--flying-jump`` and ``--camera-at`` ask for.
+
+    Parameters
+    ----------
+    flying_jump : str or float or None
+        A length (``"10mm"``, :func:`parse_length`); None: the rule is off.
+    camera_at : (3,) float or None
+        The camera's position in ``units``.
+    units : {"m", "mm"}
+
+    Returns
+    -------
+    (CleanParams or None, (3,) float or None)
+        The cleaning parameters and the camera's position in metres (None, None: off).
+
+    Raises
+    ------
+    ValueError
+        Only one of the two is given, or they are not a length and 3 finite coordinates.
+    """
+    if (flying_jump is None) != (camera_at is None):
+        raise ValueError("--flying-jump and --camera-at go together: the rule needs the "
+                         "camera's position")
+    if flying_jump is None:
+        return None, None
+    if units not in UNIT_SCALE:
+        raise ValueError(f"--units must be m or mm, got {units!r}")
+    try:
+        eye = np.asarray(camera_at, dtype=float)
+    except (TypeError, ValueError):
+        eye = np.full(0, np.nan)
+    if eye.shape != (3,) or not np.all(np.isfinite(eye)):
+        raise ValueError(f"--camera-at must be 3 finite coordinates, got {camera_at!r}")
+    params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
+    return params, eye * UNIT_SCALE[units]
+
+
+def _read_initial_cloud(path, units: str, flying_jump=None, camera_at=None):
     """The initial cloud file in metres, cleaned as ``gpatlas fit`` and ``plan`` clean theirs
-    (``gpatlas.perception.sensor``; a warning says what was dropped), the cleaning report and
-    the cloud's frame (a ROS message's ``frame_id``; None for a file)."""
-    sensor = read_sensor_cloud(path, units, warn=True)
+    (``gpatlas.perception.sensor``; with ``flying_jump``, flying pixels too; a warning says
+    what was dropped), the cleaning report and the cloud's frame (a ROS message's
+    ``frame_id``; None for a file)."""
+    params, eye = flying_pixel_rule(flying_jump, camera_at, units)
+    sensor = read_sensor_cloud(path, units, params, viewpoint=eye, warn=True)
     return sensor.points, sensor.cleaning, sensor.frame_id
 
 
@@ -327,7 +384,8 @@ def prepare_run(options: ExploreOptions, folder, *, resume: bool = False) -> Pre
             raise ValueError(f"{folder}: the mesh file {options.mesh} changed since the run "
                              "began")
     elif options.initial_cloud is not None:
-        cloud, cleaning, frame_id = _read_initial_cloud(options.initial_cloud, options.units)
+        cloud, cleaning, frame_id = _read_initial_cloud(options.initial_cloud, options.units,
+                                                        options.flying_jump, options.camera_at)
         warn_if_view_off_mesh(cloud, mesh, str(options.initial_cloud))
         run_info["initial_cloud_cleaning"] = cleaning.to_dict()
         if frame_id is not None:
