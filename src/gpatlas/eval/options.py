@@ -106,8 +106,6 @@ class ExploreOptions:
         for key, value in _absolute_paths(asdict(self)).items():
             object.__setattr__(self, key, value)
         object.__setattr__(self, "settings", tuple(self.settings or ()))
-        if self.camera_at is not None:
-            object.__setattr__(self, "camera_at", tuple(self.camera_at))
         get_preset(self.preset)  # validates the name
         if self.units not in UNIT_SCALE:
             raise ValueError(f"--units must be m or mm, got {self.units!r}")
@@ -122,6 +120,8 @@ class ExploreOptions:
                 SurfaceParams(resolution=self.history_resolution)  # validates
         _check_one_target(self.object_name, self.mesh)
         flying_pixel_rule(self.flying_jump, self.camera_at, self.units)  # validates
+        if self.camera_at is not None:  # a list from the log, a tuple from the command line
+            object.__setattr__(self, "camera_at", tuple(float(v) for v in self.camera_at))
         if self.flying_jump is not None and self.initial_cloud is None:
             raise ValueError("--flying-jump cleans --initial-cloud: the simulated camera's "
                              "view has no flying pixels unless its parameters ask for them "
