@@ -171,20 +171,9 @@ def test_fit_and_plan_drop_the_nan_pixels_of_an_organised_cloud_in_one_line(tmp_
     assert data["cloud"]["cleaning"]["nonfinite"] == 2852 and data["frame_id"] is None
 
 
-def test_fit_and_plan_reject_flying_pixels_with_the_cameras_position(tmp_path):
-    import numpy as np
-
-    from gpatlas.perception.io import write_cloud
-    from gpatlas.sim.camera import CameraParams, DepthCamera
-    from gpatlas.sim.objects import make_object
-
-    camera = DepthCamera(CameraParams(flying_pixel_fraction=0.5))
-    rng = np.random.default_rng(0)
-    mesh = make_object("mug")
-    eye, target = camera.default_viewpoint(mesh, rng)
-    cloud = tmp_path / "view.xyz"
-    write_cloud(cloud, camera.capture(mesh, rng, eye=eye, target=target) * 1000.0)  # mm
-    camera_at = [f"{v * 1000.0:.6f}" for v in eye]  # in the cloud's units
+def test_fit_and_plan_reject_flying_pixels_with_the_cameras_position(tmp_path, flying_mug_view):
+    cloud, eye = flying_mug_view
+    camera_at = [f"{v:.6f}" for v in eye]  # in the cloud's units
     args = ["plan", "--cloud", cloud, "--units", "mm", "--json", "--flying-jump", "10mm"]
     warning, data = _lines(_ok([*args, "--camera-at", *camera_at]))
     assert "flying pixel(s)" in warning

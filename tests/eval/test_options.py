@@ -200,17 +200,10 @@ def test_the_initial_cloud_is_scaled_cleaned_and_reported(tmp_path):
     assert run.run_info["initial_cloud_cleaning"]["n_in"] == 400
 
 
-def test_the_initial_cloud_loses_its_flying_pixels_and_a_resume_keeps_the_rule(tmp_path):
-    from gpatlas.sim.camera import CameraParams, DepthCamera
-    from gpatlas.sim.objects import make_object
-
-    camera = DepthCamera(CameraParams(flying_pixel_fraction=0.5))
-    rng = np.random.default_rng(0)
-    mesh = make_object("mug")
-    eye, target = camera.default_viewpoint(mesh, rng)
-    path = tmp_path / "view.xyz"
-    write_cloud(path, camera.capture(mesh, rng, eye=eye, target=target) * 1000.0)  # mm
-    rule = {"flying_jump": "10mm", "camera_at": tuple(eye * 1000.0)}
+def test_the_initial_cloud_loses_its_flying_pixels_and_a_resume_keeps_the_rule(
+        tmp_path, flying_mug_view):
+    path, eye = flying_mug_view
+    rule = {"flying_jump": "10mm", "camera_at": tuple(eye)}
     flying = {}
     for name, extra in (("with", rule), ("without", {})):
         options = ExploreOptions(object_name="mug", initial_cloud=path, units="mm", **extra,
