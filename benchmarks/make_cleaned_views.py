@@ -12,7 +12,9 @@ session log, and written to ``DIR/NAME.ply`` in millimetres (the unit of the sca
 The benchmark's simulated views reach the model as the camera made them; a robot's go
 through the cleaning first (``gpatlas explore --initial-cloud``), and ``--initial-dir`` cleans
 them again with the default rules, which change none of these views. The views are derived
-from the meshes: write them outside the repository.
+from the meshes: write them outside the repository. (Since 2026-12-25 ``gpatlas benchmark
+--initial-dir DIR --flying-jump J`` applies the rule itself, to views written as PCD with the
+camera's position in their VIEWPOINT.)
 """
 
 from __future__ import annotations

@@ -81,7 +81,7 @@ def test_explore_takes_the_flying_pixel_rule_with_the_camera_position(tmp_path):
     cloud = _sphere_cloud(tmp_path / "view.xyz")
     args = ["explore", "--object", "mug", "--initial-cloud", str(cloud), "--out",
             str(tmp_path / "r"), "--flying-jump", "10mm"]
-    assert "--flying-jump and --camera-at go together" in _bad(args)
+    assert "needs the camera's position: give --camera-at" in _bad(args)  # an XYZ file
     assert "--camera-at must be 3 finite" in _bad([*args, "--camera-at", "0", "nan", "1"])
     assert not (tmp_path / "r").exists()
 

@@ -182,10 +182,25 @@ def test_fit_and_plan_reject_flying_pixels_with_the_cameras_position(tmp_path, f
     out = _ok(["fit", "--cloud", cloud, "--units", "mm", "--out", tmp_path / "s.ply",
                "--resolution", "24", "--flying-jump", "0.01", "--camera-at", *camera_at])
     assert f"rejected {flying} flying pixel(s)" in _lines(out)[0]
-    assert "go together" in _bad(args)
+    assert "needs the camera's position" in _bad(args)  # an XYZ file records none
     assert "3 finite coordinates" in _bad([*args, "--camera-at", "0", "nan", "1"])
+    assert "inside the cloud's convex hull" in _bad([*args, "--camera-at", "0", "0", "40"])
     plain = json.loads(_lines(_ok(args[:-2]))[-1])  # without the rule
     assert plain["cloud"]["cleaning"]["flying"] == 0
+
+
+def test_the_flying_pixel_rule_takes_a_pcd_files_viewpoint(tmp_path, flying_mug_view):
+    from gpatlas.perception.io import read_cloud, write_cloud
+
+    view, eye = flying_mug_view
+    pcd = tmp_path / "view.pcd"
+    write_cloud(pcd, read_cloud(view), viewpoint=eye)  # millimetres, as the points
+    args = ["plan", "--cloud", pcd, "--units", "mm", "--json", "--flying-jump", "10mm"]
+    from_file = json.loads(_lines(_ok(args))[-1])["cloud"]["cleaning"]
+    given = json.loads(_lines(_ok([*args, "--camera-at", *map(str, eye)]))[-1])
+    assert from_file["flying"] > 10 and from_file == given["cloud"]["cleaning"]
+    write_cloud(pcd, read_cloud(view))  # VIEWPOINT 0 0 0, inside this view's hull
+    assert "inside the cloud's convex hull" in _bad(args)
 
 
 def test_too_few_points_after_cleaning_is_refused(tmp_path):

@@ -94,11 +94,12 @@ TimeOption = Annotated[float | None, typer.Option(
 
 FlyingJumpOption = Annotated[str | None, typer.Option(
     "--flying-jump", help="Also reject flying pixels: points farther from the camera than "
-    "their neighbours in the image by more than this length (e.g. 10mm; needs --camera-at). "
-    "Default: off.")]
+    "their neighbours in the image by more than this length (e.g. 10mm; needs the camera's "
+    "position: --camera-at, or a PCD file's VIEWPOINT). Default: off.")]
 CameraAtOption = Annotated[tuple[float, float, float] | None, typer.Option(
-    "--camera-at", help="The camera's position X Y Z in the cloud's frame and --units "
-    "(0 0 0 for a cloud in the camera's own frame), for --flying-jump.")]
+    "--camera-at", metavar="X Y Z", help="The camera's position in the cloud's frame and "
+    "--units (0 0 0 for a cloud in the camera's own frame), for --flying-jump. Default: a "
+    "PCD file's VIEWPOINT.")]
 
 
 def _sensor_cloud(cloud: Path, units: str, topic, index, time, flying_jump=None,
@@ -404,6 +405,17 @@ def _parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def _campaign_flying_pixel_rule(flying_jump, camera_at, units: str) -> tuple:
+    """``--flying-jump`` / ``--camera-at`` as the campaign objects take them:
+    (``flying_jump_m``, ``camera_at_m``)."""
+    if flying_jump is None and camera_at is None:
+        return 0.0, None
+    from gpatlas.eval.options import flying_pixel_rule
+
+    params, eye = flying_pixel_rule(flying_jump, camera_at, units)
+    return params.flying_jump_m, None if eye is None else tuple(eye)
+
+
 def _benchmark_command(options: dict) -> str:
     """The complete command line (every option explicit) that reproduces a campaign."""
     import shlex
@@ -415,6 +427,8 @@ def _benchmark_command(options: dict) -> str:
         elif isinstance(value, list):  # a repeated option
             for item in value:
                 words += [f"--{name}", str(item)]
+        elif isinstance(value, tuple):  # an option of several values
+            words += [f"--{name}", *map(str, value)]
         elif value is not None:
             words += [f"--{name}", str(value)]
     return shlex.join(words)
@@ -441,10 +455,13 @@ def benchmark(
         help="Every NAME.stl|ply|obj in this folder is an object.")] = None,
     initial_dir: Annotated[Path | None, typer.Option(
         help="Initial clouds NAME.pcd|ply|xyz paired with the meshes by name, cleaned as "
-        "explore cleans --cloud (invalid pixels, duplicates, outliers).")] = None,
+        "explore cleans --cloud (invalid pixels, duplicates, outliers; with --flying-jump, "
+        "flying pixels seen from --camera-at or each PCD's VIEWPOINT).")] = None,
     gt_dir: Annotated[Path | None, typer.Option(
         help="Ground-truth clouds NAME.pcd|ply|xyz paired by name (else the mesh; NaN/inf "
         "points dropped).")] = None,
+    flying_jump: FlyingJumpOption = None,
+    camera_at: CameraAtOption = None,
     units: Annotated[str, typer.Option(help="Units of --mesh-dir meshes and clouds: m or mm.")
                      ] = "m",
     strategies: Annotated[str, typer.Option(help="Comma-separated strategies.")
@@ -504,7 +521,9 @@ def benchmark(
     if dask_scheduler is None and (dask_tls_ca, dask_tls_cert, dask_tls_key) != (None,) * 3:
         raise ValueError("the --dask-tls-* options need --dask-scheduler tls://HOST:PORT")
     names = None if objects is None else _split_list(objects, "--objects")
-    campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units)
+    rule = _campaign_flying_pixel_rule(flying_jump, camera_at, units)
+    campaign_objects = choose_campaign_objects(names, mesh_dir, initial_dir, gt_dir, units,
+                                               *rule)
     from gpatlas.presets import apply_settings, get_preset, with_normals
 
     preset_arg = apply_settings(get_preset(preset), settings)
@@ -521,6 +540,7 @@ def benchmark(
     command = _benchmark_command({
         "objects": ",".join(o.name for o in spec.objects) if mesh_dir is None else None,
         "mesh-dir": mesh_dir, "initial-dir": initial_dir, "gt-dir": gt_dir,
+        "flying-jump": flying_jump, "camera-at": camera_at,
         "units": units if mesh_dir is not None else None,
         "strategies": ",".join(spec.strategies), "seeds": ",".join(map(str, spec.seeds)),
         "preset": preset, "variance-target": variance_target, "tolerance": tolerance,

@@ -478,6 +478,75 @@ def test_cli_mesh_dir_campaign_end_to_end(mesh_dirs, tmp_path):
     assert (out / "runs" / rows[0]["run_id"] / "result.json").stat().st_mtime_ns == mtime
 
 
+def test_cli_campaign_rejects_the_flying_pixels_of_its_views(flying_mug_view, tmp_path):
+    """--flying-jump cleans each --initial-dir view seen from its PCD's VIEWPOINT (or from
+    --camera-at), as explore cleans --initial-cloud; a resume with another rule is refused."""
+    from gpatlas.eval.run import logged_run
+    from gpatlas.perception.clean import CleanParams, clean_cloud
+    from gpatlas.perception.io import read_cloud
+
+    meshes, initial = tmp_path / "meshes", tmp_path / "views"
+    meshes.mkdir(), initial.mkdir()
+    mug = make_object("mug")
+    mug.apply_scale(1000.0)
+    mug.export(meshes / "mug.stl")
+    view, eye = flying_mug_view  # millimetres
+    write_cloud(initial / "mug.pcd", read_cloud(view), viewpoint=eye)
+    expected = clean_cloud(read_cloud(view) / 1000.0, CleanParams(flying_jump_m=0.01),
+                           viewpoint=eye / 1000.0)[1]
+    assert expected.flying > 10
+
+    def campaign(out, *rule):
+        result = _invoke(["--mesh-dir", str(meshes), "--initial-dir", str(initial),
+                          "--units", "mm", "--strategies", "random", "--seeds", "0",
+                          "--max-touches", "0", "--set", "surface.resolution=24",
+                          "--out", str(out), *rule])
+        run = out / "runs" / "mug__random__default__s0"
+        return result, run
+
+    result, run = campaign(tmp_path / "a", "--flying-jump", "10mm")
+    assert result.exit_code == 0, result.output
+    logged = logged_run(run)
+    assert logged["initial_cloud_cleaning"]["flying"] == expected.flying
+    assert logged["flying_pixel_rule"] == {"flying_jump_m": 0.01, "camera_at_m": None}
+    assert read_results_csv(tmp_path / "a" / "results.csv")[0]["n_initial_points"] == \
+        expected.n_out
+    given = ["--flying-jump", "10mm", "--camera-at", *map(str, eye)]
+    result, run = campaign(tmp_path / "b", *given)
+    assert result.exit_code == 0, result.output
+    assert logged_run(run)["initial_cloud_cleaning"]["flying"] == expected.flying
+    command = (tmp_path / "b" / "summary.md").read_text().split("```\n")[1].splitlines()[0]
+    assert "--camera-at " + " ".join(map(str, eye)) in command
+    result, run = campaign(tmp_path / "a")  # resumed without the rule
+    assert result.exit_code == 2 and "flying_pixel_rule" in result.stderr, result.output
+    plain = CampaignObject("mug", str(meshes / "mug.stl"), "mm", str(initial / "mug.pcd"))
+    assert bm._read_object_clouds(plain)[2]["initial_cloud_cleaning"]["flying"] == 0
+    result, _ = campaign(tmp_path / "d", "--camera-at", "0", "0", "0")
+    assert result.exit_code == 2 and "--camera-at is the camera's position" in result.stderr
+
+
+def test_the_flying_pixel_rule_of_a_campaign_object_is_checked(tmp_path):
+    write_cloud(tmp_path / "view.xyz", np.random.default_rng(0).uniform(0.0, 0.1, (20, 3)))
+    view = str(tmp_path / "view.xyz")
+    with pytest.raises(ValueError, match="flying_jump_m must be a finite length >= 0"):
+        CampaignObject("a", "mug", initial_cloud=view, flying_jump_m=-0.01)
+    with pytest.raises(ValueError, match="this object has none"):
+        CampaignObject("a", "mug", flying_jump_m=0.01)
+    with pytest.raises(ValueError, match="camera_at_m is for the flying-pixel rule"):
+        CampaignObject("a", "mug", initial_cloud=view, camera_at_m=(0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="camera_at_m must be 3 finite coordinates"):
+        CampaignObject("a", "mug", initial_cloud=view, flying_jump_m=0.01,
+                       camera_at_m=(0.0, np.inf, 1.0))
+    with pytest.raises(ValueError, match="--flying-jump needs --mesh-dir"):
+        choose_campaign_objects(["mug"], flying_jump_m=0.01)
+    make_object("mug").export(tmp_path / "mug.stl")
+    with pytest.raises(ValueError, match="give --initial-dir"):
+        discover_objects(tmp_path, flying_jump_m=0.01)
+    with pytest.raises(ValueError, match="needs the camera's position"):  # an XYZ file
+        bm._read_object_clouds(CampaignObject("a", "mug", initial_cloud=view,
+                                              flying_jump_m=0.01))
+
+
 def test_a_run_given_its_mesh_loads_none_and_makes_the_same_row(pool_campaign, tiny_objects,
                                                                  tmp_path, monkeypatch):
     """The pool sends each object's mesh (built once in the parent) with its runs."""

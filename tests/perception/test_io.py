@@ -83,6 +83,35 @@ def test_pcd_out_of_float32_range_rejected(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("encoding", ["ascii", "binary", "binary_compressed"])
+def test_pcd_viewpoint_round_trip(tmp_path, encoding):
+    eye = np.array([0.25, -1.5, 0.75])
+    io.write_cloud(tmp_path / "c.pcd", _grid(4), encoding, viewpoint=eye)
+    header, _ = _pcd_header(tmp_path / "c.pcd")  # independent of the reader
+    assert [float(v) for v in header["VIEWPOINT"].split()] == [*eye, 1.0, 0.0, 0.0, 0.0]
+    np.testing.assert_array_equal(io.read_cloud_viewpoint(tmp_path / "c.pcd"), eye)
+    np.testing.assert_allclose(io.read_cloud(tmp_path / "c.pcd"), _grid(4), atol=1e-7)
+
+
+def test_viewpoint_of_other_files(tmp_path):
+    io.write_cloud(tmp_path / "c.pcd", _grid(3))  # PCL's default: the origin
+    np.testing.assert_array_equal(io.read_cloud_viewpoint(tmp_path / "c.pcd"), np.zeros(3))
+    io.write_cloud(tmp_path / "c.ply", _grid(3))
+    assert io.read_cloud_viewpoint(tmp_path / "c.ply") is None
+    with pytest.raises(ValueError, match="only a PCD file records a viewpoint"):
+        io.write_cloud(tmp_path / "d.xyz", _grid(3), viewpoint=(0, 0, 0))
+    with pytest.raises(ValueError, match="viewpoint must be 3 finite coordinates"):
+        io.write_cloud(tmp_path / "d.pcd", _grid(3), viewpoint=(0, np.nan, 0))
+    assert not (tmp_path / "d.xyz").exists() and not (tmp_path / "d.pcd").exists()
+    raw = (tmp_path / "c.pcd").read_bytes().replace(b"VIEWPOINT 0.0 0.0 0.0 1.0 0.0 0.0 0.0",
+                                                     b"VIEWPOINT 0 0 nan 1 0 0 0")
+    (tmp_path / "bad.pcd").write_bytes(raw)
+    with pytest.raises(ValueError, match=r"bad\.pcd: PCD VIEWPOINT must be 7 finite numbers"):
+        io.read_cloud_viewpoint(tmp_path / "bad.pcd")
+    with pytest.raises(ValueError, match=r"missing\.pcd"):
+        io.read_cloud_viewpoint(tmp_path / "missing.pcd")
+
+
 @pytest.mark.parametrize("encoding", [Encoding.ASCII, Encoding.BINARY, Encoding.BINARY_COMPRESSED])
 def test_pcd_with_nan_rows_from_ros_like_writer(tmp_path, encoding):
     rng = np.random.default_rng(1)

@@ -33,12 +33,13 @@ import numpy as np
 from gpatlas._files import jsonable
 from gpatlas.eval.metrics import warn_if_view_off_mesh
 from gpatlas.eval.options import stop_with
-from gpatlas.eval.run import PROBES, RunSpec, run_simulated
+from gpatlas.eval.run import PROBES, RunSpec, logged_run, run_simulated
 from gpatlas.explore.session import differences, refuse_resume
 from gpatlas.explore.strategies import STRATEGIES, make_strategy
 from gpatlas.folders import campaign as campaign_folder
 from gpatlas.folders import run as run_folder
 from gpatlas.folders.campaign import result_row, run_id, write_results_csv
+from gpatlas.perception.clean import CleanParams
 from gpatlas.perception.io import UNIT_SCALE, read_cloud
 from gpatlas.perception.sensor import read_sensor_cloud
 from gpatlas.presets import Preset, get_preset
@@ -81,6 +82,12 @@ class CampaignObject:
         Initial partial cloud (instead of the simulated depth camera's view).
     ground_truth : str or None
         Ground-truth cloud for the metrics (instead of samples of the mesh surface).
+    flying_jump_m : float
+        > 0: the initial cloud's flying pixels are rejected too
+        (``CleanParams.flying_jump_m``, metres); 0: off.
+    camera_at_m : (3,) float or None
+        The camera's position in the initial cloud's frame, metres, for the flying-pixel rule;
+        None: the file's own (a PCD's VIEWPOINT).
     """
 
     name: str
@@ -88,6 +95,8 @@ class CampaignObject:
     units: str = "m"
     initial_cloud: str | None = None
     ground_truth: str | None = None
+    flying_jump_m: float = 0.0
+    camera_at_m: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         from gpatlas.sim.objects import builtin_objects
@@ -113,6 +122,35 @@ class CampaignObject:
             if not Path(value).is_file():
                 raise ValueError(f"object {self.name!r}: {key} file {str(value)!r} not found")
             object.__setattr__(self, key, str(Path(value).resolve()))
+        self._check_flying_pixel_rule()
+
+    def _check_flying_pixel_rule(self) -> None:
+        jump = self.flying_jump_m
+        if isinstance(jump, bool) or not isinstance(jump, int | float) \
+                or not np.isfinite(jump) or jump < 0:
+            raise ValueError(f"object {self.name!r}: flying_jump_m must be a finite length "
+                             f">= 0 (metres), got {jump!r}")
+        if jump > 0 and self.initial_cloud is None:
+            raise ValueError(f"object {self.name!r}: the flying-pixel rule cleans an initial "
+                             "cloud, and this object has none")
+        if self.camera_at_m is None:
+            return
+        if jump == 0:
+            raise ValueError(f"object {self.name!r}: camera_at_m is for the flying-pixel "
+                             "rule (flying_jump_m > 0)")
+        eye = np.asarray(self.camera_at_m, dtype=float)
+        if eye.shape != (3,) or not np.all(np.isfinite(eye)):
+            raise ValueError(f"object {self.name!r}: camera_at_m must be 3 finite "
+                             f"coordinates, got {self.camera_at_m!r}")
+        object.__setattr__(self, "camera_at_m", tuple(float(v) for v in eye))
+
+    def flying_pixel_rule(self) -> dict | None:
+        """The rule the initial cloud is cleaned with, as the session log records it (None:
+        off)."""
+        if self.flying_jump_m == 0:
+            return None
+        return {"flying_jump_m": float(self.flying_jump_m),
+                "camera_at_m": None if self.camera_at_m is None else list(self.camera_at_m)}
 
 
 def builtin_campaign_objects(names: Sequence[str] | None = None) -> list[CampaignObject]:
@@ -135,8 +173,9 @@ def _pair(directory: Path | None, stem: str, exclude: Path) -> str | None:
     return str(found[0].resolve()) if found else None
 
 
-def discover_objects(mesh_dir, initial_dir=None, gt_dir=None,
-                     units: str = "m") -> list[CampaignObject]:
+def discover_objects(mesh_dir, initial_dir=None, gt_dir=None, units: str = "m",
+                     flying_jump_m: float = 0.0,
+                     camera_at_m=None) -> list[CampaignObject]:
     """Every ``NAME.stl|ply|obj`` in ``mesh_dir`` as a campaign object, sorted by name.
 
     ``NAME.pcd|ply|xyz`` in ``initial_dir`` (initial cloud) and in ``gt_dir`` (ground-truth
@@ -147,6 +186,11 @@ def discover_objects(mesh_dir, initial_dir=None, gt_dir=None,
     mesh_dir : path-like
     initial_dir, gt_dir : path-like, optional
     units : {"m", "mm"}
+    flying_jump_m : float
+        > 0: the flying-pixel rule cleans every initial cloud (:class:`CampaignObject`).
+    camera_at_m : (3,) float, optional
+        One camera position (metres, the clouds' frame) for every initial cloud; default each
+        file's own (a PCD's VIEWPOINT).
 
     Returns
     -------
@@ -172,9 +216,14 @@ def discover_objects(mesh_dir, initial_dir=None, gt_dir=None,
     if duplicated:
         raise ValueError(f"--mesh-dir {str(mesh_dir)!r}: several meshes named "
                          f"{duplicated[0]!r}; keep one")
-    objects = [CampaignObject(p.stem, str(p), units,
-                              _pair(dirs["--initial-dir"], p.stem, p.resolve()),
-                              _pair(dirs["--gt-dir"], p.stem, p.resolve())) for p in meshes]
+    if flying_jump_m and dirs["--initial-dir"] is None:
+        raise ValueError("--flying-jump cleans the --initial-dir views: give --initial-dir")
+    objects = []
+    for p in meshes:
+        initial = _pair(dirs["--initial-dir"], p.stem, p.resolve())
+        rule = (flying_jump_m, camera_at_m) if initial is not None else (0.0, None)
+        objects.append(CampaignObject(p.stem, str(p), units, initial,
+                                      _pair(dirs["--gt-dir"], p.stem, p.resolve()), *rule))
     for option, key in (("--initial-dir", "initial_cloud"), ("--gt-dir", "ground_truth")):
         if dirs[option] is not None and all(getattr(o, key) is None for o in objects):
             warnings.warn(f"{option} {str(dirs[option])!r}: no cloud pairs with any mesh by "
@@ -184,18 +233,21 @@ def discover_objects(mesh_dir, initial_dir=None, gt_dir=None,
 
 
 def choose_campaign_objects(names: Sequence[str] | None = None, mesh_dir=None, initial_dir=None,
-                            gt_dir=None, units: str = "m") -> list[CampaignObject]:
+                            gt_dir=None, units: str = "m", flying_jump_m: float = 0.0,
+                            camera_at_m=None) -> list[CampaignObject]:
     """The objects of a campaign: built-in ones (``names``, default all of them) or every
     mesh in ``mesh_dir`` with its paired clouds (:func:`discover_objects`), not both.
 
-    ``initial_dir``, ``gt_dir`` and ``units`` other than "m" apply to ``mesh_dir`` only (the
-    messages name the ``gpatlas benchmark`` options).
+    ``initial_dir``, ``gt_dir``, ``units`` other than "m" and the flying-pixel rule apply to
+    ``mesh_dir`` only (the messages name the ``gpatlas benchmark`` options).
     """
     if names is not None and mesh_dir is not None:
         raise ValueError("give either --objects or --mesh-dir, not both")
     if mesh_dir is not None:
-        return discover_objects(mesh_dir, initial_dir, gt_dir, units)
-    for option, value in (("--initial-dir", initial_dir), ("--gt-dir", gt_dir)):
+        return discover_objects(mesh_dir, initial_dir, gt_dir, units, flying_jump_m,
+                                camera_at_m)
+    for option, value in (("--initial-dir", initial_dir), ("--gt-dir", gt_dir),
+                          ("--flying-jump", flying_jump_m or None)):
         if value is not None:
             raise ValueError(f"{option} needs --mesh-dir")
     if units != "m":
@@ -330,9 +382,10 @@ def _read_object_clouds(obj: CampaignObject) -> tuple[np.ndarray | None, np.ndar
 
     The view is cleaned as ``gpatlas explore --cloud`` cleans it
     (:func:`gpatlas.perception.sensor.read_sensor_cloud`: invalid pixels, duplicates and
-    outliers dropped, a warning saying what was); the ground truth loses only its NaN/inf
-    points (a warning says how many). The dict is the run's ``run_info``: the view's
-    ``initial_cloud_cleaning`` report, as ``gpatlas explore`` logs it.
+    outliers dropped, with the object's flying-pixel rule flying pixels too, a warning saying
+    what was); the ground truth loses only its NaN/inf points (a warning says how many). The
+    dict is the run's ``run_info``: the view's ``initial_cloud_cleaning`` report, as ``gpatlas
+    explore`` logs it, and the ``flying_pixel_rule`` when it is on.
 
     Raises
     ------
@@ -341,8 +394,12 @@ def _read_object_clouds(obj: CampaignObject) -> tuple[np.ndarray | None, np.ndar
     """
     initial, run_info = None, {}
     if obj.initial_cloud is not None:
-        sensor = read_sensor_cloud(obj.initial_cloud, obj.units, warn=True)
+        params = CleanParams(flying_jump_m=obj.flying_jump_m) if obj.flying_jump_m else None
+        sensor = read_sensor_cloud(obj.initial_cloud, obj.units, params,
+                                   viewpoint=obj.camera_at_m, warn=True)
         initial, run_info = sensor.points, {"initial_cloud_cleaning": sensor.cleaning.to_dict()}
+        if params is not None:
+            run_info["flying_pixel_rule"] = obj.flying_pixel_rule()
     gt = None if obj.ground_truth is None \
         else read_cloud(obj.ground_truth, drop_invalid=True) * UNIT_SCALE[obj.units]
     return initial, gt, run_info
@@ -451,9 +508,12 @@ def _finished_row(task: RunTask, out_root: Path, expected_params: dict) -> dict 
         warnings.warn(f"{err}: the run is redone", UserWarning, stacklevel=3)
         return None
     params = {k: v for k, v in result.get("params", {}).items() if k != "run"}
-    refuse_resume(folder / run_folder.RESULT,
-                  differences({"params": params, "probe": result.get("probe")},
-                              {"params": expected_params, "probe": task.probe}),
+    done = {"params": params, "probe": result.get("probe")}
+    asked = {"params": expected_params, "probe": task.probe}
+    if task.object.initial_cloud is not None:  # the view's cleaning
+        done["flying_pixel_rule"] = logged_run(folder).get("flying_pixel_rule")
+        asked["flying_pixel_rule"] = task.object.flying_pixel_rule()
+    refuse_resume(folder / run_folder.RESULT, differences(done, asked),
                   advice="Use another --out folder or delete that run")
     return result_row(task.run_id, result)
 

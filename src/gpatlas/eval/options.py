@@ -77,10 +77,11 @@ class ExploreOptions:
         ``KEY=VALUE`` changes of the preset's parameters (``--set gp.noise_camera=1e-5``,
         :func:`gpatlas.presets.apply_settings`), applied before the options above.
     flying_jump : str, optional
-        With ``camera_at`` and ``initial_cloud``: also reject the cloud's flying pixels
+        With ``initial_cloud``: also reject the cloud's flying pixels
         (:func:`flying_pixel_rule`).
     camera_at : (3,) float, optional
-        The camera's position in the cloud's frame and ``units``.
+        The camera's position in the cloud's frame and ``units`` (default: a PCD file's
+        VIEWPOINT).
     """
 
     object_name: str | None = None
@@ -292,33 +293,38 @@ def flying_pixel_rule(flying_jump, camera_at, units: str):
     flying_jump : str or float or None
         A length (``"10mm"``, :func:`parse_length`); None: the rule is off.
     camera_at : (3,) float or None
-        The camera's position in ``units``.
+        The camera's position in ``units``; None: the cloud file's own (a PCD's VIEWPOINT,
+        :func:`gpatlas.perception.sensor.read_sensor_cloud`).
     units : {"m", "mm"}
 
     Returns
     -------
     (CleanParams or None, (3,) float or None)
-        The cleaning parameters and the camera's position in metres (None, None: off).
+        The cleaning parameters (None: off) and the camera's position in metres (None: the
+        file's).
 
     Raises
     ------
     ValueError
-        Only one of the two is given, or they are not a length and 3 finite coordinates.
+        ``camera_at`` without ``flying_jump``, or they are not a length and 3 finite
+        coordinates.
     """
-    if (flying_jump is None) != (camera_at is None):
-        raise ValueError("--flying-jump and --camera-at go together: the rule needs the "
-                         "camera's position")
     if flying_jump is None:
+        if camera_at is not None:
+            raise ValueError("--camera-at is the camera's position for --flying-jump; "
+                             "give both")
         return None, None
     if units not in UNIT_SCALE:
         raise ValueError(f"--units must be m or mm, got {units!r}")
+    params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
+    if camera_at is None:
+        return params, None
     try:
         eye = np.asarray(camera_at, dtype=float)
     except (TypeError, ValueError):
         eye = np.full(0, np.nan)
     if eye.shape != (3,) or not np.all(np.isfinite(eye)):
         raise ValueError(f"--camera-at must be 3 finite coordinates, got {camera_at!r}")
-    params = CleanParams(flying_jump_m=parse_length(flying_jump, "--flying-jump"))
     return params, eye * UNIT_SCALE[units]
 
 

@@ -44,7 +44,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from gpatlas._params import FRACTION, NON_NEGATIVE, POSITIVE, Boolean, Integer, Params, param
 from gpatlas.geometry import voxel_downsample_to
@@ -132,6 +132,19 @@ class CleanReport:
 def _mad(x: np.ndarray) -> tuple[float, float]:
     med = float(np.median(x))
     return med, _MAD_TO_STD * float(np.median(np.abs(x - med)))
+
+
+def _inside_hull(pts: np.ndarray, eye: np.ndarray) -> bool:
+    """Whether ``eye`` lies strictly inside the convex hull of ``pts`` (False for a flat
+    cloud, whose hull has no inside). A camera sees every point of its cloud in front of it,
+    in one half-space, so it lies outside that hull."""
+    if pts.shape[0] < 4:
+        return False
+    try:
+        planes = ConvexHull(pts).equations
+    except QhullError:  # flat or degenerate
+        return False
+    return bool(np.all(planes[:, :3] @ eye + planes[:, 3] < 0))
 
 
 def _depth_excess(pts: np.ndarray, eye: np.ndarray, neighbours: int) -> np.ndarray:
@@ -275,11 +288,17 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud",
 
     n_flying = 0
     if eye is not None and pts.shape[0] > 1:
+        at = ", ".join(f"{v:.4g}" for v in eye)
+        if _inside_hull(pts, eye):
+            raise ValueError(f"{name}: the camera's position ({at}) m lies inside the cloud's "
+                             "convex hull, where no camera sees it from; give the position "
+                             "in the cloud's frame")
         flying = _depth_excess(pts, eye, p.flying_neighbours) > p.flying_jump_m
         n_flying = int(flying.sum())
         if n_flying:
             messages.append(f"rejected {n_flying} flying pixel(s) (more than "
-                            f"{p.flying_jump_m:g} m behind their neighbours in the image)")
+                            f"{p.flying_jump_m:g} m behind their neighbours in the image "
+                            f"seen from ({at}) m)")
             pts = pts[~flying]
 
     isolated, far = _outliers(pts, p)

@@ -34,6 +34,7 @@ __all__ = [
     "UNIT_SCALE",
     "check_cloud_units",
     "read_cloud",
+    "read_cloud_viewpoint",
     "read_mesh",
     "read_raw_cloud",
     "write_cloud",
@@ -102,7 +103,50 @@ def read_raw_cloud(path) -> np.ndarray:
         ) from err
 
 
-def write_cloud(path, points, encoding: str = "binary") -> None:
+def read_cloud_viewpoint(path) -> np.ndarray | None:
+    """The camera position a cloud file records, in the file's units.
+
+    A PCD header's ``VIEWPOINT tx ty tz qw qx qy qz`` is PCL's sensor origin and orientation:
+    where the sensor was, in the cloud's frame. PCL writes it always (``0 0 0 1 0 0 0``
+    unless set: right for a cloud in the camera's own frame). The other formats have no such
+    field.
+
+    Parameters
+    ----------
+    path : str or Path
+        A cloud file (:data:`CLOUD_EXTENSIONS`).
+
+    Returns
+    -------
+    (3,) float or None
+        The translation of a PCD's VIEWPOINT; None for another format or a PCD without one.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file: missing, or a VIEWPOINT that is not 7 finite numbers.
+    """
+    p, ext = _check_source(path, CLOUD_EXTENSIONS, "point cloud")
+    if ext != ".pcd":
+        return None
+    try:
+        header, _ = _pcd_layout(p)
+        words = header.get("VIEWPOINT")
+        if words is None:
+            return None
+        try:
+            values = np.array([float(w) for w in words])
+        except ValueError:
+            values = np.full(0, np.nan)
+        if values.shape != (7,) or not np.all(np.isfinite(values)):
+            raise _FileProblem(f"PCD VIEWPOINT must be 7 finite numbers "
+                               f"(tx ty tz qw qx qy qz), got {' '.join(words)!r}")
+    except _FileProblem as err:
+        raise ValueError(f"{p}: {err}") from None
+    return values[:3]
+
+
+def write_cloud(path, points, encoding: str = "binary", *, viewpoint=None) -> None:
     """Write (n, 3) points atomically; the format follows the extension of ``path``.
 
     Parameters
@@ -113,6 +157,9 @@ def write_cloud(path, points, encoding: str = "binary") -> None:
     encoding : {"ascii", "binary", "binary_compressed"}
         PCD data encoding; ignored by the other formats. PCD stores float32. pypcd4 falls back to
         "binary" when LZF cannot compress the data (e.g. few random points).
+    viewpoint : (3,) float, optional
+        The camera's position in the points' frame and units, written as the PCD's VIEWPOINT
+        (with the identity orientation; :func:`read_cloud_viewpoint`); PCD only.
     """
     p, ext = _check_target(path, CLOUD_EXTENSIONS, "point cloud")
     if encoding not in PCD_ENCODINGS:
@@ -123,8 +170,18 @@ def write_cloud(path, points, encoding: str = "binary") -> None:
         raise ValueError(f"{p}: {err}") from None
     if ext == ".pcd" and np.abs(pts).max() > _FLOAT32_MAX:
         raise ValueError(f"{p}: coordinates exceed the float32 range of PCD ({_FLOAT32_MAX:.3g})")
+    eye = None
+    if viewpoint is not None:
+        if ext != ".pcd":
+            raise ValueError(f"{p}: only a PCD file records a viewpoint ({ext} does not)")
+        eye = np.asarray(viewpoint, dtype=float)
+        if eye.shape != (3,) or not np.all(np.isfinite(eye)):
+            raise ValueError(f"{p}: viewpoint must be 3 finite coordinates, got {viewpoint!r}")
     with atomic_file(p) as fh:
-        _CLOUD_WRITERS[ext](fh, pts, encoding)
+        if ext == ".pcd":
+            _write_pcd(fh, pts, encoding, eye)
+        else:
+            _CLOUD_WRITERS[ext](fh, pts, encoding)
 
 
 def check_cloud_units(points, name: str) -> None:
@@ -300,8 +357,13 @@ def _read_npy(p: Path) -> np.ndarray:
     return arr
 
 
-def _write_pcd(fh, pts: np.ndarray, encoding: str) -> None:
-    PointCloud.from_xyz_points(pts.astype(np.float32)).save(fh, Encoding(encoding))
+def _write_pcd(fh, pts: np.ndarray, encoding: str, viewpoint=None) -> None:
+    cloud = PointCloud.from_xyz_points(pts.astype(np.float32))
+    if viewpoint is not None:
+        pose = (*(float(v) for v in viewpoint), 1.0, 0.0, 0.0, 0.0)
+        cloud = PointCloud(cloud.metadata.model_copy(update={"viewpoint": pose}),
+                           cloud.pc_data)
+    cloud.save(fh, Encoding(encoding))
 
 
 def _write_ply(fh, pts: np.ndarray, encoding: str) -> None:

@@ -30,6 +30,7 @@ from gpatlas.perception.io import (
     MAX_PLAUSIBLE_EXTENT_M,
     MIN_PLAUSIBLE_EXTENT_M,
     UNIT_SCALE,
+    read_cloud_viewpoint,
     read_raw_cloud,
 )
 
@@ -101,7 +102,9 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
         first.
     viewpoint : (3,) float, metres, optional
         The camera's position in the cloud's frame (the origin for a cloud in the camera's
-        own frame), for the flying-pixel rule (``CleanParams.flying_jump_m``).
+        own frame), for the flying-pixel rule (``CleanParams.flying_jump_m``). Default: a PCD
+        file's VIEWPOINT (:func:`gpatlas.perception.io.read_cloud_viewpoint`, in ``units``);
+        the rule refuses any other file without it.
     warn : bool
         Say what the cleaning dropped in one ``UserWarning`` (:meth:`SensorCloud.summary`),
         if it dropped or noted anything.
@@ -131,6 +134,8 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
             raise ValueError(f"{name}: --topic, --index and --time are for ROS bags "
                              f"({', '.join(BAG_SUFFIXES)} or a ROS 2 bag folder)")
         raw = read_raw_cloud(path)
+    if params is not None and params.flying_jump_m > 0 and viewpoint is None:
+        viewpoint = _recorded_viewpoint(path, units, name)
     with warnings.catch_warnings():  # said once, in the summary line
         warnings.simplefilter("ignore", UserWarning)
         cleaned, report = clean_cloud(raw * UNIT_SCALE[units], params, name=name,
@@ -144,6 +149,17 @@ def read_sensor_cloud(path, units: str = "m", params: CleanParams | None = None,
     if warn and (report.n_out < report.n_in or report.messages):
         warnings.warn(sensor.summary(), UserWarning, stacklevel=2)
     return sensor
+
+
+def _recorded_viewpoint(path, units: str, name: str) -> np.ndarray:
+    """The camera position a PCD file records (its VIEWPOINT), in metres, for the
+    flying-pixel rule; refused for a file without one."""
+    eye = None if is_bag(path) else read_cloud_viewpoint(path)
+    if eye is None:
+        raise ValueError(f"{name}: the flying-pixel rule needs the camera's position: give "
+                         "--camera-at X Y Z (0 0 0 for a cloud in the camera's own frame) or "
+                         "a PCD file with its VIEWPOINT")
+    return eye * UNIT_SCALE[units]
 
 
 def _check_extent(report: CleanReport, units: str, name: str) -> None:
