@@ -32,6 +32,7 @@ from gpatlas.perception import io
 from gpatlas.perception.clean import (
     CleanParams,
     _depth_excess,
+    _inside_hull,
     clean_cloud,
     depth_excess_reference,
 )
@@ -171,6 +172,31 @@ def test_the_flying_pixel_rule_needs_the_viewpoint_and_is_off_by_default():
     out, report = clean_cloud(view, viewpoint=eye)  # off: the viewpoint changes nothing
     assert report.flying == 0
     np.testing.assert_array_equal(out, clean_cloud(view)[0])
+    centre = view.mean(axis=0)  # not where a camera sees its view from
+    with pytest.raises(ValueError, match="lies inside the cloud's convex hull"):
+        clean_cloud(view, CleanParams(flying_jump_m=0.01), viewpoint=centre)
+
+
+def _inside_hull_reference(pts, eye) -> bool:
+    """Slow twin: ``eye`` is a convex combination of the points (a feasible linear
+    programme)."""
+    from scipy.optimize import linprog
+
+    n = len(pts)
+    equalities = np.vstack([pts.T, np.ones(n)])
+    found = linprog(np.zeros(n), A_eq=equalities, b_eq=[*eye, 1.0], bounds=(0, None))
+    return found.status == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_camera_inside_the_hull_check_matches_its_slow_twin(seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(40, 3)) * [1.0, 2.0, 0.5]
+    eyes = rng.uniform(-2.0, 2.0, (30, 3)) * [1.0, 2.0, 0.5]
+    fast = [_inside_hull(pts, e) for e in eyes]
+    assert fast == [_inside_hull_reference(pts, e) for e in eyes]
+    assert 0 < sum(fast) < len(eyes)  # both answers are exercised
+    assert not _inside_hull(pts[:, :2] @ np.eye(2, 3), np.zeros(3))  # flat: no inside
 
 
 # ------------------------------------------------------------------ units

@@ -246,7 +246,8 @@ def clean_cloud(points, params: CleanParams | None = None, name: str = "cloud",
     ------
     ValueError
         ``points`` is not (n, 3) numbers, or has NaN/inf with ``drop_nonfinite = False``, or
-        the flying-pixel rule is on without a finite ``viewpoint`` (3,).
+        the flying-pixel rule is on without a finite ``viewpoint`` (3,) or with one inside
+        the cloud's convex hull (where no camera sees the cloud from).
     """
     p = params or CleanParams()
     eye = _viewpoint(viewpoint, p, name)
