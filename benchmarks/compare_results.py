@@ -10,8 +10,9 @@ of campaigns and per strategy (and all together) it prints OLD → NEW: the mean
 and in how many runs NEW's is lower, the median ``z_rms``, the mean ``ci95_coverage``, the
 median ``band_max_m``, the mean ``within_tolerance`` and ``paper_rmse_m``, and the median
 ``touch_z_rms``. With ``--stops`` (campaigns with a tolerance goal) a second table: the runs
-that stopped (converged), how many of them honestly (``within_tolerance`` ≥ 0.90), and the
-mean touches (a run that did not stop counts its budget).
+that stopped (converged), how many of them honestly (``within_tolerance`` ≥ 0.90), the
+honest share with its 95 % Wilson interval, and the mean touches (a run that did not stop
+counts its budget).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import binomtest
 
 STRATEGIES = ("atlas-slide", "atlas-poke", "random", "max-variance")
 #: A stop is honest when at least this share of the true surface is within the tolerance.
@@ -77,8 +79,9 @@ def compare_stops(new: str, old: str) -> list[str]:
     ids = [i for i in rows_new if i in rows_old]
     lines = [f"Stops of `{_name(new)}` against `{_name(old)}` (old → new; honest: within "
              f"the tolerance ≥ {HONEST}).", "",
-             "| strategy | runs | stops | honest | false | touches (mean) |",
-             "|---|---|---|---|---|---|"]
+             "| strategy | runs | stops | honest | false | honest share (95 % interval) | "
+             "touches (mean) |",
+             "|---|---|---|---|---|---|---|"]
     groups = [(s, [i for i in ids if rows_new[i]["strategy"] == s]) for s in STRATEGIES]
     for name, sel in [g for g in groups if g[1]] + [("all", ids)]:
         counts = []
@@ -89,8 +92,18 @@ def compare_stops(new: str, old: str) -> list[str]:
                            np.mean(_column(rows, sel, "touches"))))
         (s0, h0, f0, t0), (s1, h1, f1, t1) = counts
         lines.append(f"| {name} | {len(sel)} | {s0} → {s1} | {h0} → {h1} | {f0} → {f1} | "
-                     f"{t0:.1f} → {t1:.1f} |")
+                     f"{_share(h0, s0)} → {_share(h1, s1)} | {t0:.1f} → {t1:.1f} |")
     return lines
+
+
+def _share(honest: int, stops: int) -> str:
+    """The honest share of the stops with its 95 % Wilson score interval: how far a share
+    measured on a few dozen stops may lie from the true one."""
+    if stops == 0:
+        return "–"
+    interval = binomtest(honest, stops).proportion_ci(0.95, method="wilson")
+    return (f"{100 * honest / stops:.1f} % [{100 * interval.low:.0f}–"
+            f"{100 * interval.high:.0f}]")
 
 
 def main() -> None:
