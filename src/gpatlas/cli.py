@@ -408,11 +408,11 @@ def _parse_seeds(text: str) -> list[int]:
 def _campaign_flying_pixel_rule(flying_jump, camera_at, units: str) -> tuple:
     """``--flying-jump`` / ``--camera-at`` as the campaign objects take them:
     (``flying_jump_m``, ``camera_at_m``)."""
-    if flying_jump is None and camera_at is None:
-        return 0.0, None
-    from gpatlas.eval.options import flying_pixel_rule
+    from gpatlas.eval.options import flying_pixel_rule  # benchmark imports eval anyway
 
     params, eye = flying_pixel_rule(flying_jump, camera_at, units)
+    if params is None:
+        return 0.0, None
     return params.flying_jump_m, None if eye is None else tuple(eye)
 
 
